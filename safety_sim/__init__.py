@@ -1,0 +1,9 @@
+"""safety_sim: a MuJoCo testbed for braking-aware human-robot workspace sharing."""
+
+import os
+
+# dm_control picks an OpenGL backend at import; on headless machines GLFW only warns and nothing
+# here needs OpenGL (the depth camera ray-casts). Users who want the OpenGL renderer set it.
+os.environ.setdefault("MUJOCO_GL", "disable")
+
+__version__ = "0.1.0"
