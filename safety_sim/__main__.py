@@ -1,0 +1,3 @@
+from safety_sim.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,26 @@
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from safety_sim.separation import SafetyState
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class PolicyInput:
+    safety: SafetyState
+    qd_meas_rad_s: FloatArray  # (7,)
+    ee_speed_m_s: float  # measured end-effector speed [m/s]
+
+
+class SafetyPolicy(Protocol):
+    name: str
+
+    def velocity_bound(self, inp: PolicyInput) -> FloatArray:
+        """|q̇_bound| [rad/s], shape (7,)."""
+        ...

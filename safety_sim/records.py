@@ -1,0 +1,113 @@
+"""Typed records the runner produces; the recorder and the metrics consume them.
+
+Per-step data is columnar (one preallocated array per field, filled row by row) so that metrics
+are vectorised and the recorder can send whole batches with ``rr.send_columns``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+# name -> width (1 = scalar per step)
+STEP_FIELDS: dict[str, int] = {
+    "t_s": 1,
+    "q_rad": 7,
+    "qd_meas_rad_s": 7,  # measured (simulator state)
+    "qd_cmd_rad_s": 7,  # controller output
+    "qd_lower_rad_s": 7,  # bounds the controller respected
+    "qd_upper_rad_s": 7,
+    "qd_brake_rad_s": 7,  # |q̇_brake| of Eq. (5)
+    "d_sensed_m": 1,  # d_s in use by the controller
+    "d_footprint_m": 1,  # true footprint-to-circle distance (negative inside)
+    "d_robot_human_m": 1,  # true 3D distance, capped (see ContactMonitor)
+    "t_col_s": 1,
+    "t_stop_available_s": 1,  # Eq. (4) as applied
+    "t_stop_required_s": 1,  # Eq. (3) at the measured velocity
+    "frame_age_s": 1,
+    "v_des_norm_m_s": 1,
+    "tracking_error_m": 1,
+    "ee_pos_m": 3,
+    "ee_des_m": 3,
+    "human_speed_m_s": 1,
+    "alpha": 1,
+    "update_us": 1,
+    "fallback": 1,
+    "rate_limited": 1,
+    "contact": 1,
+}
+
+
+class StepLog:
+    """Preallocated columns for ``capacity`` steps; ``n`` rows are filled."""
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = capacity
+        self.n = 0
+        self.columns: dict[str, FloatArray] = {
+            k: np.zeros((capacity, w)) if w > 1 else np.zeros(capacity)
+            for k, w in STEP_FIELDS.items()
+        }
+
+    def append(self, row: dict[str, Any]) -> None:
+        i = self.n
+        for k, v in row.items():
+            self.columns[k][i] = v
+        self.n = i + 1
+
+    def view(self, start: int = 0, stop: int | None = None) -> dict[str, FloatArray]:
+        stop = self.n if stop is None else stop
+        return {k: v[start:stop] for k, v in self.columns.items()}
+
+
+@dataclass(frozen=True)
+class Event:
+    t_s: float
+    kind: str  # e.g. qp_fallback, stale_sensor, workspace_entry, contact
+    detail: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"t_s": round(self.t_s, 4), "kind": self.kind, "detail": self.detail}
+
+
+@dataclass(frozen=True)
+class FrameRecord:
+    """3D state at the display/camera rate."""
+
+    t_s: float
+    body_pos_m: FloatArray  # (nbody, 3)
+    body_quat_wxyz: FloatArray  # (nbody, 4)
+    human_points_m: FloatArray | None = None  # (N, 3)
+    cloud_points_m: FloatArray | None = None  # (M, 3) all camera points
+    depth_m: FloatArray | None = None  # (H, W)
+    ellipse_xy_m: FloatArray | None = None  # (K, 2) outline
+    nearest_xy_m: FloatArray | None = None  # (2,)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """Static facts about a run, given to observers at the start."""
+
+    scenario: Any
+    model: Any  # mujoco.MjModel
+    scene_index: Any
+    workspace: Any  # WorkspaceCircle
+    camera: Any = None  # (intrinsics, pose) when a camera is used
+
+
+class RunObserver(Protocol):
+    def on_start(self, info: RunInfo) -> None: ...
+
+    def on_steps(self, columns: dict[str, FloatArray]) -> None: ...
+
+    def on_frame(self, frame: FrameRecord) -> None: ...
+
+    def on_event(self, event: Event) -> None: ...
+
+    def on_finish(self, summary: dict[str, Any]) -> None: ...

@@ -1,0 +1,320 @@
+"""The closed loop at 1 kHz: human, sensor, safety policy, controller, robot, ground truth.
+
+The runner produces typed records (``safety_sim.records``) for observers (the rerun recorder,
+progress) and computes the summary with ``safety_sim.metrics``; it never imports rerun.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from safety_sim.braking import PANDA_LIMITS, joint_stopping_times
+from safety_sim.control import (
+    BrakingVelocityLimit,
+    JointPositionLimit,
+    MaxVelocityLimit,
+    VelocityQpController,
+)
+from safety_sim.expectations import check_expectations
+from safety_sim.ground_truth import ContactMonitor, footprint_distance, human_capsules
+from safety_sim.human import HumanMotion
+from safety_sim.metrics import round_floats, safety_metrics, task_metrics
+from safety_sim.policies import (
+    BrakingQpPolicy,
+    IsoSsmPolicy,
+    NoSafetyPolicy,
+    PolicyInput,
+    SafetyPolicy,
+    ZonesPolicy,
+)
+from safety_sim.records import Event, FrameRecord, RunInfo, RunObserver, StepLog
+from safety_sim.scenario import Scenario
+from safety_sim.scene import EE_SITE, CameraPose, SceneConfig, build_scene
+from safety_sim.separation import GroundTruthSource, SeparationMonitor, SeparationSource
+from safety_sim.setup_ik import HOME_Q_RAD, site_rotation, solve_pose
+from safety_sim.sim import Simulation
+from safety_sim.trajectory import ShuttleTrajectory, TimeScaledReference
+from safety_sim.workspace import WorkspaceCircle, fit_workspace_circle
+
+CONTACT_NEAR_M = 0.3  # per-step exact 3D distance below this; sampled above
+EXACT_DISTANCE_EVERY = 20  # steps between uncapped 3D distance evaluations
+OBSERVER_BATCH = 100  # steps per on_steps batch (100 ms)
+
+
+def make_policy(scenario: Scenario) -> SafetyPolicy:
+    c = scenario.controller
+    if c.mode == "none":
+        return NoSafetyPolicy()
+    if c.mode == "zones":
+        return ZonesPolicy(c.stop_radius_m, c.slow_radius_m, c.slow_scale, c.v_h_m_s)
+    if c.mode == "iso_ssm":
+        return IsoSsmPolicy(
+            reaction_time_s=c.reaction_time_s,
+            sensor_uncertainty_m=c.sensor_uncertainty_m,
+            intrusion_distance_m=c.intrusion_distance_m,
+            v_h_m_s=c.v_h_m_s,
+        )
+    return BrakingQpPolicy()
+
+
+@dataclass
+class Progress:
+    """A one-line progress bar on stderr, redrawn at most twice a second."""
+
+    total_s: float
+    stream: TextIO = field(default_factory=lambda: sys.stderr)
+    enabled: bool = True
+    _last: float = 0.0
+    _t0: float = field(default_factory=time.perf_counter)
+
+    def update(self, t_s: float, final: bool = False) -> None:
+        now = time.perf_counter()
+        if not self.enabled or (not final and now - self._last < 0.5):
+            return
+        self._last = now
+        frac = min(1.0, t_s / self.total_s) if self.total_s > 0 else 1.0
+        rtf = t_s / max(now - self._t0, 1e-9)
+        bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
+        end = "\n" if final else "\r"
+        self.stream.write(f"[{bar}] {100 * frac:5.1f}%  t={t_s:6.2f}/{self.total_s:.2f} s  {rtf:5.1f}x real time{end}")
+        self.stream.flush()
+
+
+class ClosedLoop:
+    """Everything one scenario run needs, built once."""
+
+    def __init__(self, scenario: Scenario, source: SeparationSource | None = None) -> None:
+        self.scenario = scenario
+        self.limits = PANDA_LIMITS
+        self.scene = build_scene(SceneConfig(robot_variant=scenario.robot.variant, camera=CameraPose()))
+        self.sim = Simulation(self.scene, robot_mode=scenario.robot.mode, limits=self.limits)
+        model, ix = self.scene.model, self.scene.index
+        self.dt_s = self.sim.dt_s
+        self.human = HumanMotion(scenario.human.script())
+        t = scenario.task
+        rot = site_rotation(model, EE_SITE, HOME_Q_RAD)
+        self.trajectory = ShuttleTrajectory(
+            start_m=t.start_m, length_m=t.length_m, rot=rot, v_max_m_s=t.v_max_m_s,
+            a_max_m_s2=t.a_max_m_s2, dwell_s=t.dwell_s,
+        )
+        self.q0_rad = solve_pose(model, EE_SITE, np.array(t.start_m), rot, HOME_Q_RAD)
+        self.workspace = self._fit_workspace(rot)
+        self.reference = TimeScaledReference(self.trajectory)
+        c = scenario.controller
+        velocity_limits: list[Any] = [MaxVelocityLimit(self.limits), JointPositionLimit(self.limits)]
+        velocity_limits.append(BrakingVelocityLimit())
+        self.policy = make_policy(scenario)
+        self.controller = VelocityQpController(
+            model, ix.ee_site, ix.robot_dof_adr, self.reference, self.limits, velocity_limits,
+            modulate=c.modulate_trajectory and c.mode == "braking_qp",
+        )
+        self.monitor = SeparationMonitor(
+            v_h_m_s=c.v_h_m_s, dt_s=self.dt_s, t_acq_s=c.t_acq_s, rule=c.timing_rule,
+            stale_timeout_s=c.stale_timeout_s,
+        )
+        self.source = source or GroundTruthSource(
+            model, ix.human_geoms, self.workspace, rate_hz=scenario.sensing.rate_hz,
+            latency_s=c.t_acq_s,
+        )
+        self.contact = ContactMonitor(model, ix.human_geoms, ix.robot_collision_geoms)
+        self.rng = np.random.default_rng(scenario.seed)
+
+    def _fit_workspace(self, rot: Any) -> WorkspaceCircle:
+        ix = self.scene.index
+        samples = np.linspace(0.0, self.trajectory.period_s / 2, 9)
+        qs, q = [], self.q0_rad
+        for tau in samples:
+            q = solve_pose(self.scene.model, EE_SITE, self.trajectory.sample(tau).pos_m, rot, q)
+            qs.append(q)
+        return fit_workspace_circle(
+            self.scene.model, ix.robot_qpos_adr, ix.robot_collision_geoms, qs,
+            self.scenario.controller.workspace_margin_m,
+        )
+
+
+def run_scenario(
+    scenario: Scenario,
+    out_dir: Path | None = None,
+    observers: list[RunObserver] | None = None,
+    progress: bool = False,
+    loop: ClosedLoop | None = None,
+) -> dict[str, Any]:
+    """Run one scenario; returns the summary (also written to ``out_dir/summary.json``).
+
+    Ctrl-C ends the run early with ``"interrupted": true``; an exception is recorded as
+    ``"error"`` and re-raised after the summary and the observers have been finalised.
+    """
+    observers = observers or []
+    wall0 = time.perf_counter()
+    loop = loop or ClosedLoop(scenario)
+    sim, model, ix = loop.sim, loop.scene.model, loop.scene.index
+    data = sim.data
+    dt = loop.dt_s
+    n_steps = int(round(scenario.duration_s / dt))
+    log = StepLog(n_steps)
+    events: list[Event] = []
+    info = RunInfo(scenario=scenario, model=model, scene_index=ix, workspace=loop.workspace)
+    for ob in observers:
+        ob.on_start(info)
+
+    def emit(event: Event) -> None:
+        events.append(event)
+        for ob in observers:
+            ob.on_event(event)
+
+    sim.reset(loop.q0_rad, loop.human.body_poses(0.0))
+    bar = Progress(scenario.duration_s, enabled=progress)
+    period_steps = max(1, int(round(1.0 / (scenario.sensing.rate_hz * dt))))
+    prev_endpoints = None
+    min_sep = np.inf
+    flushed = 0
+    was_stale = False
+    entered = touched = False
+    interrupted = False
+    error: str | None = None
+    ee_speed = 0.0
+    wall_loop0 = time.perf_counter()
+    try:
+        for i in range(n_steps):
+            t = i * dt
+            sim.set_human(loop.human.body_poses(t))
+            sim.begin_step()
+            caps = human_capsules(model, data, ix.human_geoms)
+            d_fp = footprint_distance(caps, loop.workspace)
+            ends = caps.endpoints_m
+            h_speed = 0.0 if prev_endpoints is None else float(
+                np.max(np.linalg.norm(ends - prev_endpoints, axis=1)) / dt
+            )
+            prev_endpoints = ends
+            d3 = loop.contact.distance(data, CONTACT_NEAR_M)
+            if i % EXACT_DISTANCE_EVERY == 0 and d3 >= CONTACT_NEAR_M:
+                min_sep = min(min_sep, loop.contact.distance(data, 10.0))
+            if d3 < CONTACT_NEAR_M:
+                min_sep = min(min_sep, d3)
+            in_contact = d3 <= 0.0
+            if i % period_steps == 0:
+                reading = loop.source.capture(data, loop.rng)
+                loop.monitor.push(reading)
+                for ob in observers:
+                    ob.on_frame(FrameRecord(
+                        t_s=t, body_pos_m=data.xpos.copy(), body_quat_wxyz=data.xquat.copy(),
+                        human_points_m=reading.points_m,
+                        ellipse_xy_m=None if reading.ellipse is None else reading.ellipse.boundary(64),
+                        nearest_xy_m=reading.nearest_xy_m,
+                    ))
+            safety = loop.monitor.state(t)
+            if safety.stale != was_stale:
+                emit(Event(t, "stale_sensor" if safety.stale else "sensor_recovered",
+                           f"frame age {safety.frame_age_s:.3f} s"))
+                was_stale = safety.stale
+            q, qd = sim.robot.q_rad.copy(), sim.robot.qd_rad_s.copy()
+            bound = loop.policy.velocity_bound(PolicyInput(safety, qd, ee_speed))
+            out = loop.controller.update(data, q, qd, bound, dt)
+            ee_speed = float(np.linalg.norm(loop.controller.task.jacobian[:3] @ qd))
+            limited_before = sim.robot.rate_limited_commands
+            sim.robot.apply(out.qd_cmd_rad_s)
+            if out.fallback:
+                emit(Event(t, "qp_fallback", f"solver status {out.solver_status}"))
+            if d_fp <= 0.0 and not entered:
+                entered = True
+                emit(Event(t, "workspace_entry", f"max |qd| {np.max(np.abs(qd)):.4f} rad/s"))
+            if in_contact and not touched:
+                touched = True
+                emit(Event(t, "contact", f"max |qd| {np.max(np.abs(qd)):.4f} rad/s"))
+            log.append({
+                "t_s": t, "q_rad": q, "qd_meas_rad_s": qd, "qd_cmd_rad_s": out.qd_cmd_rad_s,
+                "qd_lower_rad_s": out.lower_rad_s, "qd_upper_rad_s": out.upper_rad_s,
+                "qd_brake_rad_s": bound, "d_sensed_m": safety.distance_m, "d_footprint_m": d_fp,
+                "d_robot_human_m": d3, "t_col_s": safety.t_col_s,
+                "t_stop_available_s": safety.t_stop_available_s,
+                "t_stop_required_s": float(np.max(joint_stopping_times(qd, loop.limits))),
+                "frame_age_s": min(safety.frame_age_s, 1e3),
+                "v_des_norm_m_s": float(np.linalg.norm(out.v_des[:3])),
+                "tracking_error_m": out.tracking_error_m, "ee_pos_m": out.ee_pos_m,
+                "ee_des_m": out.ee_des_m, "human_speed_m_s": h_speed, "alpha": out.alpha,
+                "update_us": out.update_s * 1e6, "fallback": float(out.fallback),
+                "rate_limited": float(sim.robot.rate_limited_commands > limited_before),
+                "contact": float(in_contact),
+            })
+            sim.end_step()
+            if log.n - flushed >= OBSERVER_BATCH:
+                for ob in observers:
+                    ob.on_steps(log.view(flushed, log.n))
+                flushed = log.n
+            bar.update(t + dt)
+    except KeyboardInterrupt:
+        interrupted = True
+        emit(Event(log.n * dt, "interrupted", "SIGINT"))
+    except Exception as err:  # recorded, then re-raised
+        error = f"{type(err).__name__}: {err}"
+        emit(Event(log.n * dt, "error", error))
+    finally:
+        if log.n > flushed:
+            for ob in observers:
+                ob.on_steps(log.view(flushed, log.n))
+        bar.update(log.n * dt, final=True)
+        wall_loop = time.perf_counter() - wall_loop0
+        summary = summarise(loop, log, events, wall_loop, time.perf_counter() - wall0, min_sep)
+        summary["interrupted"] = interrupted
+        if error:
+            summary["error"] = error
+        summary = round_floats(summary)
+        if out_dir is not None:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+        for ob in observers:
+            ob.on_finish(summary)
+    if error:
+        raise RuntimeError(error)
+    return summary
+
+
+def summarise(
+    loop: ClosedLoop, log: StepLog, events: list[Event], wall_loop_s: float, wall_s: float,
+    min_sep_m: float,
+) -> dict[str, Any]:
+    sc = loop.scenario
+    cols = log.view()
+    sim_time = log.n * loop.dt_s
+    summary: dict[str, Any] = {
+        "scenario": sc.name,
+        "controller_mode": sc.controller.mode,
+        "sensing_source": sc.sensing.source,
+        "timing_rule": sc.controller.timing_rule,
+        "seed": sc.seed,
+        "sim_time_s": sim_time,
+        "wall_time_s": wall_s,
+        "loop_wall_time_s": wall_loop_s,
+        "real_time_factor": sim_time / wall_loop_s if wall_loop_s > 0 else 0.0,
+    }
+    summary.update(safety_metrics(cols, sc.controller.v_h_m_s))
+    summary["min_separation_m"] = float(min_sep_m) if np.isfinite(min_sep_m) else None
+    summary.update(task_metrics(cols))
+    summary["path_progress_m"] = loop.reference.path_progress_m
+    summary["path_progress"] = loop.reference.path_progress_m
+    summary["rate_limited_commands"] = loop.sim.robot.rate_limited_commands
+    summary["torque_saturated_steps"] = loop.sim.robot.torque_saturated_count
+    summary["frames_used"] = loop.monitor.frames_used
+    summary["workspace"] = loop.workspace.to_dict()
+    compact: list[dict[str, Any]] = []
+    counts: dict[str, int] = {}
+    for ev in events:
+        counts[ev.kind] = counts.get(ev.kind, 0) + 1
+        if counts[ev.kind] <= 20:
+            compact.append(ev.to_dict())
+    summary["events"] = compact
+    summary["event_counts"] = counts
+    results = check_expectations(dict(sc.expect), summary)
+    summary["expectations"] = [
+        {"key": r.key, "expected": r.expected, "actual": r.actual, "passed": r.passed}
+        for r in results
+    ]
+    summary["expectations_passed"] = all(r.passed for r in results)
+    return summary

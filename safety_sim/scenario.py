@@ -1,0 +1,233 @@
+"""Scenario files (TOML) validated once at load into typed, frozen objects.
+
+Every error names the field (``controller.mode``) and what is allowed, as one line.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from safety_sim.errors import ScenarioError
+from safety_sim.human import ARMS, PHASE_KINDS, HumanScript, Phase
+
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+CONTROLLER_MODES = ("braking_qp", "none", "zones", "iso_ssm")
+SENSING_SOURCES = ("ground_truth", "camera")
+
+
+def _choices(*values: str) -> dict[str, tuple[str, ...]]:
+    return {"choices": values}
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    variant: str = field(default="panda_nohand", metadata=_choices("panda_nohand", "panda"))
+    mode: str = field(default="torque", metadata=_choices("torque", "ideal"))
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    kind: str = field(default="shuttle", metadata=_choices("shuttle"))
+    start_m: tuple[float, float, float] = (0.45, -0.35, 0.40)
+    length_m: float = 0.7
+    v_max_m_s: float = 0.6
+    a_max_m_s2: float = 0.8
+    dwell_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    mode: str = field(default="braking_qp", metadata=_choices(*CONTROLLER_MODES))
+    v_h_m_s: float = 1.6
+    t_acq_s: float = 0.03
+    timing_rule: str = field(default="conservative", metadata=_choices("conservative", "paper"))
+    stale_timeout_s: float = 0.2
+    modulate_trajectory: bool = True
+    workspace_margin_m: float = 0.10
+    # zones baseline
+    slow_radius_m: float = 1.0
+    stop_radius_m: float = 0.3
+    slow_scale: float = 0.3
+    # iso_ssm baseline
+    reaction_time_s: float = 0.1
+    sensor_uncertainty_m: float = 0.05
+    intrusion_distance_m: float = 0.0
+
+
+@dataclass(frozen=True)
+class SensingSpec:
+    source: str = field(default="ground_truth", metadata=_choices(*SENSING_SOURCES))
+    rate_hz: float = 30.0
+
+
+@dataclass(frozen=True)
+class PhaseSpec:
+    kind: str = field(metadata=_choices(*PHASE_KINDS))
+    to_m: tuple[float, float] | None = None
+    speed_m_s: float = 1.0
+    duration_s: float = 1.0
+    heading_deg: float = 0.0
+    arm: str = field(default="right", metadata=_choices(*ARMS))
+    target_m: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True)
+class HumanSpec:
+    start_xy_m: tuple[float, float] = (3.0, 0.0)
+    heading_deg: float = 180.0
+    phases: tuple[PhaseSpec, ...] = ()
+
+    def script(self) -> HumanScript:
+        return HumanScript(
+            start_xy_m=self.start_xy_m,
+            heading_deg=self.heading_deg,
+            phases=tuple(Phase(**dataclasses.asdict(p)) for p in self.phases),
+        )
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    seed: int
+    duration_s: float
+    tags: tuple[str, ...] = ()
+    robot: RobotSpec = field(default_factory=RobotSpec)
+    task: TaskSpec = field(default_factory=TaskSpec)
+    controller: ControllerSpec = field(default_factory=ControllerSpec)
+    sensing: SensingSpec = field(default_factory=SensingSpec)
+    human: HumanSpec = field(default_factory=HumanSpec)
+    expect: dict[str, float | bool] = field(default_factory=dict)
+    source_path: str = ""
+
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _convert(value: Any, tp: Any, path: str, meta: dict[str, Any]) -> Any:
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        return _convert(value, args[0], path, meta)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ScenarioError(f"{path}: expected a table")
+        return _build(tp, value, path)
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, list):
+            raise ScenarioError(f"{path}: expected an array, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(v, args[0], f"{path}[{i}]", {}) for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ScenarioError(f"{path}: expected {len(args)} numbers, got {len(value)}")
+        return tuple(_convert(v, a, f"{path}[{i}]", {}) for i, (v, a) in enumerate(zip(value, args)))
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{path}: expected true or false, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ScenarioError(f"{path}: expected a number, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ScenarioError(f"{path}: expected an integer, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ScenarioError(f"{path}: expected a string, got {value!r}")
+        choices = meta.get("choices")
+        if choices and value not in choices:
+            raise ScenarioError(f"{path} = {value!r}: allowed {', '.join(choices)}")
+        return value
+    return value
+
+
+def _build(cls: Any, table: dict[str, Any], path: str) -> Any:
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.name != "source_path"}
+    unknown = set(table) - set(fields)
+    if unknown:
+        key = sorted(unknown)[0]
+        raise ScenarioError(
+            f"{path + '.' if path else ''}{key}: unknown field; allowed {', '.join(fields)}"
+        )
+    kwargs = {}
+    for name, f in fields.items():
+        fpath = f"{path}.{name}" if path else name
+        if name not in table:
+            no_default = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+            if no_default:
+                raise ScenarioError(f"{fpath}: missing (required)")
+            continue
+        kwargs[name] = _convert(table[name], hints[name], fpath, dict(f.metadata))
+    return cls(**kwargs)
+
+
+def _validate(s: Scenario) -> None:
+    def positive(value: float, name: str) -> None:
+        if not value > 0:
+            raise ScenarioError(f"{name} = {value}: must be > 0")
+
+    positive(s.duration_s, "duration_s")
+    positive(s.controller.v_h_m_s, "controller.v_h_m_s")
+    positive(s.sensing.rate_hz, "sensing.rate_hz")
+    positive(s.task.v_max_m_s, "task.v_max_m_s")
+    positive(s.task.a_max_m_s2, "task.a_max_m_s2")
+    if s.controller.t_acq_s < 0:
+        raise ScenarioError(f"controller.t_acq_s = {s.controller.t_acq_s}: must be >= 0")
+    for i, p in enumerate(s.human.phases):
+        where = f"human.phases[{i}]"
+        if p.kind == "walk":
+            if p.to_m is None:
+                raise ScenarioError(f"{where}.to_m: required for kind = 'walk'")
+            positive(p.speed_m_s, f"{where}.speed_m_s")
+        elif p.kind == "reach" and p.target_m is None:
+            raise ScenarioError(f"{where}.target_m: required for kind = 'reach'")
+        elif p.kind in ("pause", "turn", "reach", "retract") and p.duration_s < 0:
+            raise ScenarioError(f"{where}.duration_s = {p.duration_s}: must be >= 0")
+    from safety_sim.expectations import validate_expectations
+
+    validate_expectations(s.expect)
+
+
+def parse_scenario(table: dict[str, Any], source: str = "") -> Scenario:
+    expect = table.pop("expect", {})
+    if not isinstance(expect, dict):
+        raise ScenarioError("expect: expected a table")
+    scenario = _build(Scenario, {**table}, "")
+    scenario = dataclasses.replace(scenario, expect=dict(expect), source_path=source)
+    _validate(scenario)
+    return scenario
+
+
+def resolve_path(name_or_path: str) -> Path:
+    p = Path(name_or_path)
+    if p.suffix == ".toml" and p.exists():
+        return p
+    candidate = SCENARIO_DIR / f"{p.stem}.toml"
+    if candidate.exists():
+        return candidate
+    names = ", ".join(sorted(q.stem for q in SCENARIO_DIR.glob("*.toml")))
+    raise ScenarioError(f"scenario {name_or_path!r}: no such file or name; available: {names}")
+
+
+def load_scenario(name_or_path: str) -> Scenario:
+    path = resolve_path(name_or_path)
+    try:
+        table = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(f"{path.name}: invalid TOML ({err})") from err
+    return parse_scenario(table, str(path))
+
+
+def list_scenarios() -> list[Scenario]:
+    return [load_scenario(str(p)) for p in sorted(SCENARIO_DIR.glob("*.toml"))]

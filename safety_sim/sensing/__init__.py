@@ -1,0 +1,1 @@
+"""Sensing: depth point clouds and their planar bounding geometry."""

@@ -1,0 +1,791 @@
+"""Simulated Kinect-v2-like depth camera (paper Sec. IV), by ray casting.
+
+One ray per pixel is cast with ``mujoco.mj_multiRay`` from the camera origin through the pixel
+centre (pinhole model; a MuJoCo camera looks along its -z axis with +y up). Only the collision
+geometry is tested (geom groups 0 world, 1 human, 3 robot collision; the heavy robot visual meshes
+of group 2 are skipped), which is what a safety evaluation needs and is 2x cheaper.
+
+Depth is reported as a Kinect does: the distance along the optical axis (z), not the ray length.
+The ray direction of pixel (u, v) in the camera frame is ``(x_n, y_n, -1)`` with
+``x_n = (u + 0.5 - cx) / fx`` and ``y_n = (cy - v - 0.5) / fy``; since ``mj_multiRay`` returns the
+distance in units of the (non-normalised) direction vector, the returned distance *is* the z depth.
+
+What the caller must keep current: ``data.geom_xpos``/``geom_xmat`` and the camera body's
+``xpos``/``xmat``, i.e. call :func:`capture` after ``mj_kinematics`` (or ``mj_step1``/``mj_forward``)
+for the instant being imaged. The camera pose is computed from its body pose and ``model.cam_pos``
+/ ``cam_quat`` for fixed cameras (``mj_kinematics`` does not fill ``data.cam_xpos``); for the other
+camera modes ``data.cam_xpos``/``cam_xmat`` are read and ``mj_camlight`` must have run too.
+
+Threading: ``mj_multiRay`` releases the GIL, so a frame is split over ``n_threads`` threads. The
+call allocates scratch memory on the ``mjData`` stack, so two threads must not share one
+``mjData``: every worker thread owns a private ``MjData`` into which the geom poses are copied
+before each frame (the calling thread uses the caller's ``data``). Rays are dealt to threads
+interleaved (pixel i to thread i mod n) so the threads get equal work.
+
+Faults (:class:`SensorFaults`) draw random numbers only from the ``numpy.random.Generator`` passed
+to ``capture``, in a fixed order: frame drop, latency jitter, depth noise, pixel dropout (each draw
+only when that fault is enabled).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+import statistics
+import time
+import weakref
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+
+from safety_sim.errors import ResourceError, ScenarioError
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+#: World (0) + human (1) + robot collision (3); not the robot visual meshes (2).
+COLLISION_GEOMGROUP: tuple[int, ...] = (1, 1, 0, 1, 0, 0)
+#: Robot collision meshes only (used by the robot self-filter).
+ROBOT_COLLISION_GEOMGROUP: tuple[int, ...] = (0, 0, 0, 1, 0, 0)
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """Pinhole intrinsics and range limits of a Kinect-v2-like depth camera.
+
+    Attributes:
+        width_px: Image width [px].
+        height_px: Image height [px].
+        fov_x_deg: Full horizontal field of view [deg].
+        fov_y_deg: Full vertical field of view [deg].
+        min_range_m: Nearest measurable depth (z along the optical axis) [m].
+        max_range_m: Farthest measurable depth [m].
+        rate_hz: Frame rate [Hz].
+    """
+
+    width_px: int = 512
+    height_px: int = 424
+    fov_x_deg: float = 70.6
+    fov_y_deg: float = 60.0
+    min_range_m: float = 0.5
+    max_range_m: float = 4.5
+    rate_hz: float = 30.0
+
+    def __post_init__(self) -> None:
+        if self.width_px < 1 or self.height_px < 1:
+            raise ScenarioError(
+                f"camera size {self.width_px}x{self.height_px}: width_px and height_px must be >= 1"
+            )
+        for name in ("fov_x_deg", "fov_y_deg"):
+            value = getattr(self, name)
+            if not 0.0 < value < 180.0:
+                raise ScenarioError(f"camera.{name} = {value}: allowed 0 < {name} < 180")
+        if not 0.0 <= self.min_range_m < self.max_range_m:
+            raise ScenarioError(
+                f"camera range [{self.min_range_m}, {self.max_range_m}] m: need "
+                "0 <= min_range_m < max_range_m"
+            )
+        if self.rate_hz <= 0.0:
+            raise ScenarioError(f"camera.rate_hz = {self.rate_hz}: must be > 0")
+
+    @property
+    def fx_px(self) -> float:
+        """Horizontal focal length [px]."""
+        return self.width_px / (2.0 * math.tan(math.radians(self.fov_x_deg) / 2.0))
+
+    @property
+    def fy_px(self) -> float:
+        """Vertical focal length [px]."""
+        return self.height_px / (2.0 * math.tan(math.radians(self.fov_y_deg) / 2.0))
+
+    @property
+    def cx_px(self) -> float:
+        """Principal point column [px] (image centre; pixel u spans [u, u + 1))."""
+        return self.width_px / 2.0
+
+    @property
+    def cy_px(self) -> float:
+        """Principal point row [px] (image centre; row 0 is the top of the image)."""
+        return self.height_px / 2.0
+
+    @property
+    def period_s(self) -> float:
+        """Frame period [s]."""
+        return 1.0 / self.rate_hz
+
+    @property
+    def n_pixels(self) -> int:
+        """Number of pixels H * W."""
+        return self.width_px * self.height_px
+
+    def scaled(self, width_px: int, height_px: int) -> CameraIntrinsics:
+        """The same optics and ranges at another resolution (e.g. 64 x 53 for quick tests)."""
+        return CameraIntrinsics(
+            width_px=width_px, height_px=height_px, fov_x_deg=self.fov_x_deg,
+            fov_y_deg=self.fov_y_deg, min_range_m=self.min_range_m,
+            max_range_m=self.max_range_m, rate_hz=self.rate_hz,
+        )
+
+
+@functools.lru_cache(maxsize=16)
+def pixel_rays_camera(intrinsics: CameraIntrinsics) -> FloatArray:
+    """Per-pixel ray directions in the MuJoCo camera frame, computed once per intrinsics.
+
+    Args:
+        intrinsics: Camera intrinsics.
+
+    Returns:
+        Read-only array, shape (H * W, 3), row-major pixel order (index = v * W + u, v = 0 the top
+        row): ``(x_n, y_n, -1)``, i.e. scaled so that the camera-frame z component is -1. A point
+        at depth z [m] on pixel i is ``z * rays[i]`` in the camera frame.
+    """
+    w, h = intrinsics.width_px, intrinsics.height_px
+    x_n = (np.arange(w, dtype=np.float64) + 0.5 - intrinsics.cx_px) / intrinsics.fx_px
+    y_n = (intrinsics.cy_px - np.arange(h, dtype=np.float64) - 0.5) / intrinsics.fy_px
+    rays = np.empty((h, w, 3), dtype=np.float64)
+    rays[..., 0] = x_n[None, :]
+    rays[..., 1] = y_n[:, None]
+    rays[..., 2] = -1.0
+    rays = rays.reshape(h * w, 3)
+    rays.flags.writeable = False
+    return rays
+
+
+@dataclass(frozen=True)
+class SensorFaults:
+    """Sensor imperfections; all default to none.
+
+    Attributes:
+        depth_noise_std_at_1m_m: k [m] in the axial noise model ``sigma(z) = k * z**2`` (z [m]),
+            i.e. the standard deviation at 1 m; Gaussian, added to the depth of every return.
+        pixel_dropout_prob: Probability that a pixel with a return reports none (NaN), i.i.d.
+        frame_drop_prob: Probability that a whole frame is lost (``DepthFrame.dropped``).
+        latency_jitter_s: Upper bound [s] of the extra delivery delay, drawn uniformly in
+            ``[0, latency_jitter_s]`` per frame (on top of the nominal processing latency, which
+            the integrator adds).
+    """
+
+    depth_noise_std_at_1m_m: float = 0.0
+    pixel_dropout_prob: float = 0.0
+    frame_drop_prob: float = 0.0
+    latency_jitter_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("depth_noise_std_at_1m_m", "latency_jitter_s"):
+            if not getattr(self, name) >= 0.0:
+                raise ScenarioError(f"faults.{name} = {getattr(self, name)}: must be >= 0")
+        for name in ("pixel_dropout_prob", "frame_drop_prob"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ScenarioError(f"faults.{name} = {getattr(self, name)}: allowed [0, 1]")
+
+    @property
+    def any_random(self) -> bool:
+        """True when capturing needs random draws."""
+        return (
+            self.depth_noise_std_at_1m_m > 0.0 or self.pixel_dropout_prob > 0.0
+            or self.frame_drop_prob > 0.0 or self.latency_jitter_s > 0.0
+        )
+
+    def noise_std_m(self, depth_m: npt.ArrayLike) -> FloatArray:
+        """Axial noise standard deviation [m] at depth(s) ``depth_m`` [m]: ``k * z**2``."""
+        z = np.asarray(depth_m, dtype=np.float64)
+        return self.depth_noise_std_at_1m_m * z * z
+
+
+NO_FAULTS = SensorFaults()
+
+
+@dataclass(frozen=True)
+class DepthFrame:
+    """One depth image.
+
+    Attributes:
+        t_capture_s: Simulation time of the imaged state, ``data.time`` [s].
+        depth_m: Depth along the optical axis [m], shape (H, W) float32; NaN for no return, out of
+            range, dropout, outside the human mask (``human_only``) or a dropped frame.
+        geom_id: Geom first hit by each pixel's ray, shape (H, W) int32; -1 wherever ``depth_m``
+            is NaN (the label of the measurement, so ground truth for the idealised tracker).
+        camera_pos_m: Camera origin in the world (= robot base) frame [m], shape (3,).
+        camera_rot: World-from-camera rotation, shape (3, 3) (columns: camera x, y, z axes).
+        dropped: The whole frame was lost (frame-drop fault); depth is all NaN.
+        latency_s: The latency jitter drawn for this frame [s] (0 without jitter); the nominal
+            acquisition/processing latency is not included.
+        intrinsics: Intrinsics the frame was taken with.
+        human_only: Only the pixels that can see a human geom were cast (others are NaN / -1).
+    """
+
+    t_capture_s: float
+    depth_m: npt.NDArray[np.float32]
+    geom_id: npt.NDArray[np.int32]
+    camera_pos_m: FloatArray
+    camera_rot: FloatArray
+    dropped: bool
+    latency_s: float
+    intrinsics: CameraIntrinsics = field(default_factory=CameraIntrinsics)
+    human_only: bool = False
+
+
+def camera_pose(
+    model: mujoco.MjModel, data: mujoco.MjData, camera_id: int
+) -> tuple[FloatArray, FloatArray]:
+    """Camera origin [m] (3,) and world-from-camera rotation (3, 3).
+
+    Fixed cameras are posed from their body (``data.xpos``/``xmat``, current after
+    ``mj_kinematics``); other modes read ``data.cam_xpos``/``cam_xmat`` (after ``mj_camlight``).
+    """
+    if int(model.cam_mode[camera_id]) != int(mujoco.mjtCamLight.mjCAMLIGHT_FIXED):
+        return (
+            np.array(data.cam_xpos[camera_id], dtype=np.float64),
+            np.array(data.cam_xmat[camera_id], dtype=np.float64).reshape(3, 3),
+        )
+    body = int(model.cam_bodyid[camera_id])
+    body_rot = np.asarray(data.xmat[body], dtype=np.float64).reshape(3, 3)
+    local = np.empty(9)
+    mujoco.mju_quat2Mat(local, np.asarray(model.cam_quat[camera_id], dtype=np.float64))
+    pos = data.xpos[body] + body_rot @ model.cam_pos[camera_id]
+    return np.asarray(pos, dtype=np.float64), body_rot @ local.reshape(3, 3)
+
+
+def world_rays(rays_cam: FloatArray, rot: FloatArray) -> FloatArray:
+    """Rotate camera-frame rays ``(x_n, y_n, -1)`` (N, 3) to the world frame, C-contiguous (N, 3).
+
+    Args:
+        rays_cam: Camera-frame rays with z component -1, shape (N, 3).
+        rot: World-from-camera rotation, shape (3, 3).
+    """
+    x = np.ascontiguousarray(rays_cam[:, 0])
+    y = np.ascontiguousarray(rays_cam[:, 1])
+    out = np.empty((x.shape[0], 3), dtype=np.float64)
+    for k in range(3):
+        col = out[:, k]
+        np.multiply(x, rot[k, 0], out=col)
+        col += y * rot[k, 1]
+        col -= rot[k, 2]
+    return out
+
+
+def _interleave(pixel_index: IntArray, n_chunks: int) -> tuple[IntArray, list[slice]]:
+    """Reorder pixels so that contiguous chunk k holds pixels k, k + n, k + 2n, ..."""
+    if n_chunks == 1 or pixel_index.size < 2 * n_chunks:
+        return pixel_index, [slice(0, pixel_index.size)]
+    parts = [pixel_index[k::n_chunks] for k in range(n_chunks)]
+    bounds = np.cumsum([0] + [p.size for p in parts])
+    return np.concatenate(parts), [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+# The mjData fields the ray test reads (MuJoCo 4 mesh rays use geom_xquat); copied to the workers.
+_POSE_FIELDS = tuple(
+    name for name in (
+        "geom_xpos", "geom_xmat", "geom_xquat", "xpos", "xmat", "xquat", "xipos", "ximat",
+    ) if hasattr(mujoco.MjData, name)
+)
+
+
+class _RayCaster:
+    """``mj_multiRay`` from one point, split over threads each with a private ``MjData``."""
+
+    def __init__(
+        self, model: mujoco.MjModel, geomgroup: Sequence[int], body_exclude: int,
+        cutoff_m: float, n_threads: int,
+    ) -> None:
+        if len(geomgroup) != mujoco.mjNGROUP:
+            raise ScenarioError(f"geomgroup {tuple(geomgroup)}: need {mujoco.mjNGROUP} flags")
+        if n_threads < 1:
+            raise ScenarioError(f"n_threads = {n_threads}: must be >= 1")
+        self.model = model
+        self.geomgroup = np.array([1 if g else 0 for g in geomgroup], dtype=np.uint8)
+        self.body_exclude = int(body_exclude)
+        self.cutoff_m = float(cutoff_m)
+        self.n_threads = int(n_threads)
+        self._scratch = [mujoco.MjData(model) for _ in range(self.n_threads - 1)]
+        self._pool: ThreadPoolExecutor | None = None
+        if self.n_threads > 1:
+            self._pool = ThreadPoolExecutor(self.n_threads - 1, thread_name_prefix="raycast")
+            weakref.finalize(self, self._pool.shutdown, wait=False)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+    def _cast(
+        self, data: mujoco.MjData, pnt: FloatArray, vec: FloatArray, geom: npt.NDArray[np.int32],
+        dist: FloatArray,
+    ) -> None:
+        n = dist.shape[0]
+        if n:
+            mujoco.mj_multiRay(
+                self.model, data, pnt, vec.reshape(-1), self.geomgroup, 1, self.body_exclude,
+                geom, dist, None, n, self.cutoff_m,
+            )
+
+    def cast(
+        self, data: mujoco.MjData, pnt: FloatArray, vec: FloatArray, chunks: list[slice]
+    ) -> tuple[FloatArray, npt.NDArray[np.int32]]:
+        """Cast rays ``vec`` (N, 3) from ``pnt`` (3,); chunk k on thread k.
+
+        Returns:
+            Distance in units of each ray vector (-1 for no hit), shape (N,), and hit geom (N,).
+        """
+        n = vec.shape[0]
+        dist = np.empty(n, dtype=np.float64)
+        geom = np.empty(n, dtype=np.int32)
+        if self._pool is None or len(chunks) == 1:
+            self._cast(data, pnt, vec, geom, dist)
+            return dist, geom
+        futures = []
+        for k, sl in enumerate(chunks[1:]):
+            scratch = self._scratch[k]
+            for name in _POSE_FIELDS:
+                getattr(scratch, name)[:] = getattr(data, name)
+            futures.append(
+                self._pool.submit(self._cast, scratch, pnt, vec[sl], geom[sl], dist[sl])
+            )
+        s0 = chunks[0]
+        self._cast(data, pnt, vec[s0], geom[s0], dist[s0])
+        for fut in futures:
+            fut.result()
+        return dist, geom
+
+
+def _max_ray_length(intrinsics: CameraIntrinsics) -> float:
+    """Euclidean length [m] of the longest ray that can still return a depth <= max range."""
+    rays = pixel_rays_camera(intrinsics)
+    return float(intrinsics.max_range_m * np.sqrt((rays * rays).sum(axis=1)).max() * (1 + 1e-9))
+
+
+def _apply_faults(
+    depth_m: FloatArray, intrinsics: CameraIntrinsics, rng: np.random.Generator | None,
+    faults: SensorFaults,
+) -> FloatArray:
+    """Noise, range gate and dropout on true depths (N,) [m] (NaN = no return), in place."""
+    hit = np.flatnonzero(np.isfinite(depth_m))
+    if faults.depth_noise_std_at_1m_m > 0.0 and hit.size:
+        z = depth_m[hit]
+        depth_m[hit] = z + faults.noise_std_m(z) * rng.standard_normal(hit.size)  # type: ignore[union-attr]
+    with np.errstate(invalid="ignore"):
+        out = (depth_m < intrinsics.min_range_m) | (depth_m > intrinsics.max_range_m)
+    depth_m[out] = np.nan
+    if faults.pixel_dropout_prob > 0.0:
+        hit = np.flatnonzero(np.isfinite(depth_m))
+        lost = rng.random(hit.size) < faults.pixel_dropout_prob  # type: ignore[union-attr]
+        depth_m[hit[lost]] = np.nan
+    return depth_m
+
+
+def _frame_faults(
+    rng: np.random.Generator | None, faults: SensorFaults
+) -> tuple[bool, float]:
+    """Draw (dropped, latency jitter [s]) for one frame."""
+    if faults.any_random and rng is None:
+        raise ScenarioError("sensor faults are enabled: capture needs a numpy.random.Generator")
+    dropped = bool(faults.frame_drop_prob > 0.0 and rng.random() < faults.frame_drop_prob)  # type: ignore[union-attr]
+    jitter = float(rng.uniform(0.0, faults.latency_jitter_s)) if faults.latency_jitter_s else 0.0  # type: ignore[union-attr]
+    return dropped, jitter
+
+
+def _empty_frame(
+    intrinsics: CameraIntrinsics, t_s: float, pos: FloatArray, rot: FloatArray, dropped: bool,
+    latency_s: float, human_only: bool,
+) -> DepthFrame:
+    shape = (intrinsics.height_px, intrinsics.width_px)
+    return DepthFrame(
+        t_capture_s=t_s, depth_m=np.full(shape, np.nan, dtype=np.float32),
+        geom_id=np.full(shape, -1, dtype=np.int32), camera_pos_m=pos, camera_rot=rot,
+        dropped=dropped, latency_s=latency_s, intrinsics=intrinsics, human_only=human_only,
+    )
+
+
+def _sphere_pixel_extents(
+    centers_cam: FloatArray, radii_m: FloatArray, intrinsics: CameraIntrinsics
+) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
+    """Unrounded pixel-coordinate extents (u_lo, u_hi, v_lo, v_hi) (K, 4) and visibility (K,)."""
+    c = np.asarray(centers_cam, dtype=np.float64).reshape(-1, 3)
+    r = np.asarray(radii_m, dtype=np.float64).reshape(-1)
+    fwd = -c[:, 2]
+    half_pi = np.pi / 2.0
+    # tan(+-pi/2) is huge but finite; clip far outside the image before any rounding.
+    big = 4.0 * (intrinsics.width_px + intrinsics.height_px)
+
+    def tan_interval(lateral: FloatArray) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
+        d = np.hypot(lateral, fwd)
+        inside = d <= r
+        alpha = np.arctan2(lateral, fwd)
+        beta = np.arcsin(np.clip(r / np.maximum(d, 1e-300), 0.0, 1.0))
+        visible = inside | (np.abs(alpha) - beta < half_pi)
+        lo = np.where(inside, -half_pi, np.maximum(alpha - beta, -half_pi))
+        hi = np.where(inside, half_pi, np.minimum(alpha + beta, half_pi))
+        return np.clip(np.tan(lo), -big, big), np.clip(np.tan(hi), -big, big), visible
+
+    tx_lo, tx_hi, vis_x = tan_interval(c[:, 0])
+    ty_lo, ty_hi, vis_y = tan_interval(c[:, 1])
+    # Pixel u's centre ray has x_n = (u + 0.5 - cx) / fx; row v's has y_n = (cy - v - 0.5) / fy.
+    extents = np.stack(
+        [
+            tx_lo * intrinsics.fx_px + intrinsics.cx_px - 0.5,
+            tx_hi * intrinsics.fx_px + intrinsics.cx_px - 0.5,
+            intrinsics.cy_px - 0.5 - ty_hi * intrinsics.fy_px,
+            intrinsics.cy_px - 0.5 - ty_lo * intrinsics.fy_px,
+        ],
+        axis=1,
+    )
+    return extents, vis_x & vis_y
+
+
+def _round_extents(
+    extents: FloatArray, intrinsics: CameraIntrinsics, inflate_px: int
+) -> npt.NDArray[np.int64]:
+    """Inclusive integer pixel bounds (u0, u1, v0, v1) (K, 4) of extents, clipped to the image."""
+    w, h = intrinsics.width_px, intrinsics.height_px
+    return np.stack(
+        [
+            np.clip(np.ceil(extents[:, 0]) - inflate_px, 0, w),
+            np.clip(np.floor(extents[:, 1]) + inflate_px, -1, w - 1),
+            np.clip(np.ceil(extents[:, 2]) - inflate_px, 0, h),
+            np.clip(np.floor(extents[:, 3]) + inflate_px, -1, h - 1),
+        ],
+        axis=1,
+    ).astype(np.int64)
+
+
+def sphere_pixel_bounds(
+    centers_cam: FloatArray, radii_m: FloatArray, intrinsics: CameraIntrinsics, inflate_px: int = 1
+) -> npt.NDArray[np.int64]:
+    """Pixel rectangles whose pixel-centre rays can hit the given spheres.
+
+    The bound is exact for a pinhole camera: in the camera's xz plane the sphere is a disc of
+    centre (X, Z) and radius r whose tangent rays from the origin make angles
+    ``atan2(X, Z) +- asin(r / |(X, Z)|)`` with the optical axis (likewise in yz); a pixel-centre
+    ray can meet the sphere only if it lies inside both angular intervals. The rectangle is then
+    inflated by ``inflate_px`` to absorb rounding. A sphere around the camera gives the whole
+    image; one behind it gives an empty rectangle.
+
+    Args:
+        centers_cam: Sphere centres in the camera frame (x right, y up, looking along -z) [m],
+            shape (K, 3).
+        radii_m: Sphere radii [m], shape (K,).
+        intrinsics: Camera intrinsics.
+        inflate_px: Safety margin [px].
+
+    Returns:
+        Inclusive bounds ``(u0, u1, v0, v1)`` per sphere, shape (K, 4); empty when u0 > u1 or
+        v0 > v1.
+    """
+    extents, visible = _sphere_pixel_extents(centers_cam, radii_m, intrinsics)
+    bounds = _round_extents(extents, intrinsics, inflate_px)
+    bounds[~visible] = (1, 0, 1, 0)
+    return bounds
+
+
+def geom_pixel_mask(
+    model: mujoco.MjModel, data: mujoco.MjData, geom_ids: Sequence[int] | npt.ArrayLike,
+    camera_pos_m: FloatArray, camera_rot: FloatArray, intrinsics: CameraIntrinsics,
+    inflate_px: int = 1,
+) -> npt.NDArray[np.bool_]:
+    """Conservative mask of the pixels whose rays can hit any of ``geom_ids``, shape (H, W).
+
+    Each geom is bounded by its bounding sphere (``model.geom_rbound`` about ``data.geom_xpos``),
+    projected with :func:`sphere_pixel_bounds`. A capsule lying wholly in front of the camera is
+    bounded more tightly by the bounding box of its two end-cap spheres' extents: the ray slopes
+    x/z and y/z are quasi-linear there, so their extremes over the (convex) capsule are attained at
+    extreme points, which all lie on the end caps.
+    """
+    ids = np.asarray(geom_ids, dtype=np.int64).reshape(-1)
+    mask = np.zeros((intrinsics.height_px, intrinsics.width_px), dtype=bool)
+    capsule = int(mujoco.mjtGeom.mjGEOM_CAPSULE)
+    for g in ids:
+        p = data.geom_xpos[g]
+        if int(model.geom_type[g]) == capsule:
+            radius, half_len = model.geom_size[g, 0], model.geom_size[g, 1]
+            axis = data.geom_xmat[g].reshape(3, 3)[:, 2]
+            centers = (np.stack([p + half_len * axis, p - half_len * axis]) - camera_pos_m)
+            centers = centers @ camera_rot
+            radii = np.array([radius, radius])
+            if not np.all(-centers[:, 2] - radius > 1e-6):
+                centers, radii = ((p - camera_pos_m) @ camera_rot)[None], model.geom_rbound[[g]]
+        else:
+            centers, radii = ((p - camera_pos_m) @ camera_rot)[None], model.geom_rbound[[g]]
+        extents, visible = _sphere_pixel_extents(centers, radii, intrinsics)
+        if not visible.all():  # a sphere behind the camera; capsules only get here when in front
+            continue
+        box = np.array([[extents[:, 0].min(), extents[:, 1].max(),
+                         extents[:, 2].min(), extents[:, 3].max()]])
+        u0, u1, v0, v1 = _round_extents(box, intrinsics, inflate_px)[0]
+        if u0 <= u1 and v0 <= v1:
+            mask[v0 : v1 + 1, u0 : u1 + 1] = True
+    return mask
+
+
+class RayCastDepthCamera:
+    """Depth camera by ``mj_multiRay``, one ray per pixel, over the collision geometry.
+
+    Args:
+        model: Compiled model.
+        camera_id: Id of the MuJoCo camera (its body must hold no geoms that should be seen:
+            the camera body is excluded from the ray test).
+        intrinsics: Resolution, field of view and range limits (the model's ``fovy`` is ignored).
+        geomgroup: Six 0/1 flags of the geom groups the rays test; default world + human + robot
+            collision.
+        n_threads: Threads a frame is split over (the calling thread is one of them).
+    """
+
+    def __init__(
+        self, model: mujoco.MjModel, camera_id: int,
+        intrinsics: CameraIntrinsics | None = None,
+        geomgroup: Sequence[int] = COLLISION_GEOMGROUP, n_threads: int = 2,
+    ) -> None:
+        if not 0 <= camera_id < model.ncam:
+            raise ScenarioError(f"camera_id = {camera_id}: model has {model.ncam} cameras")
+        self.model = model
+        self.camera_id = int(camera_id)
+        self.intrinsics = intrinsics or CameraIntrinsics()
+        self.n_threads = int(n_threads)
+        self._rays_cam = pixel_rays_camera(self.intrinsics)
+        self._caster = _RayCaster(
+            model, geomgroup, int(model.cam_bodyid[camera_id]), _max_ray_length(self.intrinsics),
+            self.n_threads,
+        )
+        # Full frame: pixels dealt to threads interleaved; rays stored in that order.
+        self._full_order, self._full_chunks = _interleave(
+            np.arange(self.intrinsics.n_pixels, dtype=np.int64), self.n_threads
+        )
+        # World-frame rays, recomputed only when the camera rotates (a mounted camera: once).
+        # Both captures index these same arrays, so a pixel's ray is bit-identical in both.
+        self._rot_key: bytes | None = None
+        self._vec_pixel = np.empty((0, 3))
+        self._vec_full = np.empty((0, 3))
+
+    def close(self) -> None:
+        """Stop the worker threads (also done when the camera is garbage collected)."""
+        self._caster.close()
+
+    def __enter__(self) -> RayCastDepthCamera:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def pose(self, data: mujoco.MjData) -> tuple[FloatArray, FloatArray]:
+        """Camera origin [m] (3,) and world-from-camera rotation (3, 3) for ``data``."""
+        return camera_pose(self.model, data, self.camera_id)
+
+    def _world_rays(self, rot: FloatArray) -> None:
+        key = rot.tobytes()
+        if key != self._rot_key:
+            self._vec_pixel = world_rays(self._rays_cam, rot)
+            self._vec_full = self._vec_pixel[self._full_order]
+            self._rot_key = key
+
+    def _finish(
+        self, data: mujoco.MjData, pos: FloatArray, rot: FloatArray, pixels: IntArray,
+        vec: FloatArray, chunks: list[slice], rng: np.random.Generator | None,
+        faults: SensorFaults, latency_s: float, human_only: bool,
+    ) -> DepthFrame:
+        dist, geom = self._caster.cast(data, pos, vec, chunks)
+        dist[dist < 0.0] = np.nan
+        depth = _apply_faults(dist, self.intrinsics, rng, faults)
+        geom[~np.isfinite(depth)] = -1
+        frame = _empty_frame(
+            self.intrinsics, float(data.time), pos, rot, False, latency_s, human_only
+        )
+        frame.depth_m.reshape(-1)[pixels] = depth
+        frame.geom_id.reshape(-1)[pixels] = geom
+        return frame
+
+    def capture(
+        self, data: mujoco.MjData, rng: np.random.Generator | None = None,
+        faults: SensorFaults = NO_FAULTS,
+    ) -> DepthFrame:
+        """Image the state in ``data`` (after ``mj_kinematics``): every pixel is cast.
+
+        Args:
+            data: State to image; ``geom_xpos``/``geom_xmat`` and body poses must be current.
+            rng: Source of all random draws; required when ``faults`` has any fault enabled.
+            faults: Sensor faults to apply.
+
+        Returns:
+            The frame; on a dropped frame no ray is cast and the depth is all NaN.
+        """
+        dropped, jitter = _frame_faults(rng, faults)
+        pos, rot = self.pose(data)
+        if dropped:
+            return _empty_frame(self.intrinsics, float(data.time), pos, rot, True, jitter, False)
+        self._world_rays(rot)
+        return self._finish(
+            data, pos, rot, self._full_order, self._vec_full, self._full_chunks, rng, faults,
+            jitter, False,
+        )
+
+    def human_mask(
+        self, data: mujoco.MjData, human_geom_ids: Sequence[int] | npt.ArrayLike,
+        inflate_px: int = 1,
+    ) -> npt.NDArray[np.bool_]:
+        """Conservative (H, W) mask of the pixels whose rays can hit a human geom."""
+        pos, rot = self.pose(data)
+        return geom_pixel_mask(
+            self.model, data, human_geom_ids, pos, rot, self.intrinsics, inflate_px
+        )
+
+    def capture_human_points(
+        self, data: mujoco.MjData, human_geom_ids: Sequence[int] | npt.ArrayLike,
+        rng: np.random.Generator | None = None, faults: SensorFaults = NO_FAULTS,
+        inflate_px: int = 1,
+    ) -> DepthFrame:
+        """Like :meth:`capture`, casting only the rays of pixels that can see a human geom.
+
+        The human geoms' bounding spheres are projected into the image (:func:`geom_pixel_mask`,
+        inflated by ``inflate_px``) and only those pixels are cast. The rays still test every geom
+        group of the camera (world + human + robot collision), because the robot or an obstacle
+        can occlude the human: on the masked pixels the depth and geom id are bit-identical to
+        :meth:`capture` without noise (with noise, the draws differ but follow the same law), so
+        the human points equal the full frame's. Pixels outside the mask are NaN / -1 and the
+        frame has ``human_only=True``.
+        """
+        dropped, jitter = _frame_faults(rng, faults)
+        pos, rot = self.pose(data)
+        if dropped:
+            return _empty_frame(self.intrinsics, float(data.time), pos, rot, True, jitter, True)
+        mask = geom_pixel_mask(
+            self.model, data, human_geom_ids, pos, rot, self.intrinsics, inflate_px
+        )
+        pixels, chunks = _interleave(np.flatnonzero(mask.reshape(-1)), self.n_threads)
+        self._world_rays(rot)
+        return self._finish(
+            data, pos, rot, pixels, self._vec_pixel[pixels], chunks, rng, faults, jitter, True
+        )
+
+
+class GLDepthCamera:
+    """Optional OpenGL depth backend (``mujoco.Renderer``), same output as the ray caster.
+
+    Only constructed when ``MUJOCO_GL`` is ``egl`` or ``osmesa`` and a context can be made;
+    otherwise :class:`~safety_sim.errors.ResourceError`. Only the geom groups in ``geomgroup`` are
+    drawn. ``mujoco.Renderer`` already converts the (reversed-z) OpenGL depth buffer into metric
+    depth along the optical axis; pixels at the far clipping plane are reported as no return.
+    The model copy used for drawing gets the camera's intrinsics (``cam_sensorsize`` /
+    ``cam_intrinsic``) so that fx != fy is honoured. ``geom_id`` comes from a second
+    (segmentation) pass when ``with_geom_id`` is set, else it is -1 everywhere.
+
+    Unlike the ray caster this backend reads ``data.cam_xpos``/``cam_xmat``: call it after
+    ``mj_forward`` (or ``mj_kinematics`` + ``mj_camlight``). Not exercised on machines without GL.
+    """
+
+    def __init__(
+        self, model: mujoco.MjModel, camera_id: int,
+        intrinsics: CameraIntrinsics | None = None,
+        geomgroup: Sequence[int] = COLLISION_GEOMGROUP, with_geom_id: bool = True,
+    ) -> None:
+        backend = os.environ.get("MUJOCO_GL", "").lower()
+        if backend not in ("egl", "osmesa"):
+            raise ResourceError(
+                f"GLDepthCamera needs MUJOCO_GL=egl or osmesa (got {backend or 'unset'!r})"
+            )
+        self.intrinsics = intrinsics or CameraIntrinsics()
+        self.camera_id = int(camera_id)
+        self.with_geom_id = with_geom_id
+        self.model = model
+        gl_model = model.__copy__()
+        i = self.intrinsics
+        pitch = 1e-5  # [m/px], any value: only ratios matter
+        gl_model.cam_sensorsize[camera_id] = (i.width_px * pitch, i.height_px * pitch)
+        gl_model.cam_intrinsic[camera_id] = (i.fx_px * pitch, i.fy_px * pitch, 0.0, 0.0)
+        gl_model.cam_resolution[camera_id] = (i.width_px, i.height_px)
+        gl_model.vis.global_.offwidth = max(gl_model.vis.global_.offwidth, i.width_px)
+        gl_model.vis.global_.offheight = max(gl_model.vis.global_.offheight, i.height_px)
+        self._gl_model = gl_model
+        try:
+            self._renderer = mujoco.Renderer(gl_model, i.height_px, i.width_px)
+        except Exception as err:  # no GL libraries, no display, ...
+            raise ResourceError(
+                f"cannot create an OpenGL context ({type(err).__name__}: {err})"
+            ) from err
+        self._option = mujoco.MjvOption()
+        self._option.geomgroup[:] = [1 if g else 0 for g in geomgroup]
+        self._far_m = float(gl_model.vis.map.zfar * gl_model.stat.extent)
+
+    def close(self) -> None:
+        """Free the OpenGL context."""
+        self._renderer.close()
+
+    def capture(
+        self, data: mujoco.MjData, rng: np.random.Generator | None = None,
+        faults: SensorFaults = NO_FAULTS,
+    ) -> DepthFrame:
+        """Render the state in ``data`` (after ``mj_forward``); see :meth:`RayCastDepthCamera.capture`."""
+        dropped, jitter = _frame_faults(rng, faults)
+        pos, rot = camera_pose(self.model, data, self.camera_id)
+        if dropped:
+            return _empty_frame(self.intrinsics, float(data.time), pos, rot, True, jitter, False)
+        r = self._renderer
+        r.update_scene(data, camera=self.camera_id, scene_option=self._option)
+        r.enable_depth_rendering()
+        depth = r.render().astype(np.float64).reshape(-1)
+        r.disable_depth_rendering()
+        depth[depth >= 0.999 * self._far_m] = np.nan
+        geom = np.full(depth.shape, -1, dtype=np.int32)
+        if self.with_geom_id:
+            r.enable_segmentation_rendering()
+            seg = r.render().reshape(-1, 2)
+            r.disable_segmentation_rendering()
+            is_geom = seg[:, 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
+            geom[is_geom] = seg[is_geom, 0]
+        depth = _apply_faults(depth, self.intrinsics, rng, faults)
+        geom[~np.isfinite(depth)] = -1
+        shape = (self.intrinsics.height_px, self.intrinsics.width_px)
+        return DepthFrame(
+            t_capture_s=float(data.time), depth_m=depth.astype(np.float32).reshape(shape),
+            geom_id=geom.reshape(shape), camera_pos_m=pos, camera_rot=rot, dropped=False,
+            latency_s=jitter, intrinsics=self.intrinsics,
+        )
+
+
+def _median_ms(fn: object, n_frames: int) -> float:
+    times = []
+    for _ in range(n_frames):
+        t0 = time.perf_counter()
+        fn()  # type: ignore[operator]
+        times.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(times)
+
+
+def benchmark_capture(
+    n_frames: int = 20, n_threads: Sequence[int] = (1, 2),
+    intrinsics: CameraIntrinsics | None = None,
+    human_xy_m: tuple[float, float] = (1.5, 0.0),
+) -> dict[str, float]:
+    """Median per-frame cost [ms] of full-frame vs human-only capture on the real cell.
+
+    The human stands at ``human_xy_m`` (robot at its zero configuration), no faults.
+
+    Returns:
+        ``{"full_<n>t_ms", "human_<n>t_ms"}`` for each thread count n, plus
+        ``"human_pixel_fraction"`` (share of pixels the human-only capture casts) and
+        ``"width_px"``, ``"height_px"``.
+    """
+    from safety_sim.scene import build_scene  # the cell needs Menagerie; import on demand
+
+    scene = build_scene()
+    model, index = scene.model, scene.index
+    data = mujoco.MjData(model)
+    root = index.human_mocap["human_root"]
+    delta = np.array([human_xy_m[0], human_xy_m[1], 0.0]) - data.mocap_pos[root]
+    delta[2] = 0.0
+    data.mocap_pos[:] = data.mocap_pos + delta  # every human segment moves with the root
+    mujoco.mj_kinematics(model, data)
+    intr = intrinsics or CameraIntrinsics()
+    result: dict[str, float] = {"width_px": intr.width_px, "height_px": intr.height_px}
+    for n in n_threads:
+        with RayCastDepthCamera(model, index.camera, intr, n_threads=n) as cam:
+            cam.capture(data)  # warm-up
+            result[f"full_{n}t_ms"] = _median_ms(lambda: cam.capture(data), n_frames)
+            cam.capture_human_points(data, index.human_geoms)
+            result[f"human_{n}t_ms"] = _median_ms(
+                lambda: cam.capture_human_points(data, index.human_geoms), n_frames
+            )
+            result["human_pixel_fraction"] = float(cam.human_mask(data, index.human_geoms).mean())
+    return result

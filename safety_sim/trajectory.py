@@ -1,0 +1,123 @@
+"""The paper's task (Sec. IV) and its online time scaling.
+
+Two linear segments parallel to the Y axis (there and back), each a rest-to-rest trapezoidal
+velocity profile (0.8 m/s², 0.6 m/s), at a fixed orientation, repeated. The reference advances in
+its own time τ; each control step τ grows by α·Δt, where α ∈ [0, 1] is set from |q̇_brake| by the
+controller (the paper's "scale the time to the next desired pose").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from mink.lie import SO3
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Trapezoid1D:
+    """Rest-to-rest trapezoidal profile over ``length_m`` [m]."""
+
+    length_m: float
+    v_max_m_s: float = 0.6
+    a_max_m_s2: float = 0.8
+
+    @property
+    def t_acc_s(self) -> float:
+        return min(self.v_max_m_s / self.a_max_m_s2, np.sqrt(self.length_m / self.a_max_m_s2))
+
+    @property
+    def v_peak_m_s(self) -> float:
+        return self.a_max_m_s2 * self.t_acc_s
+
+    @property
+    def duration_s(self) -> float:
+        cruise = (self.length_m - self.a_max_m_s2 * self.t_acc_s**2) / self.v_peak_m_s
+        return 2 * self.t_acc_s + cruise
+
+    def sample(self, t_s: float) -> tuple[float, float]:
+        """(distance [m], speed [m/s]) along the segment at time t."""
+        ta, a, vp, T = self.t_acc_s, self.a_max_m_s2, self.v_peak_m_s, self.duration_s
+        t = min(max(t_s, 0.0), T)
+        if t < ta:
+            return 0.5 * a * t * t, a * t
+        if t <= T - ta:
+            return 0.5 * a * ta * ta + vp * (t - ta), vp
+        r = T - t
+        return self.length_m - 0.5 * a * r * r, a * r
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Desired end-effector state: position [m] (3,), orientation, twist (6,)
+    = (linear [m/s], angular [rad/s]) in the world frame."""
+
+    pos_m: FloatArray
+    rot: SO3
+    twist: FloatArray
+
+
+class Trajectory(Protocol):
+    def sample(self, tau_s: float) -> Reference: ...
+
+
+@dataclass(frozen=True)
+class ShuttleTrajectory:
+    """Back and forth between ``start_m`` and ``start_m + (0, length_m, 0)``, forever."""
+
+    start_m: tuple[float, float, float]
+    length_m: float
+    rot: SO3
+    v_max_m_s: float = 0.6
+    a_max_m_s2: float = 0.8
+    dwell_s: float = 0.0
+
+    @property
+    def profile(self) -> Trapezoid1D:
+        return Trapezoid1D(abs(self.length_m), self.v_max_m_s, self.a_max_m_s2)
+
+    @property
+    def period_s(self) -> float:
+        return 2 * (self.profile.duration_s + self.dwell_s)
+
+    def sample(self, tau_s: float) -> Reference:
+        prof = self.profile
+        seg = prof.duration_s + self.dwell_s
+        t = tau_s % self.period_s
+        forward = t < seg
+        s, v = prof.sample(t if forward else t - seg)
+        direction = np.sign(self.length_m) or 1.0
+        y0 = self.start_m[1]
+        if forward:
+            y, vy = y0 + direction * s, direction * v
+        else:
+            y, vy = y0 + direction * (prof.length_m - s), -direction * v
+        pos = np.array([self.start_m[0], y, self.start_m[2]])
+        twist = np.array([0.0, vy, 0.0, 0.0, 0.0, 0.0])
+        return Reference(pos, self.rot, twist)
+
+
+class TimeScaledReference:
+    """Advances a trajectory in its own time τ, scaled by α each step; tracks path progress."""
+
+    def __init__(self, trajectory: Trajectory) -> None:
+        self.trajectory = trajectory
+        self.tau_s = 0.0
+        self.path_progress_m = 0.0
+        self._last = trajectory.sample(0.0)
+
+    def peek(self) -> Reference:
+        """Reference at the current τ with the nominal (unscaled) twist."""
+        return self._last
+
+    def advance(self, alpha: float, dt_s: float) -> Reference:
+        """Move τ by α·Δt and return the reference there, its twist scaled by α."""
+        self.tau_s += alpha * dt_s
+        ref = self.trajectory.sample(self.tau_s)
+        self.path_progress_m += float(np.linalg.norm(ref.pos_m - self._last.pos_m))
+        self._last = ref
+        return Reference(ref.pos_m, ref.rot, alpha * ref.twist)
