@@ -93,7 +93,7 @@ def available_stop_time(t_col_s: float, dt_s: float, t_acq_s: float) -> float:
     return max(0.0, t_col_s - dt_s - t_acq_s)
 
 
-def brake_velocity(t_stop_available_s: float, limits: JointLimits) -> FloatArray:
+def brake_velocity(t_stop_available_s: float | FloatArray, limits: JointLimits) -> FloatArray:
     """Eq. (5): largest |q̇_i| that can still be braked to zero within the available time.
 
     |q̇_i,brake| = max(0, min(q̇_i,max, (t'_stop − 2.5 q̈_i,max/q⃛_i,max) q̈_i,max)).
@@ -122,7 +122,7 @@ class BrakingModel(Protocol):
 
     limits: JointLimits
 
-    def brake_velocity(self, t_stop_available_s: float) -> FloatArray:
+    def brake_velocity(self, t_stop_available_s: float | FloatArray) -> FloatArray:
         """|q̇_brake| [rad/s], shape (n,), for the given available stopping time [s]."""
         ...
 
@@ -133,5 +133,5 @@ class ConstantBrakingModel:
 
     limits: JointLimits = PANDA_LIMITS
 
-    def brake_velocity(self, t_stop_available_s: float) -> FloatArray:
+    def brake_velocity(self, t_stop_available_s: float | FloatArray) -> FloatArray:
         return brake_velocity(t_stop_available_s, self.limits)

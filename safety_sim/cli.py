@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
@@ -59,16 +58,31 @@ def _fmt(value: Any) -> str:
 
 def summary_table(summary: dict[str, Any]) -> str:
     keys = [
-        "scenario", "controller_mode", "sim_time_s", "real_time_factor", "workspace_entry",
-        "robot_max_joint_speed_at_workspace_entry_rad_s", "stopped_before_workspace_entry",
-        "contact", "min_separation_m", "min_sensed_separation_m", "human_max_speed_m_s",
-        "path_progress_m", "tracking_error_rms_m", "qp_fallbacks", "rate_limited_commands",
+        "scenario",
+        "controller_mode",
+        "sim_time_s",
+        "real_time_factor",
+        "workspace_entry",
+        "robot_max_joint_speed_at_workspace_entry_rad_s",
+        "stopped_before_workspace_entry",
+        "contact",
+        "min_separation_m",
+        "min_sensed_separation_m",
+        "human_max_speed_m_s",
+        "path_progress_m",
+        "tracking_error_rms_m",
+        "qp_fallbacks",
+        "rate_limited_commands",
     ]
     rows = [(k, _fmt(summary.get(k))) for k in keys]
     upd = summary.get("controller_update_us", {})
-    rows.append(("controller_update_us", f"median {_fmt(upd.get('median'))}, p99 {_fmt(upd.get('p99'))}"))
+    rows.append(
+        ("controller_update_us", f"median {_fmt(upd.get('median'))}, p99 {_fmt(upd.get('p99'))}")
+    )
     for r in summary.get("expectations", []):
-        rows.append((f"expect {r['key']}", ("PASS" if r["passed"] else "FAIL") + f" ({_fmt(r['actual'])})"))
+        rows.append(
+            (f"expect {r['key']}", ("PASS" if r["passed"] else "FAIL") + f" ({_fmt(r['actual'])})")
+        )
     return _format_table(rows)
 
 
@@ -81,7 +95,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         scenario = dataclasses.replace(scenario, duration_s=args.duration)
     if args.mode:
         if args.mode not in CONTROLLER_MODES:
-            raise SystemExit(_usage_error(f"--mode {args.mode!r}: allowed {', '.join(CONTROLLER_MODES)}"))
+            raise SystemExit(
+                _usage_error(f"--mode {args.mode!r}: allowed {', '.join(CONTROLLER_MODES)}")
+            )
         scenario = dataclasses.replace(
             scenario, controller=dataclasses.replace(scenario.controller, mode=args.mode)
         )

@@ -6,7 +6,7 @@ class SafetySimError(Exception):
 
 
 class ScenarioError(SafetySimError):
-    """A scenario file or CLI argument is invalid; the message names the field and what is allowed."""
+    """Invalid scenario file or CLI argument; the message names the field and what is allowed."""
 
 
 class ResourceError(SafetySimError):

@@ -99,7 +99,11 @@ class ContactMonitor:
         best = cap_m
         for i, j in zip(*np.nonzero(lb < cap_m), strict=True):
             d = mujoco.mj_geomDistance(
-                self.model, data, int(self.human_geoms[i]), int(self.robot_geoms[j]), best,
+                self.model,
+                data,
+                int(self.human_geoms[i]),
+                int(self.robot_geoms[j]),
+                best,
                 self._fromto,
             )
             best = min(best, d)

@@ -27,8 +27,10 @@ ROBOT_MODES = ("torque", "ideal")
 class RateLimiter:
     """Jerk, acceleration and velocity limiting of a velocity command stream.
 
-    The acceleration is also kept below sqrt(2 q⃛_max |Δv|), the largest one that can be ramped
-    back to zero before the command is reached, so the output does not overshoot the command.
+    The acceleration toward the command is also kept to the largest x for which, after this
+    step, the acceleration can still be ramped to zero at q⃛_max before the command is reached:
+    x²/(2 q⃛) + 1.5·x·Δt ≤ |Δv| (the 1.5·x·Δt term accounts for the discrete step), so a fixed
+    command is approached without overshoot.
     """
 
     limits: JointLimits
@@ -48,7 +50,8 @@ class RateLimiter:
         lim, dt = self.limits, self.dt_s
         dv = qd_cmd_rad_s - self.qd_rad_s
         a = dv / dt
-        a_nov = np.sqrt(2.0 * lim.qddd_max_rad_s3 * np.abs(dv))
+        j = lim.qddd_max_rad_s3
+        a_nov = j * (np.sqrt((1.5 * dt) ** 2 + 2.0 * np.abs(dv) / j) - 1.5 * dt)
         a = np.clip(a, -a_nov, a_nov)
         j_step = lim.qddd_max_rad_s3 * dt
         a = np.clip(a, self.qdd_rad_s2 - j_step, self.qdd_rad_s2 + j_step)

@@ -15,7 +15,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from safety_sim.braking import PANDA_LIMITS, joint_stopping_times
+from safety_sim.braking import PANDA_LIMITS, brake_velocity, joint_stopping_times
 from safety_sim.control import (
     BrakingVelocityLimit,
     JointPositionLimit,
@@ -61,7 +61,7 @@ def make_policy(scenario: Scenario) -> SafetyPolicy:
             intrusion_distance_m=c.intrusion_distance_m,
             v_h_m_s=c.v_h_m_s,
         )
-    return BrakingQpPolicy()
+    return BrakingQpPolicy(lag_compensation=c.lag_compensation)
 
 
 @dataclass
@@ -83,7 +83,8 @@ class Progress:
         rtf = t_s / max(now - self._t0, 1e-9)
         bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
         end = "\n" if final else "\r"
-        self.stream.write(f"[{bar}] {100 * frac:5.1f}%  t={t_s:6.2f}/{self.total_s:.2f} s  {rtf:5.1f}x real time{end}")
+        pct = f"{100 * frac:5.1f}%"
+        self.stream.write(f"[{bar}] {pct}  t={t_s:6.2f}/{self.total_s:.2f} s  {rtf:5.1f}x{end}")
         self.stream.flush()
 
 
@@ -93,7 +94,9 @@ class ClosedLoop:
     def __init__(self, scenario: Scenario, source: SeparationSource | None = None) -> None:
         self.scenario = scenario
         self.limits = PANDA_LIMITS
-        self.scene = build_scene(SceneConfig(robot_variant=scenario.robot.variant, camera=CameraPose()))
+        self.scene = build_scene(
+            SceneConfig(robot_variant=scenario.robot.variant, camera=CameraPose())
+        )
         self.sim = Simulation(self.scene, robot_mode=scenario.robot.mode, limits=self.limits)
         model, ix = self.scene.model, self.scene.index
         self.dt_s = self.sim.dt_s
@@ -101,26 +104,44 @@ class ClosedLoop:
         t = scenario.task
         rot = site_rotation(model, EE_SITE, HOME_Q_RAD)
         self.trajectory = ShuttleTrajectory(
-            start_m=t.start_m, length_m=t.length_m, rot=rot, v_max_m_s=t.v_max_m_s,
-            a_max_m_s2=t.a_max_m_s2, dwell_s=t.dwell_s,
+            start_m=t.start_m,
+            length_m=t.length_m,
+            rot=rot,
+            v_max_m_s=t.v_max_m_s,
+            a_max_m_s2=t.a_max_m_s2,
+            dwell_s=t.dwell_s,
         )
         self.q0_rad = solve_pose(model, EE_SITE, np.array(t.start_m), rot, HOME_Q_RAD)
         self.workspace = self._fit_workspace(rot)
         self.reference = TimeScaledReference(self.trajectory)
         c = scenario.controller
-        velocity_limits: list[Any] = [MaxVelocityLimit(self.limits), JointPositionLimit(self.limits)]
+        velocity_limits: list[Any] = [
+            MaxVelocityLimit(self.limits),
+            JointPositionLimit(self.limits),
+        ]
         velocity_limits.append(BrakingVelocityLimit())
         self.policy = make_policy(scenario)
         self.controller = VelocityQpController(
-            model, ix.ee_site, ix.robot_dof_adr, self.reference, self.limits, velocity_limits,
+            model,
+            ix.ee_site,
+            ix.robot_dof_adr,
+            self.reference,
+            self.limits,
+            velocity_limits,
             modulate=c.modulate_trajectory and c.mode == "braking_qp",
         )
         self.monitor = SeparationMonitor(
-            v_h_m_s=c.v_h_m_s, dt_s=self.dt_s, t_acq_s=c.t_acq_s, rule=c.timing_rule,
+            v_h_m_s=c.v_h_m_s,
+            dt_s=self.dt_s,
+            t_acq_s=c.t_acq_s,
+            rule=c.timing_rule,
             stale_timeout_s=c.stale_timeout_s,
         )
         self.source = source or GroundTruthSource(
-            model, ix.human_geoms, self.workspace, rate_hz=scenario.sensing.rate_hz,
+            model,
+            ix.human_geoms,
+            self.workspace,
+            rate_hz=scenario.sensing.rate_hz,
             latency_s=c.t_acq_s,
         )
         self.contact = ContactMonitor(model, ix.human_geoms, ix.robot_collision_geoms)
@@ -134,7 +155,10 @@ class ClosedLoop:
             q = solve_pose(self.scene.model, EE_SITE, self.trajectory.sample(tau).pos_m, rot, q)
             qs.append(q)
         return fit_workspace_circle(
-            self.scene.model, ix.robot_qpos_adr, ix.robot_collision_geoms, qs,
+            self.scene.model,
+            ix.robot_qpos_adr,
+            ix.robot_collision_geoms,
+            qs,
             self.scenario.controller.workspace_margin_m,
         )
 
@@ -189,8 +213,10 @@ def run_scenario(
             caps = human_capsules(model, data, ix.human_geoms)
             d_fp = footprint_distance(caps, loop.workspace)
             ends = caps.endpoints_m
-            h_speed = 0.0 if prev_endpoints is None else float(
-                np.max(np.linalg.norm(ends - prev_endpoints, axis=1)) / dt
+            h_speed = (
+                0.0
+                if prev_endpoints is None
+                else float(np.max(np.linalg.norm(ends - prev_endpoints, axis=1)) / dt)
             )
             prev_endpoints = ends
             d3 = loop.contact.distance(data, CONTACT_NEAR_M)
@@ -203,20 +229,35 @@ def run_scenario(
                 reading = loop.source.capture(data, loop.rng)
                 loop.monitor.push(reading)
                 for ob in observers:
-                    ob.on_frame(FrameRecord(
-                        t_s=t, body_pos_m=data.xpos.copy(), body_quat_wxyz=data.xquat.copy(),
-                        human_points_m=reading.points_m,
-                        ellipse_xy_m=None if reading.ellipse is None else reading.ellipse.boundary(64),
-                        nearest_xy_m=reading.nearest_xy_m,
-                    ))
+                    ob.on_frame(
+                        FrameRecord(
+                            t_s=t,
+                            body_pos_m=data.xpos.copy(),
+                            body_quat_wxyz=data.xquat.copy(),
+                            human_points_m=reading.points_m,
+                            ellipse_xy_m=None
+                            if reading.ellipse is None
+                            else reading.ellipse.boundary(64),
+                            nearest_xy_m=reading.nearest_xy_m,
+                        )
+                    )
             safety = loop.monitor.state(t)
             if safety.stale != was_stale:
-                emit(Event(t, "stale_sensor" if safety.stale else "sensor_recovered",
-                           f"frame age {safety.frame_age_s:.3f} s"))
+                emit(
+                    Event(
+                        t,
+                        "stale_sensor" if safety.stale else "sensor_recovered",
+                        f"frame age {safety.frame_age_s:.3f} s",
+                    )
+                )
                 was_stale = safety.stale
             q, qd = sim.robot.q_rad.copy(), sim.robot.qd_rad_s.copy()
-            bound = loop.policy.velocity_bound(PolicyInput(safety, qd, ee_speed))
-            out = loop.controller.update(data, q, qd, bound, dt)
+            if safety.reading is None:
+                # Sensor bring-up, in every mode: the cell holds until a first frame is usable.
+                bound = np.zeros(loop.limits.n)
+            else:
+                bound = loop.policy.velocity_bound(PolicyInput(safety, qd, ee_speed))
+            out = loop.controller.update(data, q, qd, bound, dt, hold=safety.reading is None)
             ee_speed = float(np.linalg.norm(loop.controller.task.jacobian[:3] @ qd))
             limited_before = sim.robot.rate_limited_commands
             sim.robot.apply(out.qd_cmd_rad_s)
@@ -228,21 +269,35 @@ def run_scenario(
             if in_contact and not touched:
                 touched = True
                 emit(Event(t, "contact", f"max |qd| {np.max(np.abs(qd)):.4f} rad/s"))
-            log.append({
-                "t_s": t, "q_rad": q, "qd_meas_rad_s": qd, "qd_cmd_rad_s": out.qd_cmd_rad_s,
-                "qd_lower_rad_s": out.lower_rad_s, "qd_upper_rad_s": out.upper_rad_s,
-                "qd_brake_rad_s": bound, "d_sensed_m": safety.distance_m, "d_footprint_m": d_fp,
-                "d_robot_human_m": d3, "t_col_s": safety.t_col_s,
-                "t_stop_available_s": safety.t_stop_available_s,
-                "t_stop_required_s": float(np.max(joint_stopping_times(qd, loop.limits))),
-                "frame_age_s": min(safety.frame_age_s, 1e3),
-                "v_des_norm_m_s": float(np.linalg.norm(out.v_des[:3])),
-                "tracking_error_m": out.tracking_error_m, "ee_pos_m": out.ee_pos_m,
-                "ee_des_m": out.ee_des_m, "human_speed_m_s": h_speed, "alpha": out.alpha,
-                "update_us": out.update_s * 1e6, "fallback": float(out.fallback),
-                "rate_limited": float(sim.robot.rate_limited_commands > limited_before),
-                "contact": float(in_contact),
-            })
+            log.append(
+                {
+                    "t_s": t,
+                    "q_rad": q,
+                    "qd_meas_rad_s": qd,
+                    "qd_cmd_rad_s": out.qd_cmd_rad_s,
+                    "qd_lower_rad_s": out.lower_rad_s,
+                    "qd_upper_rad_s": out.upper_rad_s,
+                    "qd_brake_rad_s": brake_velocity(safety.t_stop_available_s, loop.limits),
+                    "qd_bound_rad_s": bound,
+                    "d_sensed_m": safety.distance_m,
+                    "d_footprint_m": d_fp,
+                    "d_robot_human_m": d3,
+                    "t_col_s": safety.t_col_s,
+                    "t_stop_available_s": safety.t_stop_available_s,
+                    "t_stop_required_s": float(np.max(joint_stopping_times(qd, loop.limits))),
+                    "frame_age_s": min(safety.frame_age_s, 1e3),
+                    "v_des_norm_m_s": float(np.linalg.norm(out.v_des[:3])),
+                    "tracking_error_m": out.tracking_error_m,
+                    "ee_pos_m": out.ee_pos_m,
+                    "ee_des_m": out.ee_des_m,
+                    "human_speed_m_s": h_speed,
+                    "alpha": out.alpha,
+                    "update_us": out.update_s * 1e6,
+                    "fallback": float(out.fallback),
+                    "rate_limited": float(sim.robot.rate_limited_commands > limited_before),
+                    "contact": float(in_contact),
+                }
+            )
             sim.end_step()
             if log.n - flushed >= OBSERVER_BATCH:
                 for ob in observers:
@@ -277,7 +332,11 @@ def run_scenario(
 
 
 def summarise(
-    loop: ClosedLoop, log: StepLog, events: list[Event], wall_loop_s: float, wall_s: float,
+    loop: ClosedLoop,
+    log: StepLog,
+    events: list[Event],
+    wall_loop_s: float,
+    wall_s: float,
     min_sep_m: float,
 ) -> dict[str, Any]:
     sc = loop.scenario

@@ -49,6 +49,7 @@ class ControllerSpec:
     timing_rule: str = field(default="conservative", metadata=_choices("conservative", "paper"))
     stale_timeout_s: float = 0.2
     modulate_trajectory: bool = True
+    lag_compensation: bool = True  # keep the measured, not only the commanded, q̇ in Eq. (6)
     workspace_margin_m: float = 0.10
     # zones baseline
     slow_radius_m: float = 1.0
@@ -128,7 +129,8 @@ def _convert(value: Any, tp: Any, path: str, meta: dict[str, Any]) -> Any:
             return tuple(_convert(v, args[0], f"{path}[{i}]", {}) for i, v in enumerate(value))
         if len(value) != len(args):
             raise ScenarioError(f"{path}: expected {len(args)} numbers, got {len(value)}")
-        return tuple(_convert(v, a, f"{path}[{i}]", {}) for i, (v, a) in enumerate(zip(value, args)))
+        pairs = enumerate(zip(value, args, strict=True))
+        return tuple(_convert(v, a, f"{path}[{i}]", {}) for i, (v, a) in pairs)
     if tp is bool:
         if not isinstance(value, bool):
             raise ScenarioError(f"{path}: expected true or false, got {value!r}")
@@ -164,7 +166,9 @@ def _build(cls: Any, table: dict[str, Any], path: str) -> Any:
     for name, f in fields.items():
         fpath = f"{path}.{name}" if path else name
         if name not in table:
-            no_default = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+            no_default = (
+                f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+            )
             if no_default:
                 raise ScenarioError(f"{fpath}: missing (required)")
             continue

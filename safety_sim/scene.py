@@ -131,14 +131,24 @@ def build_mjcf(config: SceneConfig) -> mjcf.RootElement:
     arena.visual.headlight.ambient = [0.4, 0.4, 0.4]
     arena.worldbody.add("light", pos=[0, 0, 3], dir=[0, 0, -1], directional=True)
     arena.worldbody.add(
-        "geom", name="floor", type="plane", size=[5, 5, 0.05], rgba=[0.8, 0.8, 0.8, 1],
+        "geom",
+        name="floor",
+        type="plane",
+        size=[5, 5, 0.05],
+        rgba=[0.8, 0.8, 0.8, 1],
         group=GROUP_WORLD,
     )
     for i, box in enumerate(config.obstacles):
         arena.worldbody.add(
-            "geom", name=f"obstacle_{i}", type="box", pos=list(box.pos_m),
-            size=list(box.half_size_m), rgba=[0.5, 0.5, 0.6, 1], group=GROUP_WORLD,
-            contype=0, conaffinity=0,
+            "geom",
+            name=f"obstacle_{i}",
+            type="box",
+            pos=list(box.pos_m),
+            size=list(box.half_size_m),
+            rgba=[0.5, 0.5, 0.6, 1],
+            group=GROUP_WORLD,
+            contype=0,
+            conaffinity=0,
         )
     cam = config.camera
     pos = np.asarray(cam.pos_m, dtype=float)

@@ -18,7 +18,11 @@ from numpy.typing import NDArray
 
 from safety_sim.braking import available_stop_time
 from safety_sim.ground_truth import footprint_outline_xy, human_capsules
-from safety_sim.sensing.ellipse import Ellipse2D, ellipse_circle_distance, min_area_enclosing_ellipse
+from safety_sim.sensing.ellipse import (
+    Ellipse2D,
+    ellipse_circle_distance,
+    min_area_enclosing_ellipse,
+)
 from safety_sim.workspace import WorkspaceCircle
 
 FloatArray = NDArray[np.float64]

@@ -31,8 +31,14 @@ class Simulation:
         self.data = mujoco.MjData(self.model)
         ix = scene.index
         self.robot = FrankaVelocityInterface(
-            self.model, self.data, ix.robot_qpos_adr, ix.robot_dof_adr, ix.robot_actuators,
-            limits, ix.tau_max_nm, mode=robot_mode,
+            self.model,
+            self.data,
+            ix.robot_qpos_adr,
+            ix.robot_dof_adr,
+            ix.robot_actuators,
+            limits,
+            ix.tau_max_nm,
+            mode=robot_mode,
         )
         self.dt_s = float(self.model.opt.timestep)
         self._mocap_ids = ix.human_mocap

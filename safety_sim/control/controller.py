@@ -112,11 +112,15 @@ class VelocityQpController:
         qd_rad_s: FloatArray,
         qd_brake_rad_s: FloatArray,
         dt_s: float,
+        hold: bool = False,
     ) -> ControlOutput:
+        """One control period. ``hold`` freezes the reference (α = 0) whatever the modulation."""
         t0 = time.perf_counter()
         pos, quat, jac = self.task.read(data)
         alpha = 1.0
-        if self.modulate:
+        if hold:
+            alpha = 0.0
+        elif self.modulate:
             alpha = time_scaling(jac, self.reference.peek().twist, qd_brake_rad_s)
         ref = self.reference.advance(alpha, dt_s)
         error = pose_error(ref.pos_m, ref.rot, pos, quat)

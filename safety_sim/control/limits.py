@@ -43,7 +43,7 @@ class MaxVelocityLimit:
 
 @dataclass(frozen=True)
 class BrakingVelocityLimit:
-    """q̇ ∈ [q̇_safe] = [−|q̇_brake|, |q̇_brake|], Eq. (6)."""
+    """q̇ ∈ [q̇_safe] = [−|q̇_brake|, |q̇_brake|], Eq. (6), with |q̇_brake| from the safety policy."""
 
     def bounds(self, ctx: LimitContext) -> tuple[FloatArray, FloatArray]:
         return -ctx.qd_brake_rad_s, ctx.qd_brake_rad_s

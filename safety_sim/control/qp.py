@@ -50,15 +50,20 @@ class PiqpBoxSolver:
     """piqp's dense solver, set up on the first problem and updated in place afterwards.
 
     The null space of Eq. (10) is weighted only by ω_reg = 1e-7, so loose tolerances leave it
-    undetermined (see the notes in shared/notes/measurements.md): tolerances are tight.
+    undetermined: with piqp's default tolerances the answer is up to 5e-2 rad/s from the exact
+    minimiser, with 1e-10 still 3e-3. With these settings (residuals 1e-12, duality gap 1e-14)
+    it agrees with a bounded-variable least-squares reference to 4e-7 rad/s in about 10
+    iterations (tests/test_control.py).
     """
 
-    def __init__(self, n: int, eps_abs: float = 1e-10, eps_rel: float = 1e-11) -> None:
+    def __init__(self, n: int, eps_abs: float = 1e-12, eps_rel: float = 1e-13) -> None:
         self.n = n
         self._solver = piqp.DenseSolver()
-        self._solver.settings.eps_abs = eps_abs
-        self._solver.settings.eps_rel = eps_rel
-        self._solver.settings.max_iter = 100
+        st = self._solver.settings
+        st.eps_abs, st.eps_rel = eps_abs, eps_rel
+        st.check_duality_gap = True
+        st.eps_duality_gap_abs = st.eps_duality_gap_rel = 1e-14
+        st.max_iter = 200
         self._set_up = False
 
     def solve(self, qp: BoxQp) -> QpSolution:

@@ -57,9 +57,7 @@ class PoseTask:
         return data.site_xpos[self.site_id].copy(), self._quat.copy(), self.jacobian
 
     @staticmethod
-    def desired_twist(
-        gains: TaskGains, error: FloatArray, twist_ff: FloatArray
-    ) -> FloatArray:
+    def desired_twist(gains: TaskGains, error: FloatArray, twist_ff: FloatArray) -> FloatArray:
         """Eq. (7): v_des [m/s, rad/s], shape (6,)."""
         return gains.kp_per_s * error + twist_ff
 

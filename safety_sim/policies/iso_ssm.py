@@ -48,9 +48,13 @@ class IsoSsmPolicy:
     def velocity_bound(self, inp: PolicyInput) -> np.ndarray:
         s = inp.safety
         d_now = s.distance_m - self.v_h_m_s * max(0.0, s.frame_age_s)
-        s_p = self.protective_distance_m(stopping_time(inp.qd_meas_rad_s, self.limits), inp.ee_speed_m_s)
+        s_p = self.protective_distance_m(
+            stopping_time(inp.qd_meas_rad_s, self.limits), inp.ee_speed_m_s
+        )
         if self.stopped:
-            s_p_rest = self.protective_distance_m(stopping_time(np.zeros(self.limits.n), self.limits), 0.0)
+            s_p_rest = self.protective_distance_m(
+                stopping_time(np.zeros(self.limits.n), self.limits), 0.0
+            )
             self.stopped = d_now < s_p_rest + self.restart_margin_m
         else:
             self.stopped = d_now < s_p

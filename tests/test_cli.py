@@ -1,0 +1,83 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from safety_sim.cli import main
+
+
+def _cli(*args, cwd=None):
+    return subprocess.run(
+        [sys.executable, "-m", "safety_sim", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=300,
+    )
+
+
+def test_list_prints_one_line_per_scenario(capsys):
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert any(line.startswith("paper_fig5_approach") for line in out)
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["run", "no_such_scenario"], "no_such_scenario"),
+        (["run", "paper_fig5_approach", "--duration", "-3"], "--duration"),
+        (["run", "paper_fig5_approach", "--mode", "fast"], "--mode"),
+        (["frobnicate"], "invalid choice"),
+    ],
+)
+def test_bad_arguments_exit_2_with_one_line(args, needle):
+    r = _cli(*args)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in r.stderr
+
+
+def test_bad_scenario_file_exit_2(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name="x"\ndescription="d"\nseed=1\nduration_s=1\n[controller]\nmode="magic"\n')
+    r = _cli("run", str(bad))
+    assert r.returncode == 2
+    assert r.stderr.strip() == (
+        "safety_sim: error: controller.mode = 'magic': allowed braking_qp, none, zones, iso_ssm"
+    )
+
+
+def test_run_writes_summary(tmp_path):
+    out = tmp_path / "run"
+    assert (
+        main(["run", "paper_fig5_approach", "--duration", "0.3", "--out", str(out), "--quiet"]) == 0
+    )
+    s = json.loads((out / "summary.json").read_text())
+    required = [
+        "scenario",
+        "sim_time_s",
+        "wall_time_s",
+        "real_time_factor",
+        "workspace_entry",
+        "robot_max_joint_speed_at_workspace_entry_rad_s",
+        "stopped_before_workspace_entry",
+        "contact",
+        "robot_max_joint_speed_at_contact_rad_s",
+        "min_separation_m",
+        "min_sensed_separation_m",
+        "human_max_speed_m_s",
+        "tracking_error_rms_m",
+        "tracking_error_max_m",
+        "path_progress",
+        "controller_update_us",
+        "qp_fallbacks",
+        "rate_limited_commands",
+        "events",
+    ]
+    assert not [k for k in required if k not in s]
+    assert s["sim_time_s"] == pytest.approx(0.3)
+    assert set(s["controller_update_us"]) == {"median", "p99"}
+    assert Path(out / "summary.json").stat().st_size > 100

@@ -1,0 +1,65 @@
+import numpy as np
+import pytest
+
+from safety_sim.separation import GroundTruthSource, SeparationMonitor, SeparationReading
+
+
+def _reading(t, d, latency=0.03):
+    return SeparationReading(t_capture_s=t, latency_s=latency, human_seen=True, distance_m=d)
+
+
+def test_reading_usable_only_after_acquisition_time():
+    mon = SeparationMonitor(t_acq_s=0.03)
+    mon.push(_reading(0.0, 1.6))
+    assert mon.state(0.029).reading is None
+    s = mon.state(0.030)
+    assert s.reading is not None and s.distance_m == 1.6
+
+
+def test_newest_usable_frame_wins():
+    mon = SeparationMonitor()
+    for k in range(3):
+        mon.push(_reading(k / 30, 2.0 - k * 0.1))
+    s = mon.state(2 / 30 + 0.03)
+    assert s.distance_m == pytest.approx(1.8)
+
+
+def test_paper_rule_is_eq4_and_conservative_subtracts_age():
+    for rule, expected in (("paper", 1.0 - 0.001 - 0.03), ("conservative", 1.0 - 0.001 - 0.05)):
+        mon = SeparationMonitor(rule=rule)
+        mon.push(_reading(0.0, 1.6))
+        s = mon.state(0.05)
+        assert s.t_col_s == pytest.approx(1.0)
+        assert s.t_stop_available_s == pytest.approx(expected)
+
+
+def test_dead_sensor_drives_available_time_to_zero_under_both_rules():
+    for rule in ("paper", "conservative"):
+        mon = SeparationMonitor(rule=rule, stale_timeout_s=0.2)
+        mon.push(_reading(0.0, 1.6))
+        assert not mon.state(0.1).stale
+        late = mon.state(1.2)
+        assert late.stale and late.t_stop_available_s == 0.0
+
+
+def test_no_reading_yet_means_no_motion():
+    assert SeparationMonitor().state(0.0).t_stop_available_s == 0.0
+
+
+def test_ground_truth_source_is_conservative_wrt_footprint(scene):
+    import mujoco
+
+    from safety_sim.ground_truth import footprint_distance, human_capsules
+    from safety_sim.workspace import WorkspaceCircle
+
+    circle = WorkspaceCircle(np.zeros(2), 0.8, 0.7, 0.1)
+    src = GroundTruthSource(scene.model, scene.index.human_geoms, circle)
+    d = mujoco.MjData(scene.model)
+    rng = np.random.default_rng(0)
+    for x in (3.0, 2.0, 1.2):
+        d.mocap_pos[:, 0] = x
+        mujoco.mj_kinematics(scene.model, d)
+        r = src.capture(d, rng)
+        fp = footprint_distance(human_capsules(scene.model, d, scene.index.human_geoms), circle)
+        assert 0.0 <= r.distance_m <= fp + 1e-9
+        assert r.ellipse.contains(r.points_m[:, :2], 1e-9).all()
