@@ -41,6 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=_positive_float, help="override duration_s [s]")
     run.add_argument("--mode", help="override controller.mode")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--rrd", type=Path, help="rerun recording (default DIR/recording.rrd)")
+    run.add_argument("--no-record", action="store_true", help="write no rerun recording")
+    run.add_argument("--spawn", action="store_true", help="also stream to a live rerun viewer")
     sub.add_parser("list", help="list the scenarios")
     return p
 
@@ -102,9 +105,17 @@ def cmd_run(args: argparse.Namespace) -> int:
             scenario, controller=dataclasses.replace(scenario.controller, mode=args.mode)
         )
     out = args.out or RUNS_DIR / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-    summary = run_scenario(scenario, out_dir=out, progress=not args.quiet)
+    observers = []
+    rrd = None if args.no_record else (args.rrd or out / "recording.rrd")
+    if rrd is not None or args.spawn:
+        from safety_sim.recording import RerunRecorder  # rerun is loaded only when recording
+
+        observers.append(RerunRecorder(rrd, spawn=args.spawn, depth_every=3))
+    summary = run_scenario(scenario, out_dir=out, progress=not args.quiet, observers=observers)
     print(summary_table(summary))
     print(f"  summary: {out / 'summary.json'}")
+    if rrd is not None:
+        print(f"  recording: {rrd}  (open with: rerun {rrd})")
     return 0 if not summary.get("interrupted") else 130
 
 

@@ -36,7 +36,7 @@ from safety_sim.policies import (
 )
 from safety_sim.records import Event, FrameRecord, RunInfo, RunObserver, StepLog
 from safety_sim.scenario import Scenario
-from safety_sim.scene import EE_SITE, CameraPose, SceneConfig, build_scene
+from safety_sim.scene import EE_SITE, BoxObstacle, CameraPose, SceneConfig, build_scene
 from safety_sim.separation import GroundTruthSource, SeparationMonitor, SeparationSource
 from safety_sim.setup_ik import HOME_Q_RAD, site_rotation, solve_pose
 from safety_sim.sim import Simulation
@@ -94,8 +94,15 @@ class ClosedLoop:
     def __init__(self, scenario: Scenario, source: SeparationSource | None = None) -> None:
         self.scenario = scenario
         self.limits = PANDA_LIMITS
+        sn = scenario.sensing
         self.scene = build_scene(
-            SceneConfig(robot_variant=scenario.robot.variant, camera=CameraPose())
+            SceneConfig(
+                robot_variant=scenario.robot.variant,
+                camera=CameraPose(
+                    pos_m=sn.camera_pos_m, target_m=sn.camera_target_m, fovy_deg=sn.fov_y_deg
+                ),
+                obstacles=tuple(BoxObstacle(o.pos_m, o.half_size_m) for o in scenario.obstacles),
+            )
         )
         self.sim = Simulation(self.scene, robot_mode=scenario.robot.mode, limits=self.limits)
         model, ix = self.scene.model, self.scene.index
@@ -137,15 +144,42 @@ class ClosedLoop:
             rule=c.timing_rule,
             stale_timeout_s=c.stale_timeout_s,
         )
-        self.source = source or GroundTruthSource(
-            model,
-            ix.human_geoms,
-            self.workspace,
-            rate_hz=scenario.sensing.rate_hz,
-            latency_s=c.t_acq_s,
-        )
+        self.source = source or self._make_source()
         self.contact = ContactMonitor(model, ix.human_geoms, ix.robot_collision_geoms)
         self.rng = np.random.default_rng(scenario.seed)
+
+    def _make_source(self) -> SeparationSource:
+        sc, ix, model = self.scenario, self.scene.index, self.scene.model
+        sn, c = sc.sensing, sc.controller
+        if sn.source == "ground_truth":
+            return GroundTruthSource(
+                model, ix.human_geoms, self.workspace, rate_hz=sn.rate_hz, latency_s=c.t_acq_s
+            )
+        from safety_sim.sensing.camera_source import CameraSource, CameraSourceConfig
+        from safety_sim.sensing.depth_camera import CameraIntrinsics, SensorFaults
+
+        config = CameraSourceConfig(
+            intrinsics=CameraIntrinsics(
+                width_px=sn.width_px,
+                height_px=sn.height_px,
+                fov_x_deg=sn.fov_x_deg,
+                fov_y_deg=sn.fov_y_deg,
+                min_range_m=sn.min_range_m,
+                max_range_m=sn.max_range_m,
+                rate_hz=sn.rate_hz,
+            ),
+            faults=SensorFaults(
+                depth_noise_std_at_1m_m=sn.noise_std_at_1m_m,
+                pixel_dropout_prob=sn.pixel_dropout_prob,
+                frame_drop_prob=sn.frame_drop_prob,
+                latency_jitter_s=sn.latency_jitter_s,
+            ),
+            classifier=sn.classifier,
+            capture=sn.capture,
+            unseen_distance_m=sn.unseen_distance_m,
+            outages_s=sn.outages_s,
+        )
+        return CameraSource(model, ix.camera, ix.human_geoms, self.workspace, config, c.t_acq_s)
 
     def _fit_workspace(self, rot: Any) -> WorkspaceCircle:
         ix = self.scene.index
@@ -184,7 +218,14 @@ def run_scenario(
     n_steps = int(round(scenario.duration_s / dt))
     log = StepLog(n_steps)
     events: list[Event] = []
-    info = RunInfo(scenario=scenario, model=model, scene_index=ix, workspace=loop.workspace)
+    cam_config = getattr(loop.source, "config", None)
+    info = RunInfo(
+        scenario=scenario,
+        model=model,
+        scene_index=ix,
+        workspace=loop.workspace,
+        camera=None if cam_config is None else (cam_config.intrinsics, None),
+    )
     for ob in observers:
         ob.on_start(info)
 
@@ -194,12 +235,15 @@ def run_scenario(
             ob.on_event(event)
 
     sim.reset(loop.q0_rad, loop.human.body_poses(0.0))
+    learn = getattr(loop.source, "learn_background", None)
+    if learn is not None and scenario.sensing.classifier == "realistic":
+        learn(data, loop.rng)
     bar = Progress(scenario.duration_s, enabled=progress)
     period_steps = max(1, int(round(1.0 / (scenario.sensing.rate_hz * dt))))
     prev_endpoints = None
     min_sep = np.inf
     flushed = 0
-    was_stale = False
+    was_stale = True  # the bring-up before the first frame is not a stale-sensor event
     entered = touched = False
     interrupted = False
     error: str | None = None
@@ -227,7 +271,9 @@ def run_scenario(
             in_contact = d3 <= 0.0
             if i % period_steps == 0:
                 reading = loop.source.capture(data, loop.rng)
-                loop.monitor.push(reading)
+                if not reading.dropped:
+                    loop.monitor.push(reading)
+                frame = getattr(loop.source, "last_frame", None)
                 for ob in observers:
                     ob.on_frame(
                         FrameRecord(
@@ -235,6 +281,7 @@ def run_scenario(
                             body_pos_m=data.xpos.copy(),
                             body_quat_wxyz=data.xquat.copy(),
                             human_points_m=reading.points_m,
+                            depth_m=None if frame is None else frame.depth_m,
                             ellipse_xy_m=None
                             if reading.ellipse is None
                             else reading.ellipse.boundary(64),
@@ -243,13 +290,9 @@ def run_scenario(
                     )
             safety = loop.monitor.state(t)
             if safety.stale != was_stale:
-                emit(
-                    Event(
-                        t,
-                        "stale_sensor" if safety.stale else "sensor_recovered",
-                        f"frame age {safety.frame_age_s:.3f} s",
-                    )
-                )
+                if safety.stale or any(e.kind == "stale_sensor" for e in events):
+                    kind = "stale_sensor" if safety.stale else "sensor_recovered"
+                    emit(Event(t, kind, f"frame age {safety.frame_age_s:.3f} s"))
                 was_stale = safety.stale
             q, qd = sim.robot.q_rad.copy(), sim.robot.qd_rad_s.copy()
             if safety.reading is None:
@@ -311,6 +354,9 @@ def run_scenario(
         error = f"{type(err).__name__}: {err}"
         emit(Event(log.n * dt, "error", error))
     finally:
+        close = getattr(loop.source, "close", None)
+        if close is not None:
+            close()
         if log.n > flushed:
             for ob in observers:
                 ob.on_steps(log.view(flushed, log.n))
@@ -361,6 +407,11 @@ def summarise(
     summary["rate_limited_commands"] = loop.sim.robot.rate_limited_commands
     summary["torque_saturated_steps"] = loop.sim.robot.torque_saturated_count
     summary["frames_used"] = loop.monitor.frames_used
+    sensing_summary = getattr(loop.source, "summary", None)
+    if sensing_summary is not None:
+        summary["sensing"] = sensing_summary()
+        summary["sensed_error_max_m"] = summary["sensing"]["sensed_error_max_m"]
+    summary["stale_events"] = sum(1 for e in events if e.kind == "stale_sensor")
     summary["workspace"] = loop.workspace.to_dict()
     compact: list[dict[str, Any]] = []
     counts: dict[str, int] = {}

@@ -63,8 +63,32 @@ class ControllerSpec:
 
 @dataclass(frozen=True)
 class SensingSpec:
+    """Where d_s comes from. The camera fields follow a Kinect v2 by default."""
+
     source: str = field(default="ground_truth", metadata=_choices(*SENSING_SOURCES))
     rate_hz: float = 30.0
+    width_px: int = 512
+    height_px: int = 424
+    fov_x_deg: float = 70.6
+    fov_y_deg: float = 60.0
+    min_range_m: float = 0.5
+    max_range_m: float = 4.5
+    camera_pos_m: tuple[float, float, float] = (-0.6, -0.3, 2.3)
+    camera_target_m: tuple[float, float, float] = (1.5, 0.0, 0.5)
+    classifier: str = field(default="ideal", metadata=_choices("ideal", "realistic"))
+    capture: str = field(default="human_only", metadata=_choices("human_only", "full"))
+    unseen_distance_m: float = 0.0
+    noise_std_at_1m_m: float = 0.0
+    pixel_dropout_prob: float = 0.0
+    frame_drop_prob: float = 0.0
+    latency_jitter_s: float = 0.0
+    outages_s: tuple[tuple[float, float], ...] = ()
+
+
+@dataclass(frozen=True)
+class ObstacleSpec:
+    pos_m: tuple[float, float, float]
+    half_size_m: tuple[float, float, float]
 
 
 @dataclass(frozen=True)
@@ -104,6 +128,7 @@ class Scenario:
     controller: ControllerSpec = field(default_factory=ControllerSpec)
     sensing: SensingSpec = field(default_factory=SensingSpec)
     human: HumanSpec = field(default_factory=HumanSpec)
+    obstacles: tuple[ObstacleSpec, ...] = ()
     expect: dict[str, float | bool] = field(default_factory=dict)
     source_path: str = ""
 
@@ -186,6 +211,21 @@ def _validate(s: Scenario) -> None:
     positive(s.sensing.rate_hz, "sensing.rate_hz")
     positive(s.task.v_max_m_s, "task.v_max_m_s")
     positive(s.task.a_max_m_s2, "task.a_max_m_s2")
+    sn = s.sensing
+    for name in ("noise_std_at_1m_m", "latency_jitter_s", "unseen_distance_m"):
+        if getattr(sn, name) < 0:
+            raise ScenarioError(f"sensing.{name} = {getattr(sn, name)}: must be >= 0")
+    for name in ("pixel_dropout_prob", "frame_drop_prob"):
+        if not 0 <= getattr(sn, name) <= 1:
+            raise ScenarioError(f"sensing.{name} = {getattr(sn, name)}: allowed [0, 1]")
+    for name in ("width_px", "height_px"):
+        if not 8 <= getattr(sn, name) <= 4096:
+            raise ScenarioError(f"sensing.{name} = {getattr(sn, name)}: allowed 8 to 4096")
+    if not 0 < sn.min_range_m < sn.max_range_m:
+        raise ScenarioError("sensing.min_range_m: must be > 0 and below sensing.max_range_m")
+    for i, (t0, t1) in enumerate(sn.outages_s):
+        if not 0 <= t0 < t1:
+            raise ScenarioError(f"sensing.outages_s[{i}] = [{t0}, {t1}]: need 0 <= start < end")
     if s.controller.t_acq_s < 0:
         raise ScenarioError(f"controller.t_acq_s = {s.controller.t_acq_s}: must be >= 0")
     for i, p in enumerate(s.human.phases):

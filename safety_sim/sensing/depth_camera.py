@@ -10,17 +10,22 @@ The ray direction of pixel (u, v) in the camera frame is ``(x_n, y_n, -1)`` with
 ``x_n = (u + 0.5 - cx) / fx`` and ``y_n = (cy - v - 0.5) / fy``; since ``mj_multiRay`` returns the
 distance in units of the (non-normalised) direction vector, the returned distance *is* the z depth.
 
-What the caller must keep current: ``data.geom_xpos``/``geom_xmat`` and the camera body's
-``xpos``/``xmat``, i.e. call :func:`capture` after ``mj_kinematics`` (or ``mj_step1``/``mj_forward``)
-for the instant being imaged. The camera pose is computed from its body pose and ``model.cam_pos``
+What the caller must keep current: ``data.geom_xpos``/``geom_xmat``/``geom_xquat`` and the camera
+body's ``xpos``/``xmat``, i.e. capture after ``mj_kinematics`` (or ``mj_step1``/``mj_forward``) for
+the instant being imaged. The camera pose is computed from its body pose and ``model.cam_pos``
 / ``cam_quat`` for fixed cameras (``mj_kinematics`` does not fill ``data.cam_xpos``); for the other
 camera modes ``data.cam_xpos``/``cam_xmat`` are read and ``mj_camlight`` must have run too.
 
 Threading: ``mj_multiRay`` releases the GIL, so a frame is split over ``n_threads`` threads. The
 call allocates scratch memory on the ``mjData`` stack, so two threads must not share one
-``mjData``: every worker thread owns a private ``MjData`` into which the geom poses are copied
-before each frame (the calling thread uses the caller's ``data``). Rays are dealt to threads
-interleaved (pixel i to thread i mod n) so the threads get equal work.
+``mjData``: every worker thread owns a private ``MjData`` into which the body and geom poses are
+copied before each frame (the calling thread uses the caller's ``data``). Rays are dealt to
+threads interleaved (pixel i to thread i mod n) so the threads get equal work.
+
+Speed: the hits of static geoms (welded to the world: floor, obstacles, robot base) are cached, and
+each frame casts only the pixels that can see a moving geom (:class:`RayCastDepthCamera`,
+``cache_static``); :meth:`RayCastDepthCamera.capture_human_points` casts only the pixels that can
+see the human. Both give bit-identical depths to casting every pixel.
 
 Faults (:class:`SensorFaults`) draw random numbers only from the ``numpy.random.Generator`` passed
 to ``capture``, in a fixed order: frame drop, latency jitter, depth noise, pixel dropout (each draw
@@ -35,7 +40,7 @@ import os
 import statistics
 import time
 import weakref
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -126,9 +131,13 @@ class CameraIntrinsics:
     def scaled(self, width_px: int, height_px: int) -> CameraIntrinsics:
         """The same optics and ranges at another resolution (e.g. 64 x 53 for quick tests)."""
         return CameraIntrinsics(
-            width_px=width_px, height_px=height_px, fov_x_deg=self.fov_x_deg,
-            fov_y_deg=self.fov_y_deg, min_range_m=self.min_range_m,
-            max_range_m=self.max_range_m, rate_hz=self.rate_hz,
+            width_px=width_px,
+            height_px=height_px,
+            fov_x_deg=self.fov_x_deg,
+            fov_y_deg=self.fov_y_deg,
+            min_range_m=self.min_range_m,
+            max_range_m=self.max_range_m,
+            rate_hz=self.rate_hz,
         )
 
 
@@ -147,11 +156,11 @@ def pixel_rays_camera(intrinsics: CameraIntrinsics) -> FloatArray:
     w, h = intrinsics.width_px, intrinsics.height_px
     x_n = (np.arange(w, dtype=np.float64) + 0.5 - intrinsics.cx_px) / intrinsics.fx_px
     y_n = (intrinsics.cy_px - np.arange(h, dtype=np.float64) - 0.5) / intrinsics.fy_px
-    rays = np.empty((h, w, 3), dtype=np.float64)
-    rays[..., 0] = x_n[None, :]
-    rays[..., 1] = y_n[:, None]
-    rays[..., 2] = -1.0
-    rays = rays.reshape(h * w, 3)
+    grid = np.empty((h, w, 3), dtype=np.float64)
+    grid[..., 0] = x_n[None, :]
+    grid[..., 1] = y_n[:, None]
+    grid[..., 2] = -1.0
+    rays: FloatArray = grid.reshape(h * w, 3)
     rays.flags.writeable = False
     return rays
 
@@ -187,8 +196,10 @@ class SensorFaults:
     def any_random(self) -> bool:
         """True when capturing needs random draws."""
         return (
-            self.depth_noise_std_at_1m_m > 0.0 or self.pixel_dropout_prob > 0.0
-            or self.frame_drop_prob > 0.0 or self.latency_jitter_s > 0.0
+            self.depth_noise_std_at_1m_m > 0.0
+            or self.pixel_dropout_prob > 0.0
+            or self.frame_drop_prob > 0.0
+            or self.latency_jitter_s > 0.0
         )
 
     def noise_std_m(self, depth_m: npt.ArrayLike) -> FloatArray:
@@ -202,7 +213,7 @@ NO_FAULTS = SensorFaults()
 
 @dataclass(frozen=True)
 class DepthFrame:
-    """One depth image.
+    """One depth image (its arrays are read-only).
 
     Attributes:
         t_capture_s: Simulation time of the imaged state, ``data.time`` [s].
@@ -228,6 +239,10 @@ class DepthFrame:
     latency_s: float
     intrinsics: CameraIntrinsics = field(default_factory=CameraIntrinsics)
     human_only: bool = False
+
+    def __post_init__(self) -> None:
+        for array in (self.depth_m, self.geom_id, self.camera_pos_m, self.camera_rot):
+            array.flags.writeable = False
 
 
 def camera_pose(
@@ -269,29 +284,55 @@ def world_rays(rays_cam: FloatArray, rot: FloatArray) -> FloatArray:
     return out
 
 
-def _interleave(pixel_index: IntArray, n_chunks: int) -> tuple[IntArray, list[slice]]:
+def interleave_chunks(pixel_index: IntArray, n_chunks: int) -> tuple[IntArray, list[slice]]:
     """Reorder pixels so that contiguous chunk k holds pixels k, k + n, k + 2n, ..."""
     if n_chunks == 1 or pixel_index.size < 2 * n_chunks:
         return pixel_index, [slice(0, pixel_index.size)]
     parts = [pixel_index[k::n_chunks] for k in range(n_chunks)]
-    bounds = np.cumsum([0] + [p.size for p in parts])
-    return np.concatenate(parts), [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+    bounds = np.cumsum([0] + [p.size for p in parts]).tolist()
+    chunks = [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+    return np.concatenate(parts), chunks
 
 
 # The mjData fields the ray test reads (MuJoCo 4 mesh rays use geom_xquat); copied to the workers.
 _POSE_FIELDS = tuple(
-    name for name in (
-        "geom_xpos", "geom_xmat", "geom_xquat", "xpos", "xmat", "xquat", "xipos", "ximat",
-    ) if hasattr(mujoco.MjData, name)
+    name
+    for name in (
+        "geom_xpos",
+        "geom_xmat",
+        "geom_xquat",
+        "xpos",
+        "xmat",
+        "xquat",
+        "xipos",
+        "ximat",
+    )
+    if hasattr(mujoco.MjData, name)
 )
 
 
-class _RayCaster:
-    """``mj_multiRay`` from one point, split over threads each with a private ``MjData``."""
+class RayCaster:
+    """``mj_multiRay`` from one point, split over threads each with a private ``MjData``.
+
+    ``mj_multiRay`` takes scratch memory from the ``mjData`` stack, so threads must not share one
+    ``mjData``: chunk 0 runs on the calling thread with the caller's data, chunk k > 0 on a worker
+    with a private ``MjData`` into which the pose fields (``_POSE_FIELDS``) are copied first.
+
+    Args:
+        model: Compiled model.
+        geomgroup: Six 0/1 geom-group flags.
+        body_exclude: Body whose geoms are skipped (the camera's own body).
+        cutoff_m: Geoms farther than this [m] (beyond their bounding radius) are skipped.
+        n_threads: Threads, including the calling one.
+    """
 
     def __init__(
-        self, model: mujoco.MjModel, geomgroup: Sequence[int], body_exclude: int,
-        cutoff_m: float, n_threads: int,
+        self,
+        model: mujoco.MjModel,
+        geomgroup: Sequence[int],
+        body_exclude: int,
+        cutoff_m: float,
+        n_threads: int,
     ) -> None:
         if len(geomgroup) != mujoco.mjNGROUP:
             raise ScenarioError(f"geomgroup {tuple(geomgroup)}: need {mujoco.mjNGROUP} flags")
@@ -314,14 +355,28 @@ class _RayCaster:
             self._pool = None
 
     def _cast(
-        self, data: mujoco.MjData, pnt: FloatArray, vec: FloatArray, geom: npt.NDArray[np.int32],
+        self,
+        data: mujoco.MjData,
+        pnt: FloatArray,
+        vec: FloatArray,
+        geom: npt.NDArray[np.int32],
         dist: FloatArray,
     ) -> None:
         n = dist.shape[0]
         if n:
             mujoco.mj_multiRay(
-                self.model, data, pnt, vec.reshape(-1), self.geomgroup, 1, self.body_exclude,
-                geom, dist, None, n, self.cutoff_m,
+                self.model,
+                data,
+                pnt,
+                vec.reshape(-1),
+                self.geomgroup,
+                1,
+                self.body_exclude,
+                geom,
+                dist,
+                None,
+                n,
+                self.cutoff_m,
             )
 
     def cast(
@@ -343,9 +398,7 @@ class _RayCaster:
             scratch = self._scratch[k]
             for name in _POSE_FIELDS:
                 getattr(scratch, name)[:] = getattr(data, name)
-            futures.append(
-                self._pool.submit(self._cast, scratch, pnt, vec[sl], geom[sl], dist[sl])
-            )
+            futures.append(self._pool.submit(self._cast, scratch, pnt, vec[sl], geom[sl], dist[sl]))
         s0 = chunks[0]
         self._cast(data, pnt, vec[s0], geom[s0], dist[s0])
         for fut in futures:
@@ -353,51 +406,64 @@ class _RayCaster:
         return dist, geom
 
 
-def _max_ray_length(intrinsics: CameraIntrinsics) -> float:
+def max_ray_length_m(intrinsics: CameraIntrinsics) -> float:
     """Euclidean length [m] of the longest ray that can still return a depth <= max range."""
     rays = pixel_rays_camera(intrinsics)
     return float(intrinsics.max_range_m * np.sqrt((rays * rays).sum(axis=1)).max() * (1 + 1e-9))
 
 
 def _apply_faults(
-    depth_m: FloatArray, intrinsics: CameraIntrinsics, rng: np.random.Generator | None,
+    depth_m: FloatArray,
+    intrinsics: CameraIntrinsics,
+    rng: np.random.Generator | None,
     faults: SensorFaults,
 ) -> FloatArray:
     """Noise, range gate and dropout on true depths (N,) [m] (NaN = no return), in place."""
     hit = np.flatnonzero(np.isfinite(depth_m))
-    if faults.depth_noise_std_at_1m_m > 0.0 and hit.size:
+    if rng is not None and faults.depth_noise_std_at_1m_m > 0.0 and hit.size:
         z = depth_m[hit]
-        depth_m[hit] = z + faults.noise_std_m(z) * rng.standard_normal(hit.size)  # type: ignore[union-attr]
+        depth_m[hit] = z + faults.noise_std_m(z) * rng.standard_normal(hit.size)
     with np.errstate(invalid="ignore"):
         out = (depth_m < intrinsics.min_range_m) | (depth_m > intrinsics.max_range_m)
     depth_m[out] = np.nan
-    if faults.pixel_dropout_prob > 0.0:
+    if rng is not None and faults.pixel_dropout_prob > 0.0:
         hit = np.flatnonzero(np.isfinite(depth_m))
-        lost = rng.random(hit.size) < faults.pixel_dropout_prob  # type: ignore[union-attr]
+        lost = rng.random(hit.size) < faults.pixel_dropout_prob
         depth_m[hit[lost]] = np.nan
     return depth_m
 
 
-def _frame_faults(
-    rng: np.random.Generator | None, faults: SensorFaults
-) -> tuple[bool, float]:
-    """Draw (dropped, latency jitter [s]) for one frame."""
-    if faults.any_random and rng is None:
-        raise ScenarioError("sensor faults are enabled: capture needs a numpy.random.Generator")
-    dropped = bool(faults.frame_drop_prob > 0.0 and rng.random() < faults.frame_drop_prob)  # type: ignore[union-attr]
-    jitter = float(rng.uniform(0.0, faults.latency_jitter_s)) if faults.latency_jitter_s else 0.0  # type: ignore[union-attr]
+def _frame_faults(rng: np.random.Generator | None, faults: SensorFaults) -> tuple[bool, float]:
+    """Draw (dropped, latency jitter [s]) for one frame; checks that an rng is given if needed."""
+    if rng is None:
+        if faults.any_random:
+            raise ScenarioError("sensor faults are enabled: capture needs a numpy.random.Generator")
+        return False, 0.0
+    dropped = faults.frame_drop_prob > 0.0 and bool(rng.random() < faults.frame_drop_prob)
+    jitter = float(rng.uniform(0.0, faults.latency_jitter_s)) if faults.latency_jitter_s else 0.0
     return dropped, jitter
 
 
 def _empty_frame(
-    intrinsics: CameraIntrinsics, t_s: float, pos: FloatArray, rot: FloatArray, dropped: bool,
-    latency_s: float, human_only: bool,
+    intrinsics: CameraIntrinsics,
+    t_s: float,
+    pos: FloatArray,
+    rot: FloatArray,
+    dropped: bool,
+    latency_s: float,
+    human_only: bool,
 ) -> DepthFrame:
     shape = (intrinsics.height_px, intrinsics.width_px)
     return DepthFrame(
-        t_capture_s=t_s, depth_m=np.full(shape, np.nan, dtype=np.float32),
-        geom_id=np.full(shape, -1, dtype=np.int32), camera_pos_m=pos, camera_rot=rot,
-        dropped=dropped, latency_s=latency_s, intrinsics=intrinsics, human_only=human_only,
+        t_capture_s=t_s,
+        depth_m=np.full(shape, np.nan, dtype=np.float32),
+        geom_id=np.full(shape, -1, dtype=np.int32),
+        camera_pos_m=pos,
+        camera_rot=rot,
+        dropped=dropped,
+        latency_s=latency_s,
+        intrinsics=intrinsics,
+        human_only=human_only,
     )
 
 
@@ -483,8 +549,12 @@ def sphere_pixel_bounds(
 
 
 def geom_pixel_mask(
-    model: mujoco.MjModel, data: mujoco.MjData, geom_ids: Sequence[int] | npt.ArrayLike,
-    camera_pos_m: FloatArray, camera_rot: FloatArray, intrinsics: CameraIntrinsics,
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    geom_ids: Sequence[int] | npt.ArrayLike,
+    camera_pos_m: FloatArray,
+    camera_rot: FloatArray,
+    intrinsics: CameraIntrinsics,
     inflate_px: int = 1,
 ) -> npt.NDArray[np.bool_]:
     """Conservative mask of the pixels whose rays can hit any of ``geom_ids``, shape (H, W).
@@ -497,32 +567,82 @@ def geom_pixel_mask(
     """
     ids = np.asarray(geom_ids, dtype=np.int64).reshape(-1)
     mask = np.zeros((intrinsics.height_px, intrinsics.width_px), dtype=bool)
-    capsule = int(mujoco.mjtGeom.mjGEOM_CAPSULE)
-    for g in ids:
-        p = data.geom_xpos[g]
-        if int(model.geom_type[g]) == capsule:
-            radius, half_len = model.geom_size[g, 0], model.geom_size[g, 1]
-            axis = data.geom_xmat[g].reshape(3, 3)[:, 2]
-            centers = (np.stack([p + half_len * axis, p - half_len * axis]) - camera_pos_m)
-            centers = centers @ camera_rot
-            radii = np.array([radius, radius])
-            if not np.all(-centers[:, 2] - radius > 1e-6):
-                centers, radii = ((p - camera_pos_m) @ camera_rot)[None], model.geom_rbound[[g]]
-        else:
-            centers, radii = ((p - camera_pos_m) @ camera_rot)[None], model.geom_rbound[[g]]
-        extents, visible = _sphere_pixel_extents(centers, radii, intrinsics)
-        if not visible.all():  # a sphere behind the camera; capsules only get here when in front
-            continue
-        box = np.array([[extents[:, 0].min(), extents[:, 1].max(),
-                         extents[:, 2].min(), extents[:, 3].max()]])
-        u0, u1, v0, v1 = _round_extents(box, intrinsics, inflate_px)[0]
+    if ids.size == 0:
+        return mask
+    k = ids.size
+    pos_cam = (data.geom_xpos[ids] - camera_pos_m) @ camera_rot  # (k, 3)
+    axis_cam = data.geom_xmat[ids].reshape(k, 3, 3)[:, :, 2] @ camera_rot  # capsule axes
+    half_len = model.geom_size[ids, 1]
+    cap_radius = model.geom_size[ids, 0]
+    ends = np.stack(
+        [pos_cam + half_len[:, None] * axis_cam, pos_cam - half_len[:, None] * axis_cam], axis=1
+    )  # (k, 2, 3)
+    use_caps = (model.geom_type[ids] == int(mujoco.mjtGeom.mjGEOM_CAPSULE)) & np.all(
+        -ends[:, :, 2] - cap_radius[:, None] > 1e-6, axis=1
+    )
+    # Two spheres per geom: the end caps of a capsule in front, else the bounding sphere twice.
+    centers = np.where(use_caps[:, None, None], ends, pos_cam[:, None, :]).reshape(2 * k, 3)
+    radii = np.repeat(np.where(use_caps, cap_radius, model.geom_rbound[ids]), 2)
+    extents, visible = _sphere_pixel_extents(centers, radii, intrinsics)
+    extents = extents.reshape(k, 2, 4)
+    box = np.stack(
+        [
+            extents[:, :, 0].min(axis=1),
+            extents[:, :, 1].max(axis=1),
+            extents[:, :, 2].min(axis=1),
+            extents[:, :, 3].max(axis=1),
+        ],
+        axis=1,
+    )
+    # A sphere behind the camera is invisible (capsules only use end caps when in front).
+    shown = visible.reshape(k, 2).all(axis=1)
+    for u0, u1, v0, v1 in _round_extents(box[shown], intrinsics, inflate_px):
         if u0 <= u1 and v0 <= v1:
             mask[v0 : v1 + 1, u0 : u1 + 1] = True
     return mask
 
 
+def _make_frame(
+    intrinsics: CameraIntrinsics,
+    t_s: float,
+    pos: FloatArray,
+    rot: FloatArray,
+    dist: FloatArray,
+    geom: npt.NDArray[np.int32],
+    rng: np.random.Generator | None,
+    faults: SensorFaults,
+    latency_s: float,
+    human_only: bool,
+) -> DepthFrame:
+    """Frame from per-pixel ray distances (H * W,) in pixel order (-1 or NaN = no hit)."""
+    dist[dist < 0.0] = np.nan
+    depth = _apply_faults(dist, intrinsics, rng, faults)
+    geom[~np.isfinite(depth)] = -1
+    shape = (intrinsics.height_px, intrinsics.width_px)
+    return DepthFrame(
+        t_capture_s=t_s,
+        depth_m=depth.astype(np.float32).reshape(shape),
+        geom_id=geom.reshape(shape),
+        camera_pos_m=pos,
+        camera_rot=rot,
+        dropped=False,
+        latency_s=latency_s,
+        intrinsics=intrinsics,
+        human_only=human_only,
+    )
+
+
 class RayCastDepthCamera:
     """Depth camera by ``mj_multiRay``, one ray per pixel, over the collision geometry.
+
+    Static-geometry cache (``cache_static=True``, the default): geoms welded to the world (floor,
+    obstacles, the robot base) never move, so their per-pixel hits are cast once (per camera pose
+    and static-geom pose) and kept. Each frame then casts, with every geom group, only the pixels
+    whose rays can meet a moving geom (human, robot links; their bounding spheres projected
+    conservatively by :func:`geom_pixel_mask`); elsewhere only static geoms can be hit and the
+    cached hit is used. The result is bit-identical to casting every pixel (``cache_static=False``;
+    checked in the tests), at a fraction of the cost. The cache is disabled automatically when a
+    moving geom is a plane (unbounded).
 
     Args:
         model: Compiled model.
@@ -532,12 +652,17 @@ class RayCastDepthCamera:
         geomgroup: Six 0/1 flags of the geom groups the rays test; default world + human + robot
             collision.
         n_threads: Threads a frame is split over (the calling thread is one of them).
+        cache_static: Reuse the static geoms' hits between frames (see above).
     """
 
     def __init__(
-        self, model: mujoco.MjModel, camera_id: int,
+        self,
+        model: mujoco.MjModel,
+        camera_id: int,
         intrinsics: CameraIntrinsics | None = None,
-        geomgroup: Sequence[int] = COLLISION_GEOMGROUP, n_threads: int = 2,
+        geomgroup: Sequence[int] = COLLISION_GEOMGROUP,
+        n_threads: int = 2,
+        cache_static: bool = True,
     ) -> None:
         if not 0 <= camera_id < model.ncam:
             raise ScenarioError(f"camera_id = {camera_id}: model has {model.ncam} cameras")
@@ -546,19 +671,35 @@ class RayCastDepthCamera:
         self.intrinsics = intrinsics or CameraIntrinsics()
         self.n_threads = int(n_threads)
         self._rays_cam = pixel_rays_camera(self.intrinsics)
-        self._caster = _RayCaster(
-            model, geomgroup, int(model.cam_bodyid[camera_id]), _max_ray_length(self.intrinsics),
-            self.n_threads,
+        camera_body = int(model.cam_bodyid[camera_id])
+        self._caster = RayCaster(
+            model, geomgroup, camera_body, max_ray_length_m(self.intrinsics), self.n_threads
         )
+        n_px = self.intrinsics.n_pixels
         # Full frame: pixels dealt to threads interleaved; rays stored in that order.
-        self._full_order, self._full_chunks = _interleave(
-            np.arange(self.intrinsics.n_pixels, dtype=np.int64), self.n_threads
+        self._full_order, self._full_chunks = interleave_chunks(
+            np.arange(n_px, dtype=np.int64), self.n_threads
         )
         # World-frame rays, recomputed only when the camera rotates (a mounted camera: once).
-        # Both captures index these same arrays, so a pixel's ray is bit-identical in both.
+        # Every capture indexes these same arrays, so a pixel's ray is bit-identical in all.
         self._rot_key: bytes | None = None
         self._vec_pixel = np.empty((0, 3))
         self._vec_full = np.empty((0, 3))
+        # Geoms the rays can see, split into static (welded to the world) and moving ones.
+        group_on = self._caster.geomgroup[np.clip(model.geom_group, 0, mujoco.mjNGROUP - 1)] > 0
+        seen = group_on & (model.geom_bodyid != camera_body)
+        static = model.body_weldid[model.geom_bodyid] == 0
+        self._static_geoms = np.flatnonzero(seen & static)
+        self._moving_geoms = np.flatnonzero(seen & ~static)
+        unbounded = np.isin(
+            model.geom_type[self._moving_geoms],
+            [int(mujoco.mjtGeom.mjGEOM_PLANE), int(mujoco.mjtGeom.mjGEOM_HFIELD)],
+        )
+        self.cache_static = bool(cache_static and not unbounded.any())
+        self._static_key: bytes | None = None
+        self._static_dist = np.empty(0)
+        self._static_geom = np.empty(0, dtype=np.int32)
+        self._static_data = mujoco.MjData(model) if self.cache_static else None
 
     def close(self) -> None:
         """Stop the worker threads (also done when the camera is garbage collected)."""
@@ -581,27 +722,62 @@ class RayCastDepthCamera:
             self._vec_full = self._vec_pixel[self._full_order]
             self._rot_key = key
 
-    def _finish(
-        self, data: mujoco.MjData, pos: FloatArray, rot: FloatArray, pixels: IntArray,
-        vec: FloatArray, chunks: list[slice], rng: np.random.Generator | None,
-        faults: SensorFaults, latency_s: float, human_only: bool,
-    ) -> DepthFrame:
-        dist, geom = self._caster.cast(data, pos, vec, chunks)
-        dist[dist < 0.0] = np.nan
-        depth = _apply_faults(dist, self.intrinsics, rng, faults)
-        geom[~np.isfinite(depth)] = -1
-        frame = _empty_frame(
-            self.intrinsics, float(data.time), pos, rot, False, latency_s, human_only
+    def _cast_all(
+        self, data: mujoco.MjData, pos: FloatArray
+    ) -> tuple[FloatArray, npt.NDArray[np.int32]]:
+        """Every pixel's ray; distance and geom (H * W,) in pixel order."""
+        dist_i, geom_i = self._caster.cast(data, pos, self._vec_full, self._full_chunks)
+        dist = np.empty_like(dist_i)
+        geom = np.empty_like(geom_i)
+        dist[self._full_order] = dist_i
+        geom[self._full_order] = geom_i
+        return dist, geom
+
+    def _cast_into(
+        self,
+        data: mujoco.MjData,
+        pos: FloatArray,
+        pixel_mask: npt.NDArray[np.bool_],
+        dist: FloatArray,
+        geom: npt.NDArray[np.int32],
+    ) -> None:
+        """Cast the pixels of ``pixel_mask`` (H, W), writing into ``dist``/``geom`` (H * W,)."""
+        pixels, chunks = interleave_chunks(np.flatnonzero(pixel_mask.reshape(-1)), self.n_threads)
+        dist_i, geom_i = self._caster.cast(data, pos, self._vec_pixel[pixels], chunks)
+        dist[pixels] = dist_i
+        geom[pixels] = geom_i
+
+    def _static_hits(
+        self, data: mujoco.MjData, pos: FloatArray, rot: FloatArray
+    ) -> tuple[FloatArray, npt.NDArray[np.int32]]:
+        """Per-pixel hits of the static geoms alone, cast again only when their pose changed."""
+        key = b"".join(
+            a.tobytes()
+            for a in (
+                pos,
+                rot,
+                data.geom_xpos[self._static_geoms],
+                data.geom_xmat[self._static_geoms],
+            )
         )
-        frame.depth_m.reshape(-1)[pixels] = depth
-        frame.geom_id.reshape(-1)[pixels] = geom
-        return frame
+        if key != self._static_key:
+            sd = self._static_data
+            assert sd is not None
+            for name in _POSE_FIELDS:
+                getattr(sd, name)[:] = getattr(data, name)
+            # Park the moving geoms 1e6 m behind the camera: no pixel ray can reach them.
+            sd.geom_xpos[self._moving_geoms] = pos + 1e6 * rot[:, 2]
+            self._static_dist, self._static_geom = self._cast_all(sd, pos)
+            self._static_key = key
+        return self._static_dist, self._static_geom
 
     def capture(
-        self, data: mujoco.MjData, rng: np.random.Generator | None = None,
+        self,
+        data: mujoco.MjData,
+        rng: np.random.Generator | None = None,
         faults: SensorFaults = NO_FAULTS,
     ) -> DepthFrame:
-        """Image the state in ``data`` (after ``mj_kinematics``): every pixel is cast.
+        """Image the state in ``data`` (after ``mj_kinematics``): every pixel.
 
         Args:
             data: State to image; ``geom_xpos``/``geom_xmat`` and body poses must be current.
@@ -613,16 +789,25 @@ class RayCastDepthCamera:
         """
         dropped, jitter = _frame_faults(rng, faults)
         pos, rot = self.pose(data)
+        t_s = float(data.time)
         if dropped:
-            return _empty_frame(self.intrinsics, float(data.time), pos, rot, True, jitter, False)
+            return _empty_frame(self.intrinsics, t_s, pos, rot, True, jitter, False)
         self._world_rays(rot)
-        return self._finish(
-            data, pos, rot, self._full_order, self._vec_full, self._full_chunks, rng, faults,
-            jitter, False,
-        )
+        if self.cache_static:
+            static_dist, static_geom = self._static_hits(data, pos, rot)
+            dist, geom = static_dist.copy(), static_geom.copy()
+            moving = geom_pixel_mask(
+                self.model, data, self._moving_geoms, pos, rot, self.intrinsics
+            )
+            self._cast_into(data, pos, moving, dist, geom)
+        else:
+            dist, geom = self._cast_all(data, pos)
+        return _make_frame(self.intrinsics, t_s, pos, rot, dist, geom, rng, faults, jitter, False)
 
     def human_mask(
-        self, data: mujoco.MjData, human_geom_ids: Sequence[int] | npt.ArrayLike,
+        self,
+        data: mujoco.MjData,
+        human_geom_ids: Sequence[int] | npt.ArrayLike,
         inflate_px: int = 1,
     ) -> npt.NDArray[np.bool_]:
         """Conservative (H, W) mask of the pixels whose rays can hit a human geom."""
@@ -632,8 +817,11 @@ class RayCastDepthCamera:
         )
 
     def capture_human_points(
-        self, data: mujoco.MjData, human_geom_ids: Sequence[int] | npt.ArrayLike,
-        rng: np.random.Generator | None = None, faults: SensorFaults = NO_FAULTS,
+        self,
+        data: mujoco.MjData,
+        human_geom_ids: Sequence[int] | npt.ArrayLike,
+        rng: np.random.Generator | None = None,
+        faults: SensorFaults = NO_FAULTS,
         inflate_px: int = 1,
     ) -> DepthFrame:
         """Like :meth:`capture`, casting only the rays of pixels that can see a human geom.
@@ -642,22 +830,24 @@ class RayCastDepthCamera:
         inflated by ``inflate_px``) and only those pixels are cast. The rays still test every geom
         group of the camera (world + human + robot collision), because the robot or an obstacle
         can occlude the human: on the masked pixels the depth and geom id are bit-identical to
-        :meth:`capture` without noise (with noise, the draws differ but follow the same law), so
+        :meth:`capture` without noise (with noise the draws differ but follow the same law), so
         the human points equal the full frame's. Pixels outside the mask are NaN / -1 and the
         frame has ``human_only=True``.
         """
         dropped, jitter = _frame_faults(rng, faults)
         pos, rot = self.pose(data)
+        t_s = float(data.time)
         if dropped:
-            return _empty_frame(self.intrinsics, float(data.time), pos, rot, True, jitter, True)
+            return _empty_frame(self.intrinsics, t_s, pos, rot, True, jitter, True)
+        self._world_rays(rot)
         mask = geom_pixel_mask(
             self.model, data, human_geom_ids, pos, rot, self.intrinsics, inflate_px
         )
-        pixels, chunks = _interleave(np.flatnonzero(mask.reshape(-1)), self.n_threads)
-        self._world_rays(rot)
-        return self._finish(
-            data, pos, rot, pixels, self._vec_pixel[pixels], chunks, rng, faults, jitter, True
-        )
+        n_px = self.intrinsics.n_pixels
+        dist = np.full(n_px, np.nan)
+        geom = np.full(n_px, -1, dtype=np.int32)
+        self._cast_into(data, pos, mask, dist, geom)
+        return _make_frame(self.intrinsics, t_s, pos, rot, dist, geom, rng, faults, jitter, True)
 
 
 class GLDepthCamera:
@@ -672,13 +862,17 @@ class GLDepthCamera:
     (segmentation) pass when ``with_geom_id`` is set, else it is -1 everywhere.
 
     Unlike the ray caster this backend reads ``data.cam_xpos``/``cam_xmat``: call it after
-    ``mj_forward`` (or ``mj_kinematics`` + ``mj_camlight``). Not exercised on machines without GL.
+    ``mj_forward`` (or ``mj_kinematics`` + ``mj_camlight``). With EGL on llvmpipe it agrees with
+    the ray caster to < 1 um median (float32 depth buffer) and a few mm at silhouette pixels.
     """
 
     def __init__(
-        self, model: mujoco.MjModel, camera_id: int,
+        self,
+        model: mujoco.MjModel,
+        camera_id: int,
         intrinsics: CameraIntrinsics | None = None,
-        geomgroup: Sequence[int] = COLLISION_GEOMGROUP, with_geom_id: bool = True,
+        geomgroup: Sequence[int] = COLLISION_GEOMGROUP,
+        with_geom_id: bool = True,
     ) -> None:
         backend = os.environ.get("MUJOCO_GL", "").lower()
         if backend not in ("egl", "osmesa"):
@@ -713,10 +907,12 @@ class GLDepthCamera:
         self._renderer.close()
 
     def capture(
-        self, data: mujoco.MjData, rng: np.random.Generator | None = None,
+        self,
+        data: mujoco.MjData,
+        rng: np.random.Generator | None = None,
         faults: SensorFaults = NO_FAULTS,
     ) -> DepthFrame:
-        """Render the state in ``data`` (after ``mj_forward``); see :meth:`RayCastDepthCamera.capture`."""
+        """Render the state in ``data`` (after ``mj_forward``), else as the ray-cast ``capture``."""
         dropped, jitter = _frame_faults(rng, faults)
         pos, rot = camera_pose(self.model, data, self.camera_id)
         if dropped:
@@ -738,34 +934,49 @@ class GLDepthCamera:
         geom[~np.isfinite(depth)] = -1
         shape = (self.intrinsics.height_px, self.intrinsics.width_px)
         return DepthFrame(
-            t_capture_s=float(data.time), depth_m=depth.astype(np.float32).reshape(shape),
-            geom_id=geom.reshape(shape), camera_pos_m=pos, camera_rot=rot, dropped=False,
-            latency_s=jitter, intrinsics=self.intrinsics,
+            t_capture_s=float(data.time),
+            depth_m=depth.astype(np.float32).reshape(shape),
+            geom_id=geom.reshape(shape),
+            camera_pos_m=pos,
+            camera_rot=rot,
+            dropped=False,
+            latency_s=jitter,
+            intrinsics=self.intrinsics,
         )
 
 
-def _median_ms(fn: object, n_frames: int) -> float:
+def _median_ms(fn: Callable[[], object], n_frames: int) -> float:
     times = []
     for _ in range(n_frames):
         t0 = time.perf_counter()
-        fn()  # type: ignore[operator]
+        fn()
         times.append((time.perf_counter() - t0) * 1e3)
     return statistics.median(times)
 
 
 def benchmark_capture(
-    n_frames: int = 20, n_threads: Sequence[int] = (1, 2),
+    n_frames: int = 20,
+    n_threads: Sequence[int] = (1, 2),
     intrinsics: CameraIntrinsics | None = None,
     human_xy_m: tuple[float, float] = (1.5, 0.0),
 ) -> dict[str, float]:
     """Median per-frame cost [ms] of full-frame vs human-only capture on the real cell.
 
-    The human stands at ``human_xy_m`` (robot at its zero configuration), no faults.
+    The human stands at ``human_xy_m`` (robot at its zero configuration), no faults. The
+    full frame is timed with the static-geometry cache (warm, the steady state of a mounted
+    camera) and without it (every pixel cast every frame).
+
+    Args:
+        n_frames: Frames timed per variant.
+        n_threads: Thread counts to time.
+        intrinsics: Camera intrinsics; default Kinect v2 (512 x 424).
+        human_xy_m: Where the human's root stands [m].
 
     Returns:
-        ``{"full_<n>t_ms", "human_<n>t_ms"}`` for each thread count n, plus
-        ``"human_pixel_fraction"`` (share of pixels the human-only capture casts) and
-        ``"width_px"``, ``"height_px"``.
+        For each thread count n: ``"full_<n>t_ms"`` (static cache), ``"full_nocache_<n>t_ms"``,
+        ``"human_<n>t_ms"``; plus ``"human_pixel_fraction"`` and ``"moving_pixel_fraction"``
+        (share of pixels cast per frame by the human-only / cached full capture), ``"width_px"``
+        and ``"height_px"``.
     """
     from safety_sim.scene import build_scene  # the cell needs Menagerie; import on demand
 
@@ -779,13 +990,21 @@ def benchmark_capture(
     mujoco.mj_kinematics(model, data)
     intr = intrinsics or CameraIntrinsics()
     result: dict[str, float] = {"width_px": intr.width_px, "height_px": intr.height_px}
+    humans = index.human_geoms
     for n in n_threads:
         with RayCastDepthCamera(model, index.camera, intr, n_threads=n) as cam:
-            cam.capture(data)  # warm-up
+            cam.capture(data)  # warm-up: fills the static cache
             result[f"full_{n}t_ms"] = _median_ms(lambda: cam.capture(data), n_frames)
-            cam.capture_human_points(data, index.human_geoms)
+            cam.capture_human_points(data, humans)
             result[f"human_{n}t_ms"] = _median_ms(
-                lambda: cam.capture_human_points(data, index.human_geoms), n_frames
+                lambda: cam.capture_human_points(data, humans), n_frames
             )
-            result["human_pixel_fraction"] = float(cam.human_mask(data, index.human_geoms).mean())
+            result["human_pixel_fraction"] = float(cam.human_mask(data, humans).mean())
+            pos, rot = cam.pose(data)
+            result["moving_pixel_fraction"] = float(
+                geom_pixel_mask(model, data, cam._moving_geoms, pos, rot, intr).mean()
+            )
+        with RayCastDepthCamera(model, index.camera, intr, n_threads=n, cache_static=False) as cam:
+            cam.capture(data)
+            result[f"full_nocache_{n}t_ms"] = _median_ms(lambda: cam.capture(data), n_frames)
     return result

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -39,12 +39,18 @@ FloatArray = NDArray[np.float64]
 
 # Point sets whose extent across the principal axis is at most this fraction of the extent along
 # it are treated as collinear (their Löwner-John ellipse is a segment, area 0).
-_COLLINEAR_REL = 1e-9
+_COLLINEAR_REL = 1e-10
+# Coordinates beyond this magnitude (metres!) are rejected: squares of them would overflow.
+_MAX_COORD = 1e100
 # Point sets larger than this are pre-filtered (Akl-Toussaint octagon) before Qhull.
 _PREFILTER_MIN_POINTS = 64
+# Above this many candidates Qhull costs more than it saves.
+_HULL_MAX_POINTS = 1000
 # Bisection on a bracket of doubles halves it until two neighbouring doubles remain; 1100 steps
 # cover the full exponent range (53 mantissa bits + 1074 binades) even for roots near 0.
 _MAX_BISECTIONS = 1100
+# Newton re-optimisation is used on supports up to this size (the optimum needs at most 5).
+_NEWTON_MAX_SUPPORT = 12
 _EPS = float(np.finfo(np.float64).eps)
 
 
@@ -82,6 +88,8 @@ def _readonly(arr: FloatArray) -> FloatArray:
 
 def _normalised_radius_sq(u: FloatArray, v: FloatArray, a: float, b: float) -> FloatArray:
     """``(u/a)^2 + (v/b)^2`` with the degenerate conventions ``0/0 = 0`` and ``x/0 = inf``."""
+    if a > 0.0 and b > 0.0:  # same values as the general branch, without its overhead
+        return np.square(u / a) + np.square(v / b)
     with np.errstate(divide="ignore", invalid="ignore"):
         tu = np.where(u == 0.0, 0.0, np.square(u / a))
         tv = np.where(v == 0.0, 0.0, np.square(v / b))
@@ -109,6 +117,8 @@ class Ellipse2D:
     center_m: FloatArray
     semi_axes_m: FloatArray
     angle_rad: float
+    _cos: float = field(init=False, repr=False, compare=False, default=1.0)
+    _sin: float = field(init=False, repr=False, compare=False, default=0.0)
 
     def __post_init__(self) -> None:
         center = _as_xy(self.center_m, "center_m")
@@ -120,6 +130,8 @@ class Ellipse2D:
             raise GeometryError(f"angle_rad must be finite, got {angle}")
         if not -math.pi / 2 <= angle < math.pi / 2:
             angle = (angle + math.pi / 2) % math.pi - math.pi / 2
+            if angle >= math.pi / 2:  # rounding
+                angle -= math.pi
         object.__setattr__(self, "center_m", _readonly(center))
         object.__setattr__(self, "semi_axes_m", _readonly(axes))
         object.__setattr__(self, "angle_rad", angle)
@@ -173,7 +185,7 @@ class Ellipse2D:
         return out[0] if single else out
 
     def _local(self, pts: FloatArray) -> tuple[FloatArray, FloatArray]:
-        c, s = self._cos, self._sin  # type: ignore[attr-defined]
+        c, s = self._cos, self._sin
         dx = pts[:, 0] - self.center_m[0]
         dy = pts[:, 1] - self.center_m[1]
         return dx * c + dy * s, dy * c - dx * s
@@ -216,7 +228,7 @@ class Ellipse2D:
         t = np.linspace(0.0, 2.0 * math.pi, n, endpoint=closed)
         a, b = self.semi_axes_m
         u, v = a * np.cos(t), b * np.sin(t)
-        c, s = self._cos, self._sin  # type: ignore[attr-defined]
+        c, s = self._cos, self._sin
         out = np.stack([self.center_m[0] + c * u - s * v, self.center_m[1] + s * u + c * v], 1)
         if closed and n > 1:
             out[-1] = out[0]
@@ -234,7 +246,7 @@ class Ellipse2D:
         a, b = self.semi_axes_m
         if b == 0.0:
             raise GeometryError("a degenerate ellipse (b == 0) has no finite shape matrix")
-        c, s = self._cos, self._sin  # type: ignore[attr-defined]
+        c, s = self._cos, self._sin
         rot = np.array([[c, -s], [s, c]])
         return (rot * np.array([1.0 / a**2, 1.0 / b**2])) @ rot.T
 
@@ -315,142 +327,224 @@ class SeparationGeometry:
 def _octagon_prefilter(pts: FloatArray) -> FloatArray:
     """Drop points strictly inside the octagon of extreme points (Akl-Toussaint heuristic).
 
-    ``pts`` must be O(1)-scaled. Points strictly inside a polygon spanned by input points
-    cannot be hull vertices; a margin keeps rounding from discarding a hull vertex (and the
-    final containment pass checks every input point anyway).
+    ``pts`` has shape ``(2, N)`` (coordinates in rows, for fast reductions) and must be
+    O(1)-scaled. Points strictly inside a polygon spanned by input points are not hull
+    vertices; the 1e-9 margin keeps rounding from discarding a hull vertex (and the final
+    containment pass checks every input point anyway). Returns the kept columns.
     """
     r = math.sqrt(0.5)
     dirs = np.array([[1.0, r, 0.0, -r, -1.0, -r, 0.0, r], [0.0, r, 1.0, r, 0.0, -r, -1.0, -r]])
-    idx = np.argmax(pts @ dirs, axis=0)  # extreme points in counter-clockwise order
-    keep_idx = [int(idx[0])]
-    for i in idx[1:]:
-        if i != keep_idx[-1]:
-            keep_idx.append(int(i))
-    if len(keep_idx) > 1 and keep_idx[-1] == keep_idx[0]:
-        keep_idx.pop()
-    if len(keep_idx) < 3:
+    buf = dirs.T @ pts  # (8, N), reused below: large temporaries are slow to allocate
+    idx: list[int] = []
+    for i in np.argmax(buf, axis=1).tolist():  # extreme points, counter-clockwise
+        if not idx or i != idx[-1]:
+            idx.append(i)
+    if len(idx) > 1 and idx[-1] == idx[0]:
+        idx.pop()
+    if len(idx) < 3:
         return pts
-    poly = pts[keep_idx]
-    edges = np.roll(poly, -1, axis=0) - poly
-    rel_x = pts[:, 0][None, :] - poly[:, 0][:, None]
-    rel_y = pts[:, 1][None, :] - poly[:, 1][:, None]
-    cross = edges[:, 0][:, None] * rel_y - edges[:, 1][:, None] * rel_x
-    strictly_inside = np.all(cross > 1e-9, axis=0)
-    return pts[~strictly_inside]
+    poly = pts[:, idx]  # (2, k)
+    edges = np.roll(poly, -1, axis=1) - poly
+    lengths = np.hypot(edges[0], edges[1])
+    if not np.all(lengths > 0.0):
+        return pts
+    normals_t = (np.stack([-edges[1], edges[0]]) / lengths).T  # inward unit normals, (k, 2)
+    depth = np.matmul(normals_t, pts, out=buf[: len(idx)])
+    depth -= np.einsum("ji,ij->j", normals_t, poly)[:, None] + 1e-9
+    return np.compress(~(depth.min(axis=0) > 0.0), pts, axis=1)
 
 
-def _det3(m: FloatArray) -> float:
-    """Determinant of a 3x3 matrix (cofactor expansion; cheaper than LAPACK for one 3x3)."""
-    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
-    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+# The weight optimisation works on a handful of support points, where numpy's per-call overhead
+# dominates: the small linear algebra below is plain Python on floats; numpy is used for the
+# one O(K) operation per step (g for every candidate point).
+
+_Moments = tuple[float, float, float, float, float, float]
 
 
-def _reoptimise_on_support(
-    lifted: FloatArray, support: NDArray[np.intp], u: FloatArray, max_steps: int
-) -> tuple[NDArray[np.intp], FloatArray, int]:
-    """Maximise ``log det M(u)`` over weights on ``support`` only (fully corrective step).
+def _moments(xs: list[float], ys: list[float], idx: list[int], u: list[float]) -> _Moments:
+    """Entries ``(Sxx, Sxy, Syy, Sx, Sy, S1)`` of ``M(u) = sum_i u_i q_i q_i^T``."""
+    sxx = sxy = syy = sx = sy = s1 = 0.0
+    for i, ui in zip(idx, u, strict=True):
+        x, y = xs[i], ys[i]
+        ux, uy = ui * x, ui * y
+        sxx += ux * x
+        sxy += ux * y
+        syy += uy * y
+        sx += ux
+        sy += uy
+        s1 += ui
+    return sxx, sxy, syy, sx, sy, s1
 
-    Damped Newton on the simplex face: with ``G = Q^T M^{-1} Q`` (``Q`` the lifted support
-    points), gradient ``g = diag(G)`` and Hessian ``-(G * G)``, the step ``d`` solves the
-    bordered system ``[[G*G, 1], [1^T, 0]] [d; lam] = [g; 0]``. Steps are limited by a ratio
-    test (weights reaching 0 are dropped: the away/drop steps of Todd-Yildirim) and an Armijo
-    back-tracking line search. Stops when the Newton decrement ``g^T d`` is below 1e-14.
+
+def _det_moments(m: _Moments) -> float:
+    a, b, d, c, e, f = m  # M = [[a, b, c], [b, d, e], [c, e, f]]
+    return a * (d * f - e * e) + b * (c * e - b * f) + c * (b * e - c * d)
+
+
+def _inv_moments(m: _Moments) -> tuple[float, _Moments]:
+    """Determinant of ``M`` and the entries ``(i00, i01, i11, i02, i12, i22)`` of ``M^{-1}``."""
+    a, b, d, c, e, f = m
+    c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
+    c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * c00 + b * c01 + c * c02
+    if not det > 0.0:
+        return det, (math.nan,) * 6
+    r = 1.0 / det
+    return det, (c00 * r, c01 * r, c11 * r, c02 * r, c12 * r, c22 * r)
+
+
+def _newton_step(
+    xs: list[float], ys: list[float], idx: list[int], u: list[float], m_inv: _Moments, det: float
+) -> tuple[list[int], list[float]] | None:
+    """One damped Newton step of ``f = log det M(u)`` on the simplex face of the support ``idx``.
+
+    Gradient ``g_i = q_i^T M^{-1} q_i``, Hessian ``-(G * G)`` with ``G_ij = q_i^T M^{-1} q_j``;
+    the step ``d`` solves the bordered system ``[[G*G, 1], [1^T, 0]] [d; lam] = [g; 0]``
+    (``sum d = 0``). Weights that are (nearly) zero and would decrease are fixed at 0 and the
+    step recomputed without them (active set); a ratio test drops weights reaching 0 and Armijo
+    back-tracking ensures ascent.
 
     Returns:
-        ``(support, u, newton_steps)`` with all returned weights > 0 and summing to 1.
+        The new support and its weights (all > 0, summing to 1), or None when no ascent is
+        possible (converged or stalled).
     """
-    steps = 0
-    while steps < max_steps:
-        qs = lifted[:, support]
-        m = support.size
-        mat = (qs * u) @ qs.T
-        gram = qs.T @ np.linalg.solve(mat, qs)
-        g = np.diagonal(gram)
-        kkt = np.zeros((m + 1, m + 1))
-        kkt[:m, :m] = gram * gram
-        kkt[m, :m] = 1.0
-        kkt[:m, m] = 1.0
-        rhs = np.zeros(m + 1)
-        rhs[:m] = g
+    i00, i01, i11, i02, i12, i22 = m_inv
+    m = len(idx)
+    px = [xs[i] for i in idx]
+    py = [ys[i] for i in idx]
+    w0 = [i00 * x + i01 * y + i02 for x, y in zip(px, py, strict=True)]
+    w1 = [i01 * x + i11 * y + i12 for x, y in zip(px, py, strict=True)]
+    w2 = [i02 * x + i12 * y + i22 for x, y in zip(px, py, strict=True)]
+    gram = [
+        [px[r] * w0[s] + py[r] * w1[s] + w2[s] for s in range(m)] for r in range(m)
+    ]  # symmetric up to rounding
+    g = [gram[r][r] for r in range(m)]
+    u = list(u)
+    free = list(range(m))
+    d = [0.0] * m
+    while True:
+        size = len(free)
+        kkt = [[gram[r][s] * gram[r][s] for s in free] + [1.0] for r in free]
+        kkt.append([1.0] * size + [0.0])
+        rhs = np.array([g[r] for r in free] + [0.0])
         try:
-            d = np.linalg.solve(kkt, rhs)[:m]
+            sol = np.linalg.solve(np.array(kkt), rhs).tolist()
         except np.linalg.LinAlgError:
-            d = np.linalg.lstsq(kkt, rhs, rcond=None)[0][:m]
-        decrement = float(g @ d)
-        if not (decrement > 1e-14 and np.all(np.isfinite(d))):
+            sol = np.linalg.lstsq(np.array(kkt), rhs, rcond=None)[0].tolist()
+        # Enforce sum(d) = 0 exactly (a least-squares solution of a singular system, e.g. six
+        # support points on one conic, need not satisfy it).
+        shift = math.fsum(sol[:size]) / size
+        d = [0.0] * m
+        for r, dr in zip(free, sol, strict=False):
+            d[r] = dr - shift
+        decrement = math.fsum(gr * dr for gr, dr in zip(g, d, strict=True))  # = d^T (G*G) d
+        if not (decrement > 1e-15 and math.isfinite(decrement)):
+            return None
+        blocking = [r for r in free if d[r] < 0.0 and u[r] <= 1e-9 * -d[r]]
+        if not blocking:
             break
-        steps += 1
-        ratios = np.where(d < 0.0, u / np.maximum(-d, 1e-300), np.inf)
-        alpha_max = float(ratios.min())
-        alpha = min(1.0, alpha_max)
-        f0 = math.log(_det3(mat))
-        while True:
-            trial = u + alpha * d
-            if alpha == alpha_max:
-                trial[ratios <= alpha_max] = 0.0
-            trial = np.maximum(trial, 0.0)
-            det = _det3((qs * trial) @ qs.T)
-            if det > 0.0 and math.log(det) >= f0 + 0.1 * alpha * decrement:
-                break
-            alpha *= 0.5
-            if alpha < 1e-12:
-                return support, u, steps
-        keep = trial > 0.0
-        support, u = support[keep], trial[keep] / trial[keep].sum()
-    return support, u, steps
+        if len(blocking) == len(free):
+            return None
+        for r in blocking:
+            u[r] = 0.0
+        free = [r for r in free if r not in blocking]
+        total = math.fsum(u)
+        u = [ur / total for ur in u]
+        det = _det_moments(_moments(xs, ys, idx, u))
+        if not det > 0.0:
+            return None
+    ratios = [ur / -dr if dr < 0.0 else math.inf for ur, dr in zip(u, d, strict=True)]
+    alpha_max = min(ratios)
+    alpha = min(1.0, alpha_max)
+    f0 = math.log(det)
+    while alpha > 1e-12:
+        trial = [max(ur + alpha * dr, 0.0) for ur, dr in zip(u, d, strict=True)]
+        if alpha == alpha_max:
+            trial = [0.0 if rt <= alpha_max else t for rt, t in zip(ratios, trial, strict=True)]
+        total = math.fsum(trial)
+        trial = [t / total for t in trial]  # (clipping at 0 may change the sum)
+        det_t = _det_moments(_moments(xs, ys, idx, trial))
+        if det_t > 0.0 and math.log(det_t) >= f0 + 0.1 * alpha * decrement:
+            kept = [(i, t) for i, t in zip(idx, trial, strict=True) if t > 0.0]
+            return [i for i, _ in kept], [t for _, t in kept]
+        alpha *= 0.5
+    return None
 
 
 def _mvee_weights(verts: FloatArray, tol: float, max_iter: int) -> tuple[FloatArray, int, bool]:
-    """Khachiyan / Todd-Yildirim with fully corrective Newton re-optimisation on the core set.
+    """Khachiyan / Todd-Yildirim iterations with Newton re-optimisation on the core set.
 
-    Dual problem: maximise ``log det M(u)``, ``M(u) = sum_i u_i q_i q_i^T`` over the unit
-    simplex, with lifted points ``q_i = (x_i, 1)``. Each outer iteration (i) re-optimises the
-    weights on the current support (:func:`_reoptimise_on_support`, which also performs the
-    away/drop steps), (ii) evaluates ``g_i = q_i^T M(u)^{-1} q_i`` for every point and stops
-    when ``max_i g_i <= n (1 + tol)`` with ``n = 3``, else (iii) takes Khachiyan's exact
-    line-search step toward the most violating point ``j`` (step ``(g_j - n) / (n (g_j - 1))``),
-    adding it to the support. Every step increases ``log det M``, so supports never repeat.
+    Dual problem: maximise ``f(u) = log det M(u)``, ``M(u) = sum_i u_i q_i q_i^T``, over the
+    unit simplex, with lifted points ``q_i = (x_i, 1)``. With ``g_i = q_i^T M(u)^{-1} q_i``,
+    ``sum_i u_i g_i = n = 3`` and ``u`` is optimal iff ``max_i g_i <= n``; the iteration stops
+    when ``max_i g_i <= n (1 + tol)``. Two kinds of step, each increasing ``f``:
+
+    * Khachiyan step toward the most violating point ``j`` (exact line search,
+      ``u <- (1 - lam) u + lam e_j``, ``lam = (g_j - n) / (n (g_j - 1))``); it adds ``j`` to
+      the support (core set).
+    * Newton step on the support (fully corrective, as in Todd-Yildirim's away steps but on
+      all support weights at once), see :func:`_newton_step`; weights reaching 0 are dropped
+      (the drop steps).
+
+    Each step first tries Newton on the support plus the most violating point ``j`` (entering
+    with weight 0); if that cannot increase ``u_j`` or stalls, Khachiyan's step toward ``j`` is
+    taken instead. Plain first-order Khachiyan/Todd-Yildirim needs thousands of iterations for
+    round point clouds (many nearly active points); this variant typically needs 5-15 steps.
 
     Args:
-        verts: ``(K, 2)`` well-scaled points (hull vertices), K >= 3, affinely spanning.
+        verts: ``(2, K)`` well-scaled points (hull vertices) in columns, K >= 3, affinely
+            spanning.
         tol: Relative tolerance ``epsilon`` of the stopping criterion.
         max_iter: Maximum number of steps (Khachiyan steps plus Newton steps).
 
     Returns:
-        ``(u, steps, converged)`` with ``u`` of shape ``(K,)``.
+        ``(u, steps, converged)`` with ``u`` of shape ``(K,)`` on the unit simplex.
     """
-    k = verts.shape[0]
+    k = verts.shape[1]
     n = 3.0
-    lifted = np.empty((3, k))
-    lifted[:2] = verts.T
-    lifted[2] = 1.0
+    xs, ys = verts[0].tolist(), verts[1].tolist()
+    # g(x, y) = [x y 1] M^{-1} [x y 1]^T as a linear form in quadratic features.
+    feats = np.empty((6, k))
+    feats[0] = verts[0] * verts[0]
+    feats[1] = 2.0 * verts[0] * verts[1]
+    feats[2] = verts[1] * verts[1]
+    feats[3] = 2.0 * verts[0]
+    feats[4] = 2.0 * verts[1]
+    feats[5] = 1.0
     # Initial core set: the extremes along the first axis and the farthest point on each side
-    # of the line through them (affinely spanning for a non-degenerate hull).
-    i0, i1 = int(np.argmin(verts[:, 0])), int(np.argmax(verts[:, 0]))
-    edge = verts[i1] - verts[i0]
-    side = edge[0] * (verts[:, 1] - verts[i0, 1]) - edge[1] * (verts[:, 0] - verts[i0, 0])
-    support = np.unique(np.array([i0, i1, int(np.argmin(side)), int(np.argmax(side))]))
-    u = np.full(support.size, 1.0 / support.size)
+    # of the line through them (affinely spanning for a non-degenerate point set).
+    i0, i1 = int(np.argmin(verts[0])), int(np.argmax(verts[0]))
+    ex, ey = xs[i1] - xs[i0], ys[i1] - ys[i0]
+    side = ex * (verts[1] - ys[i0]) - ey * (verts[0] - xs[i0])
+    support = sorted({i0, i1, int(np.argmin(side)), int(np.argmax(side))})
+    u = [1.0 / len(support)] * len(support)
     threshold = n * (1.0 + tol)
     steps = 0
     while True:
-        support, u, used = _reoptimise_on_support(lifted, support, u, max(max_iter - steps, 1))
-        steps += used
-        qs = lifted[:, support]
-        g = np.einsum("ij,ij->j", lifted, np.linalg.solve((qs * u) @ qs.T, lifted))
+        det, m_inv = _inv_moments(_moments(xs, ys, support, u))
+        if not det > 0.0:  # numerically singular core set (not expected): give up safely
+            return np.full(k, 1.0 / k), steps, False
+        i00, i01, i11, i02, i12, i22 = m_inv
+        g = np.array([i00, i01, i11, i02, i12, i22]) @ feats
         j = int(np.argmax(g))
         g_j = float(g[j])
         if g_j <= threshold or steps >= max_iter:
             break
         steps += 1
+        trial_support, trial_u = (support, u) if j in support else (support + [j], u + [0.0])
+        result = None
+        if len(trial_support) <= _NEWTON_MAX_SUPPORT:
+            result = _newton_step(xs, ys, trial_support, trial_u, m_inv, det)
+        if result is not None:
+            support, u = result
+            continue
+        # Newton could not use j (or stalled): Khachiyan's step toward j always increases f.
         lam = (g_j - n) / (n * (g_j - 1.0))
-        u = u * (1.0 - lam)
-        pos = np.flatnonzero(support == j)
-        if pos.size:
-            u[pos[0]] += lam
-        else:
-            support = np.append(support, j)
-            u = np.append(u, lam)
+        support = trial_support
+        u = [
+            ui * (1.0 - lam) + (lam if i == j else 0.0)
+            for i, ui in zip(support, trial_u, strict=True)
+        ]
     full = np.zeros(k)
     full[support] = u
     return full, steps, g_j <= threshold
@@ -463,7 +557,7 @@ def _axes_from_factor(h: FloatArray, det: float) -> tuple[float, float, float]:
     cancellation; the small singular value is then ``det / sigma_1`` to full relative accuracy.
     """
     fro2 = float(np.sum(h * h))
-    disc = math.sqrt(max((fro2 - 2.0 * det) * (fro2 + 2.0 * det), 0.0))
+    disc = math.sqrt(max(fro2 - 2.0 * det, 0.0)) * math.sqrt(fro2 + 2.0 * det)
     sigma1 = math.sqrt(0.5 * (fro2 + disc))
     sigma2 = min(det / sigma1, sigma1) if sigma1 > 0.0 else 0.0
     hht = h @ h.T
@@ -477,20 +571,19 @@ def _enclose_all(
     """Rescale the ellipse by the minimal factor so that it contains every point exactly.
 
     Containment is verified with the exact floating-point test of :meth:`Ellipse2D.contains`
-    (``tol=0``); rounding is absorbed by a few ulp-sized extra enlargements. A segment
-    (``b == 0``) that misses points off its line by ``h`` (rounding, or a genuinely tiny
-    width) is replaced by an ellipse around the ``2a0 x 2h`` rectangle with ``a = a0 (1 + d)``,
+    (``tol=0``); rounding is absorbed by ulp-sized extra enlargements. A segment (``b == 0``)
+    that misses points off its line by ``h`` (rounding, or a genuinely tiny width) is replaced
+    by an ellipse around the ``2 a0 x 2 h`` rectangle with ``a = a0 (1 + d)``,
     ``b = h / sqrt(1 - (1 + d)^-2)`` and ``d = (h / a0)^(2/3)``, which lengthens it negligibly.
     """
     ell = Ellipse2D(center, np.array([a, b]), angle)
+    angle = ell.angle_rad  # normalised; centre and angle stay fixed, so u, v are reused
     u, v = ell._local(pts)
     if b == 0.0:
         h = float(np.max(np.abs(v)))
-        m = float(np.max(np.abs(u)))
-        a0 = max(a, m)
+        a0 = max(a, float(np.max(np.abs(u))))
         if a0 == 0.0:
-            # All points at the centre (q == 0) or only off the (meaningless) axis direction.
-            a = b = h
+            a = b = h  # all points on the (then arbitrary) minor axis, or all at the centre
         elif h > 0.0:
             d = max((h / a0) ** (2.0 / 3.0), 4.0 * _EPS)
             a, b = a0 * (1.0 + d), h / math.sqrt(1.0 - (1.0 + d) ** -2)
@@ -498,25 +591,28 @@ def _enclose_all(
                 a = b = math.hypot(a0, h)
         else:
             a = a0
-        ell = Ellipse2D(center, np.array([a, b]), ell.angle_rad)
-        u, v = ell._local(pts)
-    q = float(np.max(_normalised_radius_sq(u, v, a, b)))
-    if q > 0.0 and math.isfinite(q):
-        f = math.sqrt(q)
-        a, b = a * f, b * f
-    for attempt in range(1, 64):
-        ell = Ellipse2D(center, np.array([a, b]), ell.angle_rad)
-        u, v = ell._local(pts)
-        q = float(np.max(_normalised_radius_sq(u, v, a, b)))
-        if q <= 1.0:
-            return ell
-        f = math.sqrt(q) * (1.0 + attempt * _EPS) if math.isfinite(q) else 1.0 + attempt * _EPS
-        a, b = a * f, b * f
+    q = _normalised_radius_sq(u, v, a, b)
+    q_max = float(q.max())
+    if q_max == 0.0:
+        return Ellipse2D(center, np.array([a, b]), angle)
+    f = math.sqrt(q_max)
+    a, b = a * f, b * f
+    # In exact arithmetic every point now has q <= 1; only points with q close to q_max can be
+    # pushed above 1 by rounding (relative error ~1e-15), so only those are re-checked.
+    near = q >= q_max * (1.0 - 1e-9)
+    u_near, v_near = u[near], v[near]
+    for attempt in range(1, 200):
+        q_near = float(_normalised_radius_sq(u_near, v_near, a, b).max())
+        if q_near <= 1.0:
+            return Ellipse2D(center, np.array([a, b]), angle)
+        f = math.sqrt(q_near) * (1.0 + attempt * _EPS)
+        a = max(a * f, math.nextafter(a, math.inf))
+        b = max(b * f, math.nextafter(b, math.inf)) if b > 0.0 else 0.0
     raise RuntimeError("could not make the enclosing ellipse contain every point")  # unreachable
 
 
 def min_area_enclosing_ellipse(
-    points_xy: ArrayLike, tol: float = 1e-7, max_iter: int = 20_000
+    points_xy: ArrayLike, tol: float = 1e-7, max_iter: int = 1000
 ) -> Ellipse2D:
     """Minimum-area enclosing (Löwner-John) ellipse of a planar point set.
 
@@ -524,103 +620,106 @@ def min_area_enclosing_ellipse(
         1. Normalise: translate to the bounding-box centre, rotate to the principal axes
            (covariance) and scale each axis by its extent. The Löwner-John ellipse is affinely
            equivariant, so this only improves conditioning (thin sets stay well conditioned).
-        2. Convex hull (Akl-Toussaint octagon pre-filter for N > 64, then Qhull); only hull
-           vertices can touch the ellipse.
-        3. Khachiyan's algorithm with Todd-Yildirim away/drop steps (Wolfe-Atwood) on the hull
-           vertices ``x_i``: weights ``u`` on the simplex, lifted points ``q_i = (x_i, 1)``,
-           ``M(u) = sum_i u_i q_i q_i^T``, ``g_i = q_i^T M(u)^{-1} q_i`` (Sherman-Morrison
-           rank-one updates, refreshed every 64 steps). Convergence criterion:
-           ``max_i g_i <= 3 (1 + tol)``, i.e. every vertex satisfies
+        2. Convex hull: Akl-Toussaint octagon pre-filter (N > 64), then Qhull on the remaining
+           candidates (skipped when more than 1000 remain, e.g. points sampled on a convex
+           curve, where Qhull would dominate the run time; the result is the same because the
+           maximum of the convex ``g`` below is always attained at hull vertices).
+        3. Khachiyan's algorithm in the Todd-Yildirim form with away/drop steps, accelerated by
+           Newton re-optimisation of the weights on the core set (see ``_mvee_weights``):
+           weights ``u`` on the unit simplex, lifted points ``q_i = (x_i, 1)``,
+           ``M(u) = sum_i u_i q_i q_i^T``, ``g_i = q_i^T M(u)^{-1} q_i``. Convergence
+           criterion: ``max_i g_i <= 3 (1 + tol)``, i.e. every point satisfies
            ``(x - c)^T A (x - c) <= 1 + 1.5 tol`` for ``c = X u``,
-           ``A = (X diag(u) X^T - c c^T)^{-1} / 2``; the resulting area is within a factor of
-           about ``1 + 1.5 tol`` of the optimum.
+           ``A = (X diag(u) X^T - c c^T)^{-1} / 2``; the area of the rescaled ellipse is then
+           within a factor of about ``1 + 1.5 tol`` of the optimum.
         4. Safety: Khachiyan's ellipse need not contain every point, so it is rescaled about
            its centre by the minimal factor for which :meth:`Ellipse2D.contains` with
            ``tol=0`` holds for *every input point* (not only the hull vertices), plus a few ulp
            if rounding requires it.
 
+    Typical run time is about 1-2 ms for 5000 points (dominated by numpy call overhead).
+
     Degenerate inputs (documented behaviour):
         * N = 1, or all points identical: the point ellipse ``a = b = 0`` at that point.
-        * N = 2, or collinear points (extent across the principal axis <= 1e-9 of the extent
-          along it, or a flat Qhull hull): the segment between the extreme points, i.e. centre
-          at its midpoint, ``a`` = half its length, ``b = 0``. If points lie off that line
-          (rounding, or a width below the threshold) ``b`` becomes a tiny positive value
-          (about ``a^(1/3) h^(2/3)`` for an off-line distance ``h``) and ``a`` grows by the
-          relative amount ``(h / a)^(2/3)``, so that containment still holds exactly.
+        * N = 2, or collinear points (extent across the principal axis <= 1e-10 of the extent
+          along it): the segment between the extreme points, i.e. centre at its midpoint, ``a``
+          = half its length, ``b = 0``. If points lie off that line (rounding, or a width
+          below the threshold) by up to ``h``, ``b`` becomes a tiny positive value (about
+          ``a^(1/3) h^(2/3)``) and ``a`` grows by the relative amount ``(h / a)^(2/3)``, so
+          that containment still holds exactly. The area is then not minimal (but tiny).
 
     Args:
         points_xy: Points, shape ``(N, 2)`` (or ``(2,)`` for one point), metres, finite, N >= 1.
-        tol: Relative tolerance of the Khachiyan stopping criterion (> 0).
-        max_iter: Maximum number of Khachiyan/away steps. If reached, a ``RuntimeWarning`` is
-            issued; the result still contains every point but may be slightly larger than
-            optimal.
+        tol: Relative tolerance of the stopping criterion (> 0).
+        max_iter: Maximum number of Khachiyan plus Newton steps. If reached, a
+            ``RuntimeWarning`` is issued; the result still contains every point but may be
+            larger than optimal.
 
     Returns:
         The enclosing ellipse (``a >= b >= 0``, metres).
 
     Raises:
-        GeometryError: For an empty, non-finite or wrongly shaped input or ``tol <= 0``.
+        GeometryError: For an empty, non-finite or wrongly shaped input, coordinates beyond
+            1e100 in magnitude, or ``tol <= 0``.
     """
     if not tol > 0.0:
         raise GeometryError(f"tol must be > 0, got {tol}")
     pts, _ = _as_points(points_xy)
     if pts.shape[0] == 0:
         raise GeometryError("points_xy must contain at least one point")
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    origin = 0.5 * (lo + hi)
-    half = 0.5 * (hi - lo)
-    scale = float(max(half[0], half[1]))
+    x = np.array(pts.T, order="C")  # (2, N) copy: row reductions are much faster
+    lo, hi = x.min(axis=1), x.max(axis=1)
+    origin = 0.5 * lo + 0.5 * hi
+    scale = float(np.max(0.5 * hi - 0.5 * lo))
+    if not max(float(np.max(np.abs(lo))), float(np.max(np.abs(hi)))) <= _MAX_COORD:
+        raise GeometryError(f"points_xy coordinates must be at most {_MAX_COORD:g} in magnitude")
     if scale == 0.0:
         return _enclose_all(pts, origin, 0.0, 0.0, 0.0)
 
-    x = (pts - origin) / scale  # in [-1, 1]^2
-    xc = x - x.mean(axis=0)
-    c00, c11 = float(xc[:, 0] @ xc[:, 0]), float(xc[:, 1] @ xc[:, 1])
-    c01 = float(xc[:, 0] @ xc[:, 1])
-    theta = 0.5 * math.atan2(2.0 * c01, c00 - c11)
+    x -= origin[:, None]
+    x /= scale  # in [-1, 1]^2
+    mean = x.mean(axis=1)
+    cov = x @ x.T - pts.shape[0] * np.outer(mean, mean)  # only its principal angle is used
+    theta = 0.5 * math.atan2(2.0 * cov[0, 1], cov[0, 0] - cov[1, 1])
     cos_t, sin_t = math.cos(theta), math.sin(theta)
-    loc_u = x[:, 0] * cos_t + x[:, 1] * sin_t
-    loc_v = x[:, 1] * cos_t - x[:, 0] * sin_t
-    u_lo, u_hi, v_lo, v_hi = loc_u.min(), loc_u.max(), loc_v.min(), loc_v.max()
-    mid = np.array([0.5 * (u_lo + u_hi), 0.5 * (v_lo + v_hi)])
-    ext = np.array([0.5 * (u_hi - u_lo), 0.5 * (v_hi - v_lo)])
-
-    def to_world(local: FloatArray) -> FloatArray:
-        return origin + scale * np.array(
-            [cos_t * local[0] - sin_t * local[1], sin_t * local[0] + cos_t * local[1]]
-        )
-
-    def segment() -> Ellipse2D:
-        major = 0 if ext[0] >= ext[1] else 1
-        angle = theta + (0.0 if major == 0 else math.pi / 2)
-        return _enclose_all(pts, to_world(mid), scale * float(ext[major]), 0.0, angle)
+    rot = np.array([[cos_t, -sin_t], [sin_t, cos_t]])
+    loc = rot.T @ x  # principal-frame coordinates (u, v) in rows
+    loc_lo, loc_hi = loc.min(axis=1), loc.max(axis=1)
+    mid = 0.5 * (loc_lo + loc_hi)
+    ext = 0.5 * (loc_hi - loc_lo)
 
     if pts.shape[0] < 3 or min(ext) <= _COLLINEAR_REL * max(ext):
-        return segment()
+        major = 0 if ext[0] >= ext[1] else 1
+        angle = theta + (0.0 if major == 0 else math.pi / 2)
+        center = origin + scale * (rot @ mid)
+        return _enclose_all(pts, center, scale * float(ext[major]), 0.0, angle)
 
-    y = (np.stack([loc_u, loc_v], axis=1) - mid) / ext  # principal frame, in [-1, 1]^2
-    cand = _octagon_prefilter(y) if y.shape[0] > _PREFILTER_MIN_POINTS else y
-    try:
-        verts = cand[ConvexHull(cand).vertices]
-    except QhullError:
-        return segment()
-
-    u, iterations, converged = _mvee_weights(verts, tol, max_iter)
+    del x
+    y = loc
+    y -= mid[:, None]
+    y /= ext[:, None]  # principal frame scaled to [-1, 1]^2
+    cand = _octagon_prefilter(y) if y.shape[1] > _PREFILTER_MIN_POINTS else y
+    verts = cand
+    if cand.shape[1] <= _HULL_MAX_POINTS:
+        try:
+            verts = cand[:, ConvexHull(cand.T).vertices]
+        except QhullError:
+            verts = cand
+    u, steps, converged = _mvee_weights(verts, tol, max_iter)
     if not converged:
         warnings.warn(
-            f"min_area_enclosing_ellipse: no convergence to tol={tol} in {iterations} steps; "
+            f"min_area_enclosing_ellipse: no convergence to tol={tol} in {steps} steps; "
             "the ellipse contains every point but may be larger than optimal",
             RuntimeWarning,
             stacklevel=2,
         )
-    c_y = verts.T @ u
-    d = verts - c_y
-    sigma = (d.T * u) @ d
-    factor = np.linalg.cholesky(2.0 * sigma)  # ellipse = {c_y + factor @ z : |z| <= 1}
-    h = scale * (ext[:, None] * factor)  # same ellipse in the unscaled principal frame
+    c_y = verts @ u
+    d = verts - c_y[:, None]
+    factor = np.linalg.cholesky(2.0 * ((d * u) @ d.T))  # ellipse = {c_y + factor z : |z| <= 1}
+    h = scale * (ext[:, None] * factor)  # the same ellipse in the unscaled principal frame
     det = scale * scale * float(ext[0] * ext[1] * factor[0, 0] * factor[1, 1])
     a, b, angle_local = _axes_from_factor(h, det)
-    center = to_world(mid + ext * c_y)
+    center = origin + scale * (rot @ (mid + ext * c_y))
     return _enclose_all(pts, center, a, b, theta + angle_local)
 
 
@@ -647,11 +746,11 @@ def _nearest_first_quadrant(a: float, b: float, y0: float, y1: float) -> tuple[f
     w0, beta = y0 / a, b / a
     bw1, beta2 = beta * (y1 / a), beta * beta
     lo = max(0.0, w0 - 1.0, bw1 - beta2)
-    hi = max(math.hypot(w0, bw1) - beta2, lo)
+    hi = max(math.sqrt(w0 * w0 + bw1 * bw1) - beta2, lo)
     sig = 0.5 * (lo + hi)
     for _ in range(_MAX_BISECTIONS):
         sig = 0.5 * (lo + hi)
-        if sig == lo or sig == hi:
+        if sig in (lo, hi):
             break
         r0, r1 = w0 / (sig + 1.0), bw1 / (sig + beta2)
         f = r0 * r0 + r1 * r1 - 1.0
@@ -680,7 +779,7 @@ def _nearest_first_quadrant_vec(
     beta2 = beta * beta
     w0, bw1 = y0[gen] / a, beta * (y1[gen] / a)
     lo = np.maximum(np.maximum(w0 - 1.0, bw1 - beta2), 0.0)
-    hi = np.maximum(np.hypot(w0, bw1) - beta2, lo)
+    hi = np.maximum(np.sqrt(w0 * w0 + bw1 * bw1) - beta2, lo)
     sig = 0.5 * (lo + hi)
     active = np.flatnonzero((sig != lo) & (sig != hi))
     for _ in range(_MAX_BISECTIONS):
@@ -698,6 +797,26 @@ def _nearest_first_quadrant_vec(
     x0[gen] = a * w0 / (sig + 1.0)
     x1[gen] = a * beta * bw1 / (sig + beta2)
     return x0, x1
+
+
+def _point_distance_scalar(point: FloatArray, ellipse: Ellipse2D) -> tuple[float, FloatArray]:
+    """:func:`point_ellipse_distance` for one point, operation for operation as the batch code."""
+    a, b = ellipse.semi_axes_m.tolist()
+    c, s = ellipse._cos, ellipse._sin
+    cx, cy = ellipse.center_m.tolist()
+    px, py = point.tolist()
+    dx, dy = px - cx, py - cy
+    u, v = dx * c + dy * s, dy * c - dx * s
+    ru = 0.0 if u == 0.0 else (math.inf if a == 0.0 else u / a)
+    rv = 0.0 if v == 0.0 else (math.inf if b == 0.0 else v / b)
+    if ru * ru + rv * rv <= 1.0:
+        return 0.0, point.copy()
+    x0 = x1 = 0.0
+    if a > 0.0:
+        x0, x1 = _nearest_first_quadrant(a, b, abs(u), abs(v))
+        x0, x1 = math.copysign(x0, u), math.copysign(x1, v)
+    du, dv = u - x0, v - x1
+    return math.sqrt(du * du + dv * dv), np.array([cx + c * x0 - s * x1, cy + s * x0 + c * x1])
 
 
 def point_ellipse_distance(
@@ -721,23 +840,13 @@ def point_ellipse_distance(
         or arrays of shapes ``(N,)`` and ``(N, 2)`` for a batch.
     """
     pts, single = _as_points(point_xy, "point_xy")
-    a, b = float(ellipse.semi_axes_m[0]), float(ellipse.semi_axes_m[1])
+    if single:
+        return _point_distance_scalar(pts[0], ellipse)
+    a, b = ellipse.semi_axes_m.tolist()
+    c, s = ellipse._cos, ellipse._sin
+    cx, cy = ellipse.center_m.tolist()
     u, v = ellipse._local(pts)
     outside = _normalised_radius_sq(u, v, a, b) > 1.0
-    c, s = ellipse._cos, ellipse._sin  # type: ignore[attr-defined]
-    cx, cy = float(ellipse.center_m[0]), float(ellipse.center_m[1])
-    if single:
-        if not outside[0]:
-            return 0.0, pts[0].copy()
-        uu, vv = float(u[0]), float(v[0])
-        if a == 0.0:
-            x0 = x1 = 0.0
-        else:
-            x0, x1 = _nearest_first_quadrant(a, b, abs(uu), abs(vv))
-            x0, x1 = math.copysign(x0, uu), math.copysign(x1, vv)
-        nearest = np.array([cx + c * x0 - s * x1, cy + s * x0 + c * x1])
-        return math.hypot(uu - x0, vv - x1), nearest
-
     dist = np.zeros(pts.shape[0])
     nearest = pts.copy()
     idx = np.flatnonzero(outside)
@@ -748,7 +857,8 @@ def point_ellipse_distance(
         else:
             x0, x1 = _nearest_first_quadrant_vec(a, b, np.abs(uo), np.abs(vo))
             x0, x1 = np.copysign(x0, uo), np.copysign(x1, vo)
-        dist[idx] = np.hypot(uo - x0, vo - x1)
+        du, dv = uo - x0, vo - x1
+        dist[idx] = np.sqrt(du * du + dv * dv)
         nearest[idx, 0] = cx + c * x0 - s * x1
         nearest[idx, 1] = cy + s * x0 + c * x1
     return dist, nearest

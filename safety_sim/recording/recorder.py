@@ -1,0 +1,359 @@
+"""``RerunRecorder``: a ``RunObserver`` that turns the runner's typed records into a recording.
+
+Only this package imports rerun; the runner hands over plain records. Everything time-varying is
+buffered and sent columnar (``send_columns``) every ``flush_interval_s`` of simulated time: a
+``send_columns`` call costs 0.2-0.5 ms on this machine whatever its length, and a flush makes
+about 50 of them (one per series and per posed body), so sending 1 s of 1 kHz samples at once
+instead of one flush per 100-step batch divides the recorder's cost by ten. The one exception
+is the depth image, logged as it comes (it is one large array per frame anyway).
+
+Lifecycle: ``on_finish`` sends what is buffered, flushes the stream and closes the file. If it
+is never called (a crash outside the runner's ``finally``), an ``atexit`` hook does the same,
+so a recording is never lost.
+"""
+
+from __future__ import annotations
+
+import atexit
+import json
+import uuid
+import warnings
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+
+from safety_sim.recording import paths
+from safety_sim.recording.blueprint import default_blueprint
+from safety_sim.recording.poses import FloatArray, on_floor, xyzw
+from safety_sim.recording.series import SCALAR_SERIES, SeriesSpec
+from safety_sim.recording.static_scene import FLOOR_Z_M, SceneLayout, log_static_scene
+from safety_sim.records import Event, FrameRecord, RunInfo
+
+FILE_FLUSH_INTERVAL_S = 1.0
+SPAWN_FLUSH_INTERVAL_S = 0.2
+DEPTH_METER = 1000.0  # depth images are stored as uint16 millimetres (half the bytes of float32)
+_WARN_EVENTS = {"qp_fallback", "stale_sensor", "workspace_entry", "interrupted"}
+_ERROR_EVENTS = {"contact", "error"}
+_STEP_KEYS = ("t_s", "ee_pos_m", "ee_des_m", *sorted({s.column for s in SCALAR_SERIES}))
+
+
+def _time_column(t_s: Sequence[float] | FloatArray) -> rr.TimeColumn:
+    """``sim_time`` column from seconds, rounded to whole nanoseconds (0.003 s is 3 000 000 ns)."""
+    ns = np.round(np.asarray(t_s, dtype=float) * 1e9).astype(np.int64)
+    return rr.TimeColumn(paths.TIMELINE, duration=ns.astype("timedelta64[ns]"))
+
+
+def _event_level(kind: str) -> str:
+    """rerun's standard log levels (``rr.TextLogLevel``), which the viewer colours."""
+    if kind in _ERROR_EVENTS:
+        return "ERROR"
+    if kind in _WARN_EVENTS:
+        return "WARN"
+    return "INFO"
+
+
+class RerunRecorder:
+    """Record a run to an ``.rrd`` file and/or a spawned viewer, with its own ``RecordingStream``.
+
+    Args:
+        path: ``.rrd`` file to write (parent folders are created), or ``None`` for viewer only.
+        spawn: also start a rerun viewer and stream to it live.
+        application_id: rerun application id (the viewer keys blueprints by it).
+        flush_interval_s: simulated time [s] buffered between sends; larger is cheaper, smaller
+            makes a live viewer lag less. Default: 1 s for a file only, 0.2 s with ``spawn``.
+        depth_every: log every n-th depth image (1 = all of them; they cost ≈ 0.4 MB each).
+        cloud_stride: keep every n-th point of the full camera cloud (``cloud_points_m``).
+        close_timeout_s: at most this long [s] is waited for the stream to drain on close.
+        recording_id: rerun recording id; a fresh UUID by default, so runs never merge.
+
+    Raises:
+        ValueError: neither a path nor ``spawn`` was given.
+    """
+
+    def __init__(
+        self,
+        path: Path | str | None,
+        spawn: bool = False,
+        application_id: str = "safety_sim",
+        *,
+        flush_interval_s: float | None = None,
+        depth_every: int = 1,
+        cloud_stride: int = 1,
+        close_timeout_s: float = 30.0,
+        recording_id: str | None = None,
+    ) -> None:
+        if path is None and not spawn:
+            raise ValueError("RerunRecorder: give a path to an .rrd file, spawn=True, or both")
+        if flush_interval_s is None:
+            flush_interval_s = SPAWN_FLUSH_INTERVAL_S if spawn else FILE_FLUSH_INTERVAL_S
+        if flush_interval_s < 0 or depth_every < 1 or cloud_stride < 1:
+            raise ValueError(
+                "RerunRecorder: flush_interval_s must be >= 0, depth_every and cloud_stride >= 1"
+            )
+        self.path = None if path is None else Path(path)
+        self.flush_interval_s = flush_interval_s
+        self.depth_every = depth_every
+        self.cloud_stride = cloud_stride
+        self.close_timeout_s = close_timeout_s
+        self.stream = rr.RecordingStream(
+            application_id, recording_id=recording_id or str(uuid.uuid4())
+        )
+        # One timeline: the only rr.log calls on a timeline (depth images) must not add
+        # log_time / log_tick.
+        self.stream.set_log_time_enabled(False)
+        self.stream.set_log_tick_enabled(False)
+        sinks: list[Any] = []
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            sinks.append(rr.FileSink(str(self.path)))
+        if spawn:
+            rr.spawn(connect=False, recording=self.stream)
+            sinks.append(rr.GrpcSink())
+        self.stream.set_sinks(*sinks, default_blueprint=default_blueprint())
+        self.layout: SceneLayout | None = None
+        self._steps: list[dict[str, FloatArray]] = []
+        self._frames: list[FrameRecord] = []
+        self._events: list[Event] = []
+        self._ee_last: dict[str, FloatArray] = {}
+        self._event_kinds: set[str] = set()
+        self._had_rows: set[str] = set()
+        self._depth_frames = 0
+        self._dt_s = 0.0
+        self._depth_shape: tuple[int, int] | None = None
+        self._closed = False
+        atexit.register(self._close_at_exit)
+
+    # --- RunObserver -------------------------------------------------------------------------
+
+    def on_start(self, info: RunInfo) -> None:
+        """Log the static scene (meshes, capsules, camera, workspace circle) and series styles."""
+        name = getattr(info.scenario, "name", None)
+        if name:
+            self.stream.send_recording_name(str(name))
+        self.layout = log_static_scene(self.stream, info)
+        for spec in SCALAR_SERIES:
+            self.stream.log(
+                spec.path,
+                rr.SeriesLines(names=spec.name, colors=spec.color, widths=1.5),
+                static=True,
+            )
+
+    def on_steps(self, columns: Mapping[str, FloatArray]) -> None:
+        """Buffer a batch of per-step rows; send once ``flush_interval_s`` is buffered."""
+        t = columns.get("t_s")
+        if t is None or len(t) == 0:
+            return
+        self._steps.append({k: np.array(columns[k]) for k in _STEP_KEYS if k in columns})
+        if len(t) > 1:
+            self._dt_s = float(t[1] - t[0])
+        covered_s = float(t[-1]) + self._dt_s - float(self._steps[0]["t_s"][0])
+        if covered_s + 1e-9 >= self.flush_interval_s:
+            self.flush()
+
+    def on_frame(self, frame: FrameRecord) -> None:
+        """Buffer a frame (poses, points, ellipse); log its depth image now if it has one."""
+        self._frames.append(frame)
+        if frame.depth_m is not None:
+            if self._depth_frames % self.depth_every == 0:
+                self._log_depth(frame.t_s, frame.depth_m)
+            self._depth_frames += 1
+
+    def on_event(self, event: Event) -> None:
+        self._events.append(event)
+
+    def on_finish(self, summary: dict[str, Any]) -> None:
+        """Send the rest, store the summary as a text document, then close the recording."""
+        if self._closed:
+            return
+        try:
+            self.flush()
+            text = json.dumps(summary, indent=2, default=str)
+            self.stream.log(
+                "summary",
+                rr.TextDocument(f"```json\n{text}\n```", media_type=rr.MediaType.MARKDOWN),
+                static=True,
+            )
+        finally:
+            self.close()
+
+    # --- sending -----------------------------------------------------------------------------
+
+    def flush(self) -> None:
+        """Send everything buffered (does not wait for it to reach the file)."""
+        if self._closed:
+            return
+        steps, self._steps = self._steps, []
+        frames, self._frames = self._frames, []
+        events, self._events = self._events, []
+        if steps:
+            self._send_steps(steps)
+        if frames:
+            self._send_frames(frames)
+        if events:
+            self._send_events(events)
+
+    def close(self) -> None:
+        """Flush, wait up to ``close_timeout_s`` for the data to be written, close the sinks.
+
+        Idempotent; afterwards the recorder ignores further records.
+        """
+        if self._closed:
+            return
+        try:
+            self.flush()
+        finally:
+            self._closed = True
+            atexit.unregister(self._close_at_exit)
+            try:
+                self.stream.flush(timeout_sec=self.close_timeout_s)
+            except RuntimeError as err:  # e.g. a spawned viewer that never came up
+                warnings.warn(f"RerunRecorder: flushing the recording failed: {err}", stacklevel=2)
+            finally:
+                self.stream.disconnect()
+
+    def __enter__(self) -> RerunRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _close_at_exit(self) -> None:
+        try:
+            self.close()
+        except Exception as err:  # at interpreter exit there is no one left to raise to
+            warnings.warn(f"RerunRecorder: closing {self.path} at exit failed: {err}", stacklevel=1)
+
+    def _send(self, path: str, times: rr.TimeColumn, columns: Any) -> None:
+        self.stream.send_columns(path, indexes=[times], columns=columns)
+
+    def _send_scalars(
+        self, spec: SeriesSpec, t: FloatArray, tc: rr.TimeColumn, v: FloatArray
+    ) -> None:
+        finite = np.isfinite(v)
+        if finite.all():
+            self._send(spec.path, tc, rr.Scalars.columns(scalars=v))
+        elif finite.any():
+            self._send(spec.path, _time_column(t[finite]), rr.Scalars.columns(scalars=v[finite]))
+
+    def _send_steps(self, batches: list[dict[str, FloatArray]]) -> None:
+        cols = {k: np.concatenate([b[k] for b in batches]) for k in batches[0]}
+        t = cols["t_s"]
+        tc = _time_column(t)
+        for spec in SCALAR_SERIES:
+            if spec.column in cols:
+                self._send_scalars(spec, t, tc, spec.values(cols))
+        # One path piece per runner batch (100 ms), joined to the previous piece; the blueprint
+        # shows all pieces up to the time cursor.
+        batch_ends = _time_column([b["t_s"][-1] for b in batches])
+        for key, path in (("ee_des_m", paths.EE_DESIRED), ("ee_pos_m", paths.EE_ACTUAL)):
+            if key not in cols:
+                continue
+            pieces = []
+            prev = self._ee_last.get(key)
+            for b in batches:
+                pts = b[key] if prev is None else np.vstack([prev[None, :], b[key]])
+                pieces.append(pts)
+                prev = b[key][-1]
+            if prev is not None:
+                self._ee_last[key] = prev
+            self._send(path, batch_ends, rr.LineStrips3D.columns(strips=pieces))
+
+    def _send_frames(self, frames: list[FrameRecord]) -> None:
+        layout = self.layout
+        tc = _time_column([f.t_s for f in frames])
+        if layout is not None:
+            pos = np.stack([f.body_pos_m for f in frames])
+            quat = np.stack([f.body_quat_wxyz for f in frames])
+            cam = layout.camera
+            for body in layout.posed_bodies:
+                p, q = pos[:, body.body_id], quat[:, body.body_id]
+                if body.path == paths.CAMERA and cam is not None:
+                    p, q = cam.world_pose(p, q)
+                self._send(body.path, tc, rr.Transform3D.columns(translation=p, quaternion=xyzw(q)))
+        self._send_point_rows(paths.HUMAN_POINTS, tc, [f.human_points_m for f in frames])
+        self._send_point_rows(
+            paths.CLOUD_POINTS,
+            tc,
+            [
+                None if f.cloud_points_m is None else f.cloud_points_m[:: self.cloud_stride]
+                for f in frames
+            ],
+        )
+        ellipses = [
+            None if f.ellipse_xy_m is None else on_floor(f.ellipse_xy_m, FLOOR_Z_M) for f in frames
+        ]
+        if self._has_rows(paths.ELLIPSE, ellipses):
+            self._send(
+                paths.ELLIPSE,
+                tc,
+                rr.LineStrips3D.columns(strips=[e for e in ellipses if e is not None]).partition(
+                    [0 if e is None else 1 for e in ellipses]
+                ),
+            )
+        nearest = [
+            None if f.nearest_xy_m is None else on_floor(f.nearest_xy_m, FLOOR_Z_M, False)
+            for f in frames
+        ]
+        self._send_point_rows(paths.NEAREST_POINT, tc, nearest)
+
+    def _has_rows(self, path: str, rows: Sequence[Any]) -> bool:
+        """Whether ``path`` needs sending: it has data now, or had some that must be cleared."""
+        if any(r is not None for r in rows):
+            self._had_rows.add(path)
+        return path in self._had_rows
+
+    def _send_point_rows(
+        self, path: str, tc: rr.TimeColumn, rows: Sequence[FloatArray | None]
+    ) -> None:
+        """One row of points per frame; a frame without points clears the previous ones."""
+        if not self._has_rows(path, rows):
+            return
+        arrays = [
+            np.zeros((0, 3)) if r is None else np.asarray(r, dtype=float).reshape(-1, 3)
+            for r in rows
+        ]
+        self._send(
+            path,
+            tc,
+            rr.Points3D.columns(positions=np.concatenate(arrays)).partition(
+                [len(a) for a in arrays]
+            ),
+        )
+
+    def _send_events(self, events: list[Event]) -> None:
+        self._send(
+            paths.EVENTS,
+            _time_column([e.t_s for e in events]),
+            rr.TextLog.columns(
+                text=[f"{e.kind}: {e.detail}" if e.detail else e.kind for e in events],
+                level=[_event_level(e.kind) for e in events],
+            ),
+        )
+        by_kind: dict[str, list[float]] = {}
+        for e in events:
+            by_kind.setdefault(e.kind, []).append(e.t_s)
+        for kind, times in by_kind.items():
+            path = paths.event_marker(rr.escape_entity_path_part(kind))
+            if kind not in self._event_kinds:
+                self._event_kinds.add(kind)
+                self.stream.log(
+                    path,
+                    rr.SeriesPoints(names=kind, markers="diamond", marker_sizes=4.0),
+                    static=True,
+                )
+            self._send(path, _time_column(times), rr.Scalars.columns(scalars=np.ones(len(times))))
+
+    def _log_depth(self, t_s: float, depth_m: FloatArray) -> None:
+        depth = np.asarray(depth_m, dtype=float)
+        mm = np.nan_to_num(depth * DEPTH_METER, nan=0.0, posinf=0.0, neginf=0.0)
+        image = np.clip(mm, 0, np.iinfo(np.uint16).max).astype(np.uint16)
+        shape = (int(image.shape[1]), int(image.shape[0]))
+        cam = self.layout.camera if self.layout is not None else None
+        if cam is not None and shape != self._depth_shape and shape != cam.resolution_px:
+            self.stream.log(paths.CAMERA, cam.pinhole(shape), static=True)
+        self._depth_shape = shape
+        self.stream.set_time(paths.TIMELINE, duration=t_s)
+        self.stream.log(paths.CAMERA, rr.DepthImage(image, meter=DEPTH_METER))

@@ -1,0 +1,189 @@
+"""Separation from the simulated depth camera (paper Sec. IV) as a ``SeparationSource``.
+
+Per frame: capture depth (only the pixels that can see the human by default), deproject to the
+robot base frame, keep the human points (the idealised tracker: rays that first hit a human geom,
+like the Kinect software of the paper; or the realistic classifier: background subtraction against
+an empty-scene frame plus a robot self-filter), fit the minimum-area ellipse to their XY
+projection and take its exact distance to the workspace circle.
+
+Nobody seen. A frame without human points cannot tell an empty cell from a person hidden in a
+blind zone (behind the robot, an obstacle, outside the field of view). Such a frame reports
+d_s = ``unseen_distance_m``: the distance from the workspace circle to the nearest place a person
+could be without being seen, which the integrator measures for the cell. The default is 0 m, so
+an empty view stops the robot: safe, at the price of productivity when the cell really is empty.
+Dropped frames and sensor outages produce no reading at all; the monitor then ages the last one
+at v_h, so a dead sensor brings the robot to a stop.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from safety_sim.ground_truth import footprint_outline_xy, human_capsules
+from safety_sim.sensing.depth_camera import (
+    CameraIntrinsics,
+    DepthFrame,
+    RayCastDepthCamera,
+    SensorFaults,
+)
+from safety_sim.sensing.point_cloud import (
+    BackgroundSubtractor,
+    RobotSelfFilter,
+    classify_human_mask,
+    deproject,
+    human_label_mask,
+)
+from safety_sim.separation import SeparationReading, ellipse_separation
+from safety_sim.workspace import WorkspaceCircle
+
+CLASSIFIERS = ("ideal", "realistic")
+CAPTURE_MODES = ("human_only", "full")
+
+
+@dataclass(frozen=True)
+class CameraSourceConfig:
+    intrinsics: CameraIntrinsics = field(default_factory=CameraIntrinsics)
+    faults: SensorFaults = field(default_factory=SensorFaults)
+    classifier: str = "ideal"
+    capture: str = "human_only"
+    unseen_distance_m: float = 0.0
+    outages_s: tuple[tuple[float, float], ...] = ()
+    n_threads: int = 2
+
+
+@dataclass
+class CameraStats:
+    """Per-frame bookkeeping for the summary (lists of equal length)."""
+
+    t_s: list[float] = field(default_factory=list)
+    sensed_m: list[float] = field(default_factory=list)
+    true_m: list[float] = field(default_factory=list)
+    cost_ms: list[float] = field(default_factory=list)
+    seen: list[bool] = field(default_factory=list)
+    dropped: int = 0
+    outage: int = 0
+
+
+class CameraSource:
+    """d_s from the depth camera; also computes the exact-geometry d_s of the same instant so the
+    summary can report the sensing error (never used for control)."""
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        camera_id: int,
+        human_geoms: NDArray[np.int_],
+        circle: WorkspaceCircle,
+        config: CameraSourceConfig,
+        latency_s: float,
+    ) -> None:
+        self.model, self.human_geoms, self.circle, self.config = model, human_geoms, circle, config
+        self.rate_hz = config.intrinsics.rate_hz
+        self.latency_s = latency_s
+        self.camera = RayCastDepthCamera(
+            model, camera_id, config.intrinsics, n_threads=config.n_threads
+        )
+        self.stats = CameraStats()
+        self.last_frame: DepthFrame | None = None
+        self._background: BackgroundSubtractor | None = None
+        self._self_filter: RobotSelfFilter | None = None
+        if config.classifier == "realistic":
+            self._self_filter = RobotSelfFilter(
+                model,
+                camera_id,
+                config.intrinsics,
+                noise_std_at_1m_m=config.faults.depth_noise_std_at_1m_m,
+            )
+
+    def learn_background(self, data: mujoco.MjData, rng: np.random.Generator, n: int = 3) -> None:
+        """Empty-scene background for the realistic classifier: the human moved far away."""
+        saved = data.mocap_pos.copy()
+        data.mocap_pos[:, 0] += 100.0
+        mujoco.mj_kinematics(self.model, data)
+        frames = [self.camera.capture(data, rng, self.config.faults) for _ in range(n)]
+        self._background = BackgroundSubtractor.from_frames(frames, self.config.faults)
+        data.mocap_pos[:] = saved
+        mujoco.mj_kinematics(self.model, data)
+
+    def _true_distance(self, data: mujoco.MjData) -> float:
+        caps = human_capsules(self.model, data, self.human_geoms)
+        return ellipse_separation(footprint_outline_xy(caps), self.circle)[0]
+
+    def _in_outage(self, t_s: float) -> bool:
+        return any(t0 <= t_s < t1 for t0, t1 in self.config.outages_s)
+
+    def capture(self, data: mujoco.MjData, rng: np.random.Generator) -> SeparationReading:
+        t = float(data.time)
+        cfg = self.config
+        if self._in_outage(t):
+            self.stats.outage += 1
+            return SeparationReading(t, self.latency_s, False, np.inf, dropped=True)
+        t0 = time.perf_counter()
+        full = cfg.capture == "full" or cfg.classifier == "realistic"
+        if full:
+            frame = self.camera.capture(data, rng, cfg.faults)
+        else:
+            frame = self.camera.capture_human_points(data, self.human_geoms, rng, cfg.faults)
+        latency = self.latency_s + frame.latency_s
+        if frame.dropped:
+            self.stats.dropped += 1
+            return SeparationReading(t, latency, False, np.inf, dropped=True)
+        if cfg.classifier == "realistic":
+            assert self._background is not None
+            mask = classify_human_mask(frame, self._background, self._self_filter, data)
+        else:
+            mask = human_label_mask(frame, self.human_geoms)
+        points = deproject(frame, pixel_mask=mask).points_m
+        self.last_frame = frame
+        if len(points) == 0:
+            reading = SeparationReading(t, latency, False, cfg.unseen_distance_m)
+        else:
+            d, ellipse, nearest = ellipse_separation(points[:, :2], self.circle)
+            reading = SeparationReading(
+                t, latency, True, d, ellipse=ellipse, nearest_xy_m=nearest, points_m=points
+            )
+        cost = time.perf_counter() - t0
+        reading = _with_cost(reading, cost)
+        self.stats.t_s.append(t)
+        self.stats.sensed_m.append(reading.distance_m)
+        self.stats.true_m.append(self._true_distance(data))
+        self.stats.cost_ms.append(cost * 1e3)
+        self.stats.seen.append(reading.human_seen)
+        return reading
+
+    def summary(self) -> dict[str, object]:
+        s = self.stats
+        sensed, true = np.array(s.sensed_m), np.array(s.true_m)
+        seen = np.array(s.seen, dtype=bool)
+        err = (sensed - true)[seen]
+        over = err[err > 1e-9]
+        return {
+            "frames_captured": len(s.t_s),
+            "frames_dropped": s.dropped,
+            "frames_in_outage": s.outage,
+            "frames_nobody_seen": int(np.sum(~seen)),
+            "sensed_error_mean_m": float(np.mean(np.abs(err))) if err.size else None,
+            "sensed_error_max_m": float(np.max(np.abs(err))) if err.size else None,
+            "sensed_over_true_fraction": float(len(over) / err.size) if err.size else None,
+            "sensed_over_true_max_m": float(np.max(over)) if over.size else 0.0,
+            "sensing_cost_ms": {
+                "median": float(np.median(s.cost_ms)) if s.cost_ms else None,
+                "p99": float(np.percentile(s.cost_ms, 99)) if s.cost_ms else None,
+            },
+        }
+
+    def close(self) -> None:
+        self.camera.close()
+        if self._self_filter is not None:
+            self._self_filter.close()
+
+
+def _with_cost(r: SeparationReading, cost_s: float) -> SeparationReading:
+    from dataclasses import replace
+
+    return replace(r, cost_s=cost_s)
