@@ -31,6 +31,7 @@ NUMERIC_FIELDS = (
     "qp_fallbacks",
     "real_time_factor",
     "sensed_error_max_m",
+    "stale_events",
 )
 
 

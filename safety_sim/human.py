@@ -152,14 +152,15 @@ class HumanMotion:
                 return self._advance(phase, start, max(0.0, t_s - t0))
         return self._end_state
 
-    def body_poses(self, t_s: float) -> dict[str, BodyPose]:
-        """Poses of the mocap bodies named in ``assets/human.xml`` at time ``t_s``."""
+    def body_poses(self, t_s: float, prefix: str = "human_") -> dict[str, BodyPose]:
+        """Poses of the mocap bodies named in ``assets/human.xml`` at time ``t_s``, with the
+        names' "human_" replaced by ``prefix`` (see ``safety_sim.scene.human_prefix``)."""
         st = self.state(t_s)
         yaw_q = _yaw_quat(st.heading_rad)
         c, s = np.cos(st.heading_rad), np.sin(st.heading_rad)
         rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         root = np.array([st.root_xy_m[0], st.root_xy_m[1], 0.0])
-        poses = {"human_root": BodyPose(root, yaw_q)}
+        poses = {f"{prefix}root": BodyPose(root, yaw_q)}
         for arm, tag in (("left", "l"), ("right", "r")):
             shoulder = root + rot @ SHOULDER_OFFSET_M[arm]
             direction = HANG_DIR
@@ -170,6 +171,7 @@ class HumanMotion:
                 if norm > 1e-6:
                     direction = _slerp_dir(HANG_DIR, to_target / norm, st.reach[arm])
             q = _HANG_QUAT if direction is HANG_DIR else _quat_from_to(HANG_DIR, direction)
-            poses[f"human_upper_arm_{tag}"] = BodyPose(shoulder, q)
-            poses[f"human_lower_arm_{tag}"] = BodyPose(shoulder + UPPER_ARM_LENGTH_M * direction, q)
+            poses[f"{prefix}upper_arm_{tag}"] = BodyPose(shoulder, q)
+            lower = shoulder + UPPER_ARM_LENGTH_M * direction
+            poses[f"{prefix}lower_arm_{tag}"] = BodyPose(lower, q)
         return poses

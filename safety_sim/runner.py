@@ -36,16 +36,49 @@ from safety_sim.policies import (
 )
 from safety_sim.records import Event, FrameRecord, RunInfo, RunObserver, StepLog
 from safety_sim.scenario import Scenario
-from safety_sim.scene import EE_SITE, BoxObstacle, CameraPose, SceneConfig, build_scene
+from safety_sim.scene import (
+    EE_SITE,
+    BoxObstacle,
+    CameraPose,
+    SceneConfig,
+    build_scene,
+    human_prefix,
+)
 from safety_sim.separation import GroundTruthSource, SeparationMonitor, SeparationSource
 from safety_sim.setup_ik import HOME_Q_RAD, site_rotation, solve_pose
 from safety_sim.sim import Simulation
-from safety_sim.trajectory import ShuttleTrajectory, TimeScaledReference
+from safety_sim.trajectory import (
+    OnlineTargetReference,
+    ShuttleTrajectory,
+    TimeScaledReference,
+    WaypointTrajectory,
+)
 from safety_sim.workspace import WorkspaceCircle, fit_workspace_circle
 
 CONTACT_NEAR_M = 0.3  # per-step exact 3D distance below this; sampled above
 EXACT_DISTANCE_EVERY = 20  # steps between uncapped 3D distance evaluations
 OBSERVER_BATCH = 100  # steps per on_steps batch (100 ms)
+
+
+def make_reference(
+    scenario: Scenario, rot: Any, rng: np.random.Generator
+) -> tuple[Any, list[np.ndarray]]:
+    """The task reference and the end-effector positions the workspace must cover (the first is
+    the start pose)."""
+    t = scenario.task
+    if t.kind == "teleop":
+        ref = OnlineTargetReference(
+            rng, rot, t.teleop_box_min_m, t.teleop_box_max_m, t.start_m, t.teleop_speed_m_s
+        )
+        lo, hi = np.array(t.teleop_box_min_m), np.array(t.teleop_box_max_m)
+        corners = [np.where([i & 1, i & 2, i & 4], hi, lo) for i in range(8)]
+        return ref, [np.array(t.start_m, dtype=float), *corners]
+    if t.kind == "pick_place":
+        traj: Any = WaypointTrajectory(t.waypoints_m, rot, t.v_max_m_s, t.a_max_m_s2, t.dwell_s)
+    else:
+        traj = ShuttleTrajectory(t.start_m, t.length_m, rot, t.v_max_m_s, t.a_max_m_s2, t.dwell_s)
+    taus = np.linspace(0.0, traj.period_s, 17)[:-1]
+    return TimeScaledReference(traj), [traj.sample(float(tau)).pos_m for tau in taus]
 
 
 def make_policy(scenario: Scenario) -> SafetyPolicy:
@@ -102,25 +135,23 @@ class ClosedLoop:
                     pos_m=sn.camera_pos_m, target_m=sn.camera_target_m, fovy_deg=sn.fov_y_deg
                 ),
                 obstacles=tuple(BoxObstacle(o.pos_m, o.half_size_m) for o in scenario.obstacles),
+                n_humans=1 + len(scenario.other_humans),
             )
         )
         self.sim = Simulation(self.scene, robot_mode=scenario.robot.mode, limits=self.limits)
         model, ix = self.scene.model, self.scene.index
         self.dt_s = self.sim.dt_s
-        self.human = HumanMotion(scenario.human.script())
-        t = scenario.task
+        specs = (scenario.human, *scenario.other_humans)
+        self.humans = [(human_prefix(i), HumanMotion(h.script())) for i, h in enumerate(specs)]
+        # Independent streams: the sensor's faults and the task's operator never share draws.
+        sensor_seed, task_seed = np.random.SeedSequence(scenario.seed).spawn(2)
+        self.rng = np.random.default_rng(sensor_seed)
         rot = site_rotation(model, EE_SITE, HOME_Q_RAD)
-        self.trajectory = ShuttleTrajectory(
-            start_m=t.start_m,
-            length_m=t.length_m,
-            rot=rot,
-            v_max_m_s=t.v_max_m_s,
-            a_max_m_s2=t.a_max_m_s2,
-            dwell_s=t.dwell_s,
+        self.reference, task_points = make_reference(
+            scenario, rot, np.random.default_rng(task_seed)
         )
-        self.q0_rad = solve_pose(model, EE_SITE, np.array(t.start_m), rot, HOME_Q_RAD)
-        self.workspace = self._fit_workspace(rot)
-        self.reference = TimeScaledReference(self.trajectory)
+        self.q0_rad = solve_pose(model, EE_SITE, task_points[0], rot, HOME_Q_RAD)
+        self.workspace = self._fit_workspace(rot, task_points)
         c = scenario.controller
         velocity_limits: list[Any] = [
             MaxVelocityLimit(self.limits),
@@ -146,14 +177,24 @@ class ClosedLoop:
         )
         self.source = source or self._make_source()
         self.contact = ContactMonitor(model, ix.human_geoms, ix.robot_collision_geoms)
-        self.rng = np.random.default_rng(scenario.seed)
+
+    def human_poses(self, t_s: float) -> dict[str, Any]:
+        poses: dict[str, Any] = {}
+        for prefix, motion in self.humans:
+            poses.update(motion.body_poses(t_s, prefix))
+        return poses
 
     def _make_source(self) -> SeparationSource:
         sc, ix, model = self.scenario, self.scene.index, self.scene.model
         sn, c = sc.sensing, sc.controller
         if sn.source == "ground_truth":
             return GroundTruthSource(
-                model, ix.human_geoms, self.workspace, rate_hz=sn.rate_hz, latency_s=c.t_acq_s
+                model,
+                ix.human_geoms,
+                self.workspace,
+                rate_hz=sn.rate_hz,
+                latency_s=c.t_acq_s,
+                owner=ix.human_geom_owner,
             )
         from safety_sim.sensing.camera_source import CameraSource, CameraSourceConfig
         from safety_sim.sensing.depth_camera import CameraIntrinsics, SensorFaults
@@ -179,14 +220,21 @@ class ClosedLoop:
             unseen_distance_m=sn.unseen_distance_m,
             outages_s=sn.outages_s,
         )
-        return CameraSource(model, ix.camera, ix.human_geoms, self.workspace, config, c.t_acq_s)
+        return CameraSource(
+            model,
+            ix.camera,
+            ix.human_geoms,
+            self.workspace,
+            config,
+            c.t_acq_s,
+            owner=ix.human_geom_owner,
+        )
 
-    def _fit_workspace(self, rot: Any) -> WorkspaceCircle:
+    def _fit_workspace(self, rot: Any, task_points: list[np.ndarray]) -> WorkspaceCircle:
         ix = self.scene.index
-        samples = np.linspace(0.0, self.trajectory.period_s / 2, 9)
         qs, q = [], self.q0_rad
-        for tau in samples:
-            q = solve_pose(self.scene.model, EE_SITE, self.trajectory.sample(tau).pos_m, rot, q)
+        for p in task_points:
+            q = solve_pose(self.scene.model, EE_SITE, p, rot, q)
             qs.append(q)
         return fit_workspace_circle(
             self.scene.model,
@@ -234,7 +282,7 @@ def run_scenario(
         for ob in observers:
             ob.on_event(event)
 
-    sim.reset(loop.q0_rad, loop.human.body_poses(0.0))
+    sim.reset(loop.q0_rad, loop.human_poses(0.0))
     learn = getattr(loop.source, "learn_background", None)
     if learn is not None and scenario.sensing.classifier == "realistic":
         learn(data, loop.rng)
@@ -252,7 +300,7 @@ def run_scenario(
     try:
         for i in range(n_steps):
             t = i * dt
-            sim.set_human(loop.human.body_poses(t))
+            sim.set_human(loop.human_poses(t))
             sim.begin_step()
             caps = human_capsules(model, data, ix.human_geoms)
             d_fp = footprint_distance(caps, loop.workspace)

@@ -33,12 +33,20 @@ class RobotSpec:
 
 @dataclass(frozen=True)
 class TaskSpec:
-    kind: str = field(default="shuttle", metadata=_choices("shuttle"))
+    """``shuttle``: the paper's two segments parallel to Y from ``start_m`` over ``length_m``;
+    ``pick_place``: a cycle through ``waypoints_m`` with ``dwell_s`` at each; ``teleop``: an
+    operator moves the target online inside ``teleop_box_min_m``..``teleop_box_max_m``."""
+
+    kind: str = field(default="shuttle", metadata=_choices("shuttle", "pick_place", "teleop"))
     start_m: tuple[float, float, float] = (0.45, -0.35, 0.40)
     length_m: float = 0.7
     v_max_m_s: float = 0.6
     a_max_m_s2: float = 0.8
     dwell_s: float = 0.0
+    waypoints_m: tuple[tuple[float, float, float], ...] = ()
+    teleop_box_min_m: tuple[float, float, float] = (0.35, -0.35, 0.25)
+    teleop_box_max_m: tuple[float, float, float] = (0.6, 0.35, 0.55)
+    teleop_speed_m_s: float = 0.4
 
 
 @dataclass(frozen=True)
@@ -128,6 +136,7 @@ class Scenario:
     controller: ControllerSpec = field(default_factory=ControllerSpec)
     sensing: SensingSpec = field(default_factory=SensingSpec)
     human: HumanSpec = field(default_factory=HumanSpec)
+    other_humans: tuple[HumanSpec, ...] = ()
     obstacles: tuple[ObstacleSpec, ...] = ()
     expect: dict[str, float | bool] = field(default_factory=dict)
     source_path: str = ""
@@ -226,10 +235,26 @@ def _validate(s: Scenario) -> None:
     for i, (t0, t1) in enumerate(sn.outages_s):
         if not 0 <= t0 < t1:
             raise ScenarioError(f"sensing.outages_s[{i}] = [{t0}, {t1}]: need 0 <= start < end")
+    if s.task.kind == "pick_place" and len(s.task.waypoints_m) < 2:
+        raise ScenarioError("task.waypoints_m: pick_place needs at least 2 waypoints")
+    humans = [("human", s.human)]
+    humans += [(f"other_humans[{k}]", h) for k, h in enumerate(s.other_humans)]
+    for label, spec in humans:
+        _validate_phases(label, spec)
     if s.controller.t_acq_s < 0:
         raise ScenarioError(f"controller.t_acq_s = {s.controller.t_acq_s}: must be >= 0")
-    for i, p in enumerate(s.human.phases):
-        where = f"human.phases[{i}]"
+    from safety_sim.expectations import validate_expectations
+
+    validate_expectations(s.expect)
+
+
+def _validate_phases(label: str, spec: HumanSpec) -> None:
+    def positive(value: float, name: str) -> None:
+        if not value > 0:
+            raise ScenarioError(f"{name} = {value}: must be > 0")
+
+    for i, p in enumerate(spec.phases):
+        where = f"{label}.phases[{i}]"
         if p.kind == "walk":
             if p.to_m is None:
                 raise ScenarioError(f"{where}.to_m: required for kind = 'walk'")
@@ -238,9 +263,6 @@ def _validate(s: Scenario) -> None:
             raise ScenarioError(f"{where}.target_m: required for kind = 'reach'")
         elif p.kind in ("pause", "turn", "reach", "retract") and p.duration_s < 0:
             raise ScenarioError(f"{where}.duration_s = {p.duration_s}: must be >= 0")
-    from safety_sim.expectations import validate_expectations
-
-    validate_expectations(s.expect)
 
 
 def parse_scenario(table: dict[str, Any], source: str = "") -> Scenario:

@@ -54,6 +54,38 @@ class SceneConfig:
     robot_variant: str = "panda_nohand"
     camera: CameraPose = field(default_factory=CameraPose)
     obstacles: tuple[BoxObstacle, ...] = ()
+    n_humans: int = 1
+
+
+def human_prefix(index: int) -> str:
+    """Name prefix of human ``index``'s bodies and geoms: "human_", "human1_", ..."""
+    return "human_" if index == 0 else f"human{index}_"
+
+
+def _add_human_copy(arena: mjcf.RootElement, template: mjcf.RootElement, index: int) -> None:
+    """Copy the template human's mocap bodies and capsules into the arena, renamed.
+
+    Mocap bodies must be direct children of the world, so a second human cannot be attached as
+    a sub-model (``attach`` nests it under a frame body); its elements are copied instead.
+    """
+    prefix = human_prefix(index)
+    for body in template.worldbody.body:
+        attrs = body.get_attributes()
+        attrs["name"] = attrs["name"].replace("human_", prefix, 1)
+        new = arena.worldbody.add("body", **attrs)
+        for geom in body.geom:
+            g = geom.get_attributes()
+            g.pop("dclass", None)
+            g["name"] = g["name"].replace("human_", prefix, 1)
+            new.add(
+                "geom",
+                type="capsule",
+                contype=0,
+                conaffinity=0,
+                group=GROUP_HUMAN,
+                rgba=[0.45, 0.6, 0.85, 1],
+                **g,
+            )
 
 
 def _menagerie_panda_dir() -> Path:
@@ -157,6 +189,10 @@ def build_mjcf(config: SceneConfig) -> mjcf.RootElement:
         "body", name=CAMERA_BODY, pos=pos, quat=_look_at_quat(pos, np.asarray(cam.target_m, float))
     )
     mount.add("camera", name=CAMERA_NAME, fovy=cam.fovy_deg)
+    if config.n_humans > 1:
+        template = mjcf.from_path(str(HUMAN_XML))
+        for i in range(1, config.n_humans):
+            _add_human_copy(arena, template, i)
     panda = _load_panda(config.robot_variant)
     arena.attach(panda)
     return arena
@@ -172,7 +208,8 @@ class SceneIndex:
     robot_collision_geoms: np.ndarray  # (k,)
     robot_visual_geoms: np.ndarray
     robot_bodies: np.ndarray
-    human_geoms: np.ndarray  # (h,)
+    human_geoms: np.ndarray  # (h,) every human's capsules
+    human_geom_owner: np.ndarray  # (h,) index of the human each capsule belongs to
     human_mocap: dict[str, int]  # mocap body name -> mocap id
     ee_site: int
     camera: int
@@ -186,6 +223,11 @@ class Scene:
     mjcf_model: mjcf.RootElement
     model: mujoco.MjModel
     index: SceneIndex
+
+
+def _owner(geom_name: str) -> int:
+    head = geom_name.split("_", 1)[0]
+    return 0 if head == "human" else int(head.removeprefix("human"))
 
 
 def build_scene(config: SceneConfig | None = None) -> Scene:
@@ -217,6 +259,7 @@ def build_scene(config: SceneConfig | None = None) -> Scene:
         ),
         robot_bodies=robot_bodies,
         human_geoms=np.array(human_geoms),
+        human_geom_owner=np.array([_owner(model.geom(g).name) for g in human_geoms]),
         human_mocap=mocap,
         ee_site=model.site(EE_SITE).id,
         camera=model.camera(CAMERA_NAME).id,

@@ -58,6 +58,28 @@ def ellipse_separation(
     return float(geo.distance_m), ellipse, np.asarray(geo.nearest_on_ellipse_xy)
 
 
+def grouped_separation(
+    groups_xy_m: list[FloatArray], circle: WorkspaceCircle
+) -> tuple[float, Ellipse2D, FloatArray]:
+    """One ellipse per person (each group of points), d_s = the smallest distance (Sec. IV for
+    each human; a single ellipse around two people would be needlessly conservative)."""
+    best: tuple[float, Ellipse2D, FloatArray] | None = None
+    for pts in groups_xy_m:
+        if len(pts) == 0:
+            continue
+        res = ellipse_separation(pts, circle)
+        if best is None or res[0] < best[0]:
+            best = res
+    if best is None:
+        raise ValueError("no points in any group")
+    return best
+
+
+def split_by_owner(points: FloatArray, owner: NDArray[np.int_]) -> list[FloatArray]:
+    """Groups of ``points`` (N, k) by ``owner`` (N,) index."""
+    return [points[owner == o] for o in np.unique(owner)]
+
+
 class SeparationSource(Protocol):
     rate_hz: float
 
@@ -74,14 +96,19 @@ class GroundTruthSource:
         circle: WorkspaceCircle,
         rate_hz: float = 30.0,
         latency_s: float = 0.03,
+        owner: NDArray[np.int_] | None = None,
     ) -> None:
         self.model, self.human_geoms, self.circle = model, human_geoms, circle
         self.rate_hz, self.latency_s = rate_hz, latency_s
+        self.owner = np.zeros(len(human_geoms), dtype=int) if owner is None else owner
 
     def capture(self, data: mujoco.MjData, rng: np.random.Generator) -> SeparationReading:
         t0 = time.perf_counter()
         caps = human_capsules(self.model, data, self.human_geoms)
-        d, ellipse, nearest = ellipse_separation(footprint_outline_xy(caps), self.circle)
+        outline = footprint_outline_xy(caps)  # rows ordered as [a of each capsule, b of each]
+        n_ring = len(outline) // (2 * len(self.human_geoms))
+        owner = np.repeat(np.concatenate([self.owner, self.owner]), n_ring)
+        d, ellipse, nearest = grouped_separation(split_by_owner(outline, owner), self.circle)
         return SeparationReading(
             t_capture_s=float(data.time),
             latency_s=self.latency_s,

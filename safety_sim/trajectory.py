@@ -121,3 +121,100 @@ class TimeScaledReference:
         self.path_progress_m += float(np.linalg.norm(ref.pos_m - self._last.pos_m))
         self._last = ref
         return Reference(ref.pos_m, ref.rot, alpha * ref.twist)
+
+
+@dataclass(frozen=True)
+class WaypointTrajectory:
+    """A closed cycle through waypoints (pick-and-place): straight rest-to-rest trapezoidal
+    segments between consecutive waypoints (the last back to the first), with a dwell at each."""
+
+    waypoints_m: tuple[tuple[float, float, float], ...]
+    rot: SO3
+    v_max_m_s: float = 0.6
+    a_max_m_s2: float = 0.8
+    dwell_s: float = 0.3
+
+    def _segments(self) -> list[tuple[FloatArray, FloatArray, Trapezoid1D]]:
+        pts = [np.asarray(p, dtype=float) for p in self.waypoints_m]
+        segs = []
+        for i, p0 in enumerate(pts):
+            p1 = pts[(i + 1) % len(pts)]
+            segs.append(
+                (
+                    p0,
+                    p1,
+                    Trapezoid1D(float(np.linalg.norm(p1 - p0)), self.v_max_m_s, self.a_max_m_s2),
+                )
+            )
+        return segs
+
+    @property
+    def period_s(self) -> float:
+        return sum(prof.duration_s + self.dwell_s for _, _, prof in self._segments())
+
+    def sample(self, tau_s: float) -> Reference:
+        t = tau_s % self.period_s
+        segments = self._segments()
+        p0, p1, prof = segments[-1]
+        for k, (a, b, pr) in enumerate(segments):
+            seg_t = pr.duration_s + self.dwell_s
+            if t < seg_t or k == len(segments) - 1:
+                p0, p1, prof = a, b, pr
+                break
+            t -= seg_t
+        if prof.length_m <= 0:
+            return Reference(p0.copy(), self.rot, np.zeros(6))
+        direction = (p1 - p0) / prof.length_m
+        s, v = prof.sample(t)
+        twist = np.concatenate([direction * v, np.zeros(3)])
+        return Reference(p0 + direction * s, self.rot, twist)
+
+
+class OnlineTargetReference:
+    """A teleoperation-like reference: the operator's target is known only as it comes.
+
+    The operator moves the target toward goals drawn at random in a box (from the scenario's
+    seeded generator) at ``speed_m_s``, with a first-order smoothing of ``smoothing_s``; the
+    controller sees the current target and its velocity (no preview). The braking bounds cannot
+    slow the operator, so α is ignored: the tracking error grows instead while the robot brakes.
+    """
+
+    def __init__(
+        self,
+        rng: np.random.Generator,
+        rot: SO3,
+        box_min_m: tuple[float, float, float],
+        box_max_m: tuple[float, float, float],
+        start_m: tuple[float, float, float],
+        speed_m_s: float = 0.4,
+        smoothing_s: float = 0.2,
+    ) -> None:
+        self.rng, self.rot = rng, rot
+        self.lo, self.hi = np.asarray(box_min_m, float), np.asarray(box_max_m, float)
+        self.speed_m_s, self.smoothing_s = speed_m_s, smoothing_s
+        self.pos = np.asarray(start_m, dtype=float)
+        self.vel = np.zeros(3)
+        self.goal = self._draw()
+        self.tau_s = 0.0
+        self.path_progress_m = 0.0
+
+    def _draw(self) -> FloatArray:
+        return self.lo + self.rng.random(3) * (self.hi - self.lo)
+
+    def peek(self) -> Reference:
+        return Reference(self.pos.copy(), self.rot, np.concatenate([self.vel, np.zeros(3)]))
+
+    def advance(self, alpha: float, dt_s: float) -> Reference:
+        to_goal = self.goal - self.pos
+        dist = float(np.linalg.norm(to_goal))
+        if dist < 0.01:
+            self.goal = self._draw()
+            to_goal = self.goal - self.pos
+            dist = float(np.linalg.norm(to_goal))
+        v_cmd = to_goal / max(dist, 1e-9) * min(self.speed_m_s, dist / max(dt_s, 1e-9))
+        self.vel += (v_cmd - self.vel) * min(1.0, dt_s / self.smoothing_s)
+        step = self.vel * dt_s
+        self.pos = self.pos + step
+        self.path_progress_m += float(np.linalg.norm(step))
+        self.tau_s += dt_s
+        return self.peek()

@@ -38,7 +38,7 @@ from safety_sim.sensing.point_cloud import (
     deproject,
     human_label_mask,
 )
-from safety_sim.separation import SeparationReading, ellipse_separation
+from safety_sim.separation import SeparationReading, grouped_separation, split_by_owner
 from safety_sim.workspace import WorkspaceCircle
 
 CLASSIFIERS = ("ideal", "realistic")
@@ -81,9 +81,13 @@ class CameraSource:
         circle: WorkspaceCircle,
         config: CameraSourceConfig,
         latency_s: float,
+        owner: NDArray[np.int_] | None = None,
     ) -> None:
         self.model, self.human_geoms, self.circle, self.config = model, human_geoms, circle, config
         self.rate_hz = config.intrinsics.rate_hz
+        self.owner = np.zeros(len(human_geoms), dtype=int) if owner is None else owner
+        self._owner_lut = np.zeros(model.ngeom, dtype=int)
+        self._owner_lut[human_geoms] = self.owner
         self.latency_s = latency_s
         self.camera = RayCastDepthCamera(
             model, camera_id, config.intrinsics, n_threads=config.n_threads
@@ -112,7 +116,10 @@ class CameraSource:
 
     def _true_distance(self, data: mujoco.MjData) -> float:
         caps = human_capsules(self.model, data, self.human_geoms)
-        return ellipse_separation(footprint_outline_xy(caps), self.circle)[0]
+        outline = footprint_outline_xy(caps)
+        n_ring = len(outline) // (2 * len(self.human_geoms))
+        owner = np.repeat(np.concatenate([self.owner, self.owner]), n_ring)
+        return grouped_separation(split_by_owner(outline, owner), self.circle)[0]
 
     def _in_outage(self, t_s: float) -> bool:
         return any(t0 <= t_s < t1 for t0, t1 in self.config.outages_s)
@@ -138,12 +145,19 @@ class CameraSource:
             mask = classify_human_mask(frame, self._background, self._self_filter, data)
         else:
             mask = human_label_mask(frame, self.human_geoms)
-        points = deproject(frame, pixel_mask=mask).points_m
+        cloud = deproject(frame, pixel_mask=mask)
+        points = cloud.points_m
+        if cfg.classifier == "ideal":  # the tracker knows who is who: one ellipse per person
+            owner = self._owner_lut[cloud.geom_id]
+        else:  # one cluster: conservative for several people
+            owner = np.zeros(len(points), dtype=int)
         self.last_frame = frame
         if len(points) == 0:
             reading = SeparationReading(t, latency, False, cfg.unseen_distance_m)
         else:
-            d, ellipse, nearest = ellipse_separation(points[:, :2], self.circle)
+            d, ellipse, nearest = grouped_separation(
+                split_by_owner(points[:, :2], owner), self.circle
+            )
             reading = SeparationReading(
                 t, latency, True, d, ellipse=ellipse, nearest_xy_m=nearest, points_m=points
             )
