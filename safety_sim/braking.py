@@ -8,6 +8,7 @@ state-dependent model of Sec. V (Eqs. 12-13) can replace it without touching the
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Protocol
 
 import numpy as np
@@ -44,12 +45,12 @@ class JointLimits:
     def n(self) -> int:
         return len(self.q_min_rad)
 
-    @property
+    @cached_property
     def t_slope_s(self) -> FloatArray:
         """Time to ramp the acceleration from 0 to q̈_max at q⃛_max [s], shape (n,)."""
         return self.qdd_max_rad_s2 / self.qddd_max_rad_s3
 
-    @property
+    @cached_property
     def q_mid_rad(self) -> FloatArray:
         """Middle of the position range [rad], shape (n,)."""
         return 0.5 * (self.q_max_rad + self.q_min_rad)
@@ -102,7 +103,7 @@ def brake_velocity(t_stop_available_s: float | FloatArray, limits: JointLimits) 
         |q̇_brake| [rad/s], shape (n,).
     """
     v = (t_stop_available_s - 2.5 * limits.t_slope_s) * limits.qdd_max_rad_s2
-    return np.clip(v, 0.0, limits.qd_max_rad_s)
+    return np.minimum(np.maximum(v, 0.0), limits.qd_max_rad_s)
 
 
 def safe_velocity_bounds(

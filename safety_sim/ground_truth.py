@@ -30,19 +30,30 @@ class Capsules:
         return np.concatenate([self.a_m, self.b_m])
 
 
+def _as_slice(ids: NDArray[np.int_]) -> slice | NDArray[np.int_]:
+    """A slice when the ids are contiguous (a view instead of a fancy-indexed copy)."""
+    ids = np.asarray(ids)
+    if len(ids) and np.array_equal(ids, np.arange(ids[0], ids[0] + len(ids))):
+        return slice(int(ids[0]), int(ids[0]) + len(ids))
+    return ids
+
+
 def human_capsules(model: mujoco.MjModel, data: mujoco.MjData, geoms: NDArray[np.int_]) -> Capsules:
     """The human's capsules from ``MjData`` (after kinematics). Capsule axes are local z."""
-    centre = data.geom_xpos[geoms]
-    axis = data.geom_xmat[geoms][:, [2, 5, 8]]
-    half = model.geom_size[geoms, 1][:, None]
-    return Capsules(centre - half * axis, centre + half * axis, model.geom_size[geoms, 0].copy())
+    sel = _as_slice(geoms)
+    centre = data.geom_xpos[sel]
+    axis = data.geom_xmat[sel][:, 2::3]  # the third column of each rotation matrix
+    size = model.geom_size[sel]
+    half = size[:, 1:2]
+    return Capsules(centre - half * axis, centre + half * axis, size[:, 0].copy())
 
 
 def _point_segment_distance_xy(p: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
     ab = b - a
-    denom = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
-    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / denom, 0.0, 1.0)
-    return np.linalg.norm(a + t[:, None] * ab - p, axis=1)
+    ap = p - a
+    t = (ap * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-18)
+    r = ap - np.minimum(np.maximum(t, 0.0), 1.0)[:, None] * ab
+    return np.sqrt((r * r).sum(1))
 
 
 def footprint_distance(capsules: Capsules, circle: WorkspaceCircle) -> float:
@@ -83,19 +94,26 @@ class ContactMonitor:
         self.model = model
         self.human_geoms, self.robot_geoms = human_geoms, robot_geoms
         self.near_m = near_m
+        self._sel_h = _as_slice(human_geoms)
+        self._sel_r = _as_slice(robot_geoms)
         self._rh = model.geom_rbound[human_geoms][:, None]
         self._rr = model.geom_rbound[robot_geoms][None, :]
+        self._rhr = self._rh + self._rr
         self._fromto = np.zeros(6)
+        self._skip = 0
 
     def lower_bounds(self, data: mujoco.MjData) -> FloatArray:
         """Sphere lower bounds of every pair's distance [m], shape (h, r)."""
-        ph = data.geom_xpos[self.human_geoms][:, None, :]
-        pr = data.geom_xpos[self.robot_geoms][None, :, :]
-        return np.linalg.norm(ph - pr, axis=2) - self._rh - self._rr
+        ph = data.geom_xpos[self._sel_h][:, None, :]
+        pr = data.geom_xpos[self._sel_r][None, :, :]
+        diff = ph - pr
+        return np.sqrt((diff * diff).sum(2)) - self._rhr
 
     def distance(self, data: mujoco.MjData, cap_m: float) -> float:
         """min(true distance, cap_m) [m]: exact for pairs whose bound is below ``cap_m``."""
-        lb = self.lower_bounds(data)
+        return self._exact(data, self.lower_bounds(data), cap_m)
+
+    def _exact(self, data: mujoco.MjData, lb: FloatArray, cap_m: float) -> float:
         best = cap_m
         for i, j in zip(*np.nonzero(lb < cap_m), strict=True):
             d = mujoco.mj_geomDistance(
@@ -108,6 +126,32 @@ class ContactMonitor:
             )
             best = min(best, d)
         return float(best)
+
+    def capped_distance(
+        self, data: mujoco.MjData, cap_m: float, closing_m_per_call: float = 0.008
+    ) -> float:
+        """``distance(data, cap_m)`` for a call every step, skipping provably-far steps.
+
+        While the sphere bounds say every pair is at least ``cap_m + k·closing`` apart, the next
+        k calls return ``cap_m`` without any work: ``closing_m_per_call`` bounds how much nearer
+        human and robot can get per call (8 mm per 1 ms step: 4 m/s each, above anything the
+        scenarios script, fast intrusions included).
+        """
+        if self._skip > 0:
+            self._skip -= 1
+            return cap_m
+        lb = self.lower_bounds(data)
+        lb_min = float(lb.min())
+        if lb_min >= cap_m:
+            self._skip = int((lb_min - cap_m) / closing_m_per_call)
+            return cap_m
+        return self._exact(data, lb, cap_m)
+
+    def note_lower_bound(
+        self, distance_m: float, cap_m: float, closing_m_per_call: float = 0.008
+    ) -> None:
+        """A known lower bound of the true distance lets ``capped_distance`` skip more calls."""
+        self._skip = max(self._skip, int((distance_m - cap_m) / closing_m_per_call))
 
     def in_contact(self, data: mujoco.MjData) -> bool:
         return self.distance(data, self.near_m) <= 0.0

@@ -108,10 +108,12 @@ class HumanMotion:
         for phase in script.phases:
             duration = self._duration(phase, state)
             self._starts.append((t, duration, state))
-            state = self._advance(phase, state, duration)
+            state = self._advance(phase, state, duration, duration)
             t += duration
         self._end_state = state
         self.duration_s = t
+        # Poses do not change during a pause or after the script: cache them per phase.
+        self._static_cache: dict[tuple[int, str], dict[str, BodyPose]] = {}
 
     @staticmethod
     def _duration(phase: Phase, state: HumanState) -> float:
@@ -121,8 +123,9 @@ class HumanMotion:
             return dist / phase.speed_m_s
         return phase.duration_s
 
-    def _advance(self, phase: Phase, state: HumanState, elapsed: float) -> HumanState:
-        duration = self._duration(phase, state)
+    def _advance(
+        self, phase: Phase, state: HumanState, elapsed: float, duration: float
+    ) -> HumanState:
         s = 1.0 if duration <= 0 else min(1.0, elapsed / duration)
         if phase.kind == "walk":
             assert phase.to_m is not None
@@ -146,16 +149,33 @@ class HumanMotion:
             return replace(state, reach=reach, targets=targets)
         return state  # pause
 
-    def state(self, t_s: float) -> HumanState:
-        for (t0, duration, start), phase in zip(self._starts, self.script.phases, strict=True):
+    def _phase_index(self, t_s: float) -> int:
+        """Index of the phase running at ``t_s``; len(phases) after the script."""
+        for k, (t0, duration, _) in enumerate(self._starts):
             if t_s < t0 + duration:
-                return self._advance(phase, start, max(0.0, t_s - t0))
-        return self._end_state
+                return k
+        return len(self._starts)
+
+    def state(self, t_s: float) -> HumanState:
+        k = self._phase_index(t_s)
+        if k == len(self._starts):
+            return self._end_state
+        t0, duration, start = self._starts[k]
+        return self._advance(self.script.phases[k], start, max(0.0, t_s - t0), duration)
 
     def body_poses(self, t_s: float, prefix: str = "human_") -> dict[str, BodyPose]:
         """Poses of the mocap bodies named in ``assets/human.xml`` at time ``t_s``, with the
         names' "human_" replaced by ``prefix`` (see ``safety_sim.scene.human_prefix``)."""
-        st = self.state(t_s)
+        k = self._phase_index(t_s)
+        static = k == len(self._starts) or self.script.phases[k].kind == "pause"
+        if static and (k, prefix) in self._static_cache:
+            return self._static_cache[(k, prefix)]
+        poses = self._poses(self.state(t_s), prefix)
+        if static:
+            self._static_cache[(k, prefix)] = poses
+        return poses
+
+    def _poses(self, st: HumanState, prefix: str) -> dict[str, BodyPose]:
         yaw_q = _yaw_quat(st.heading_rad)
         c, s = np.cos(st.heading_rad), np.sin(st.heading_rad)
         rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

@@ -6,6 +6,7 @@ are vectorised and the recorder can send whole batches with ``rr.send_columns``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -45,23 +46,43 @@ STEP_FIELDS: dict[str, int] = {
 
 
 class StepLog:
-    """Preallocated columns for ``capacity`` steps; ``n`` rows are filled."""
+    """Columns for ``capacity`` steps; ``n`` rows are filled.
 
-    def __init__(self, capacity: int) -> None:
+    Rows are kept as they come (a dict per step costs far less than writing 25 array slots) and
+    copied into the preallocated columns in batches, when a view asks for them.
+    """
+
+    def __init__(
+        self, capacity: int, derive: Callable[[dict[str, FloatArray]], None] | None = None
+    ) -> None:
         self.capacity = capacity
+        self.derive = derive  # fills derived columns of a freshly written batch, in place
         self.n = 0
         self.columns: dict[str, FloatArray] = {
             k: np.zeros((capacity, w)) if w > 1 else np.zeros(capacity)
             for k, w in STEP_FIELDS.items()
         }
+        self._pending: list[dict[str, Any]] = []
+        self._written = 0
 
     def append(self, row: dict[str, Any]) -> None:
-        i = self.n
-        for k, v in row.items():
-            self.columns[k][i] = v
-        self.n = i + 1
+        self._pending.append(row)
+        self.n += 1
+
+    def _materialise(self) -> None:
+        if not self._pending:
+            return
+        start, stop = self._written, self._written + len(self._pending)
+        given = self._pending[0].keys()
+        for k in given:
+            self.columns[k][start:stop] = [row[k] for row in self._pending]
+        self._pending.clear()
+        if self.derive is not None:
+            self.derive({k: v[start:stop] for k, v in self.columns.items()})
+        self._written = stop
 
     def view(self, start: int = 0, stop: int | None = None) -> dict[str, FloatArray]:
+        self._materialise()
         stop = self.n if stop is None else stop
         return {k: v[start:stop] for k, v in self.columns.items()}
 

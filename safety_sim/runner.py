@@ -22,6 +22,7 @@ from safety_sim.control import (
     MaxVelocityLimit,
     VelocityQpController,
 )
+from safety_sim.control.fast import FastVelocityQpController
 from safety_sim.expectations import check_expectations
 from safety_sim.ground_truth import ContactMonitor, footprint_distance, human_capsules
 from safety_sim.human import HumanMotion
@@ -55,9 +56,21 @@ from safety_sim.trajectory import (
 )
 from safety_sim.workspace import WorkspaceCircle, fit_workspace_circle
 
-CONTACT_NEAR_M = 0.3  # per-step exact 3D distance below this; sampled above
+CONTACT_NEAR_M = 0.05  # per-step exact 3D distance below this (contact is d <= 0); sampled above
 EXACT_DISTANCE_EVERY = 20  # steps between uncapped 3D distance evaluations
 OBSERVER_BATCH = 100  # steps per on_steps batch (100 ms)
+# Where a run's wall time goes (summary["profile_s"]); "sensing" includes the separation.
+PROFILE_SECTIONS = (
+    "physics",
+    "human",
+    "ground_truth",
+    "sensing",
+    "safety_policy",
+    "controller",
+    "robot_interface_and_logging",
+    "logging",
+    "recording",
+)
 
 
 def make_reference(
@@ -159,7 +172,10 @@ class ClosedLoop:
         ]
         velocity_limits.append(BrakingVelocityLimit())
         self.policy = make_policy(scenario)
-        self.controller = VelocityQpController(
+        controller_cls: Any = (
+            FastVelocityQpController if c.implementation == "fast" else VelocityQpController
+        )
+        self.controller = controller_cls(
             model,
             ix.ee_site,
             ix.robot_dof_adr,
@@ -179,6 +195,9 @@ class ClosedLoop:
         self.contact = ContactMonitor(model, ix.human_geoms, ix.robot_collision_geoms)
 
     def human_poses(self, t_s: float) -> dict[str, Any]:
+        if len(self.humans) == 1:  # the same dict object while the human stands still
+            prefix, motion = self.humans[0]
+            return motion.body_poses(t_s, prefix)
         poses: dict[str, Any] = {}
         for prefix, motion in self.humans:
             poses.update(motion.body_poses(t_s, prefix))
@@ -245,6 +264,15 @@ class ClosedLoop:
         )
 
 
+def derive_columns(cols: dict[str, np.ndarray], limits: Any) -> None:
+    """Columns that follow from others, computed per batch instead of per step: the Eq. (5)
+    envelope at the applied t'_stop and the Eq. (3) stopping time at the measured velocity."""
+    cols["qd_brake_rad_s"][:] = brake_velocity(cols["t_stop_available_s"][:, None], limits)
+    cols["t_stop_required_s"][:] = np.max(
+        joint_stopping_times(cols["qd_meas_rad_s"], limits), axis=1
+    )
+
+
 def run_scenario(
     scenario: Scenario,
     out_dir: Path | None = None,
@@ -264,7 +292,7 @@ def run_scenario(
     data = sim.data
     dt = loop.dt_s
     n_steps = int(round(scenario.duration_s / dt))
-    log = StepLog(n_steps)
+    log = StepLog(n_steps, derive=lambda cols: derive_columns(cols, loop.limits))
     events: list[Event] = []
     cam_config = getattr(loop.source, "config", None)
     info = RunInfo(
@@ -296,29 +324,40 @@ def run_scenario(
     interrupted = False
     error: str | None = None
     ee_speed = 0.0
+    clock = time.perf_counter
+    prof = dict.fromkeys(PROFILE_SECTIONS, 0.0)
     wall_loop0 = time.perf_counter()
     try:
         for i in range(n_steps):
             t = i * dt
+            c0 = clock()
             sim.set_human(loop.human_poses(t))
+            c1 = clock()
             sim.begin_step()
+            c2 = clock()
             caps = human_capsules(model, data, ix.human_geoms)
             d_fp = footprint_distance(caps, loop.workspace)
             ends = caps.endpoints_m
-            h_speed = (
-                0.0
-                if prev_endpoints is None
-                else float(np.max(np.linalg.norm(ends - prev_endpoints, axis=1)) / dt)
-            )
+            if prev_endpoints is None:
+                h_speed = 0.0
+            else:
+                step = ends - prev_endpoints
+                h_speed = float(np.sqrt(np.einsum("ij,ij->i", step, step).max())) / dt
             prev_endpoints = ends
-            d3 = loop.contact.distance(data, CONTACT_NEAR_M)
+            d3 = loop.contact.capped_distance(data, CONTACT_NEAR_M)
             if i % EXACT_DISTANCE_EVERY == 0 and d3 >= CONTACT_NEAR_M:
-                min_sep = min(min_sep, loop.contact.distance(data, 10.0))
+                # min(true distance, min_sep so far): only pairs that could lower the minimum
+                d_far = loop.contact.distance(data, min(min_sep, 10.0))
+                min_sep = min(min_sep, d_far)
+                loop.contact.note_lower_bound(d_far, CONTACT_NEAR_M)
             if d3 < CONTACT_NEAR_M:
                 min_sep = min(min_sep, d3)
             in_contact = d3 <= 0.0
+            c3 = clock()
+            c_rec = 0.0
             if i % period_steps == 0:
                 reading = loop.source.capture(data, loop.rng)
+                c_sense = clock()
                 if not reading.dropped:
                     loop.monitor.push(reading)
                 frame = getattr(loop.source, "last_frame", None)
@@ -336,6 +375,9 @@ def run_scenario(
                             nearest_xy_m=reading.nearest_xy_m,
                         )
                     )
+                c_rec = clock() - c_sense
+                prof["sensing"] += c_sense - c3
+            c4 = clock()
             safety = loop.monitor.state(t)
             if safety.stale != was_stale:
                 if safety.stale or any(e.kind == "stale_sensor" for e in events):
@@ -348,8 +390,11 @@ def run_scenario(
                 bound = np.zeros(loop.limits.n)
             else:
                 bound = loop.policy.velocity_bound(PolicyInput(safety, qd, ee_speed))
+            c5 = clock()
             out = loop.controller.update(data, q, qd, bound, dt, hold=safety.reading is None)
-            ee_speed = float(np.linalg.norm(loop.controller.task.jacobian[:3] @ qd))
+            c6 = clock()
+            v_ee = loop.controller.task.jacobian[:3] @ qd
+            ee_speed = float(np.sqrt(v_ee @ v_ee))
             limited_before = sim.robot.rate_limited_commands
             sim.robot.apply(out.qd_cmd_rad_s)
             if out.fallback:
@@ -368,16 +413,14 @@ def run_scenario(
                     "qd_cmd_rad_s": out.qd_cmd_rad_s,
                     "qd_lower_rad_s": out.lower_rad_s,
                     "qd_upper_rad_s": out.upper_rad_s,
-                    "qd_brake_rad_s": brake_velocity(safety.t_stop_available_s, loop.limits),
                     "qd_bound_rad_s": bound,
                     "d_sensed_m": safety.distance_m,
                     "d_footprint_m": d_fp,
                     "d_robot_human_m": d3,
                     "t_col_s": safety.t_col_s,
                     "t_stop_available_s": safety.t_stop_available_s,
-                    "t_stop_required_s": float(np.max(joint_stopping_times(qd, loop.limits))),
                     "frame_age_s": min(safety.frame_age_s, 1e3),
-                    "v_des_norm_m_s": float(np.linalg.norm(out.v_des[:3])),
+                    "v_des_norm_m_s": float(np.sqrt(out.v_des[:3] @ out.v_des[:3])),
                     "tracking_error_m": out.tracking_error_m,
                     "ee_pos_m": out.ee_pos_m,
                     "ee_des_m": out.ee_des_m,
@@ -389,12 +432,25 @@ def run_scenario(
                     "contact": float(in_contact),
                 }
             )
+            c7 = clock()
             sim.end_step()
+            c8 = clock()
             if log.n - flushed >= OBSERVER_BATCH:
+                view = log.view(flushed, log.n)
+                c9 = clock()
+                prof["logging"] += c9 - c8
                 for ob in observers:
-                    ob.on_steps(log.view(flushed, log.n))
+                    ob.on_steps(view)
+                c_rec += clock() - c9
                 flushed = log.n
             bar.update(t + dt)
+            prof["human"] += c1 - c0
+            prof["physics"] += (c2 - c1) + (c8 - c7)
+            prof["ground_truth"] += c3 - c2
+            prof["recording"] += c_rec
+            prof["safety_policy"] += c5 - c4
+            prof["controller"] += c6 - c5
+            prof["robot_interface_and_logging"] += c7 - c6
     except KeyboardInterrupt:
         interrupted = True
         emit(Event(log.n * dt, "interrupted", "SIGINT"))
@@ -411,6 +467,7 @@ def run_scenario(
         bar.update(log.n * dt, final=True)
         wall_loop = time.perf_counter() - wall_loop0
         summary = summarise(loop, log, events, wall_loop, time.perf_counter() - wall0, min_sep)
+        summary["profile_s"] = {k: round(v, 4) for k, v in prof.items()}
         summary["interrupted"] = interrupted
         if error:
             summary["error"] = error

@@ -58,6 +58,9 @@ class ControllerSpec:
     stale_timeout_s: float = 0.2
     modulate_trajectory: bool = True
     lag_compensation: bool = True  # keep the measured, not only the commanded, q̇ in Eq. (6)
+    # "fast": fused update with MuJoCo's box-QP solver; "reference": the plain formulation with
+    # mink.lie and piqp. Equal commands to solver tolerance (tests/test_fast_controller.py).
+    implementation: str = field(default="fast", metadata=_choices("fast", "reference"))
     workspace_margin_m: float = 0.10
     # zones baseline
     slow_radius_m: float = 1.0

@@ -42,6 +42,7 @@ class Simulation:
         )
         self.dt_s = float(self.model.opt.timestep)
         self._mocap_ids = ix.human_mocap
+        self._last_poses: dict[str, BodyPose] | None = None
 
     @property
     def time_s(self) -> float:
@@ -49,11 +50,15 @@ class Simulation:
 
     def reset(self, q_rad: np.ndarray, human: dict[str, BodyPose]) -> None:
         mujoco.mj_resetData(self.model, self.data)
+        self._last_poses = None
         self.robot.reset(q_rad)
         self.set_human(human)
         mujoco.mj_forward(self.model, self.data)
 
     def set_human(self, poses: dict[str, BodyPose]) -> None:
+        if poses is self._last_poses:  # unchanged (a pause): nothing to write
+            return
+        self._last_poses = poses
         for name, pose in poses.items():
             mid = self._mocap_ids[name]
             self.data.mocap_pos[mid] = pose.pos_m

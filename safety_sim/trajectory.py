@@ -8,7 +8,9 @@ controller (the paper's "scale the time to the next desired pose").
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Protocol
 
 import numpy as np
@@ -26,15 +28,15 @@ class Trapezoid1D:
     v_max_m_s: float = 0.6
     a_max_m_s2: float = 0.8
 
-    @property
+    @cached_property
     def t_acc_s(self) -> float:
-        return min(self.v_max_m_s / self.a_max_m_s2, np.sqrt(self.length_m / self.a_max_m_s2))
+        return min(self.v_max_m_s / self.a_max_m_s2, math.sqrt(self.length_m / self.a_max_m_s2))
 
-    @property
+    @cached_property
     def v_peak_m_s(self) -> float:
         return self.a_max_m_s2 * self.t_acc_s
 
-    @property
+    @cached_property
     def duration_s(self) -> float:
         cruise = (self.length_m - self.a_max_m_s2 * self.t_acc_s**2) / self.v_peak_m_s
         return 2 * self.t_acc_s + cruise
@@ -76,11 +78,11 @@ class ShuttleTrajectory:
     a_max_m_s2: float = 0.8
     dwell_s: float = 0.0
 
-    @property
+    @cached_property
     def profile(self) -> Trapezoid1D:
         return Trapezoid1D(abs(self.length_m), self.v_max_m_s, self.a_max_m_s2)
 
-    @property
+    @cached_property
     def period_s(self) -> float:
         return 2 * (self.profile.duration_s + self.dwell_s)
 
@@ -96,8 +98,8 @@ class ShuttleTrajectory:
             y, vy = y0 + direction * s, direction * v
         else:
             y, vy = y0 + direction * (prof.length_m - s), -direction * v
-        pos = np.array([self.start_m[0], y, self.start_m[2]])
-        twist = np.array([0.0, vy, 0.0, 0.0, 0.0, 0.0])
+        pos = np.array((self.start_m[0], y, self.start_m[2]))
+        twist = np.array((0.0, vy, 0.0, 0.0, 0.0, 0.0))
         return Reference(pos, self.rot, twist)
 
 
@@ -118,9 +120,12 @@ class TimeScaledReference:
         """Move τ by α·Δt and return the reference there, its twist scaled by α."""
         self.tau_s += alpha * dt_s
         ref = self.trajectory.sample(self.tau_s)
-        self.path_progress_m += float(np.linalg.norm(ref.pos_m - self._last.pos_m))
+        p, q = ref.pos_m, self._last.pos_m
+        self.path_progress_m += math.sqrt(
+            (p[0] - q[0]) ** 2 + (p[1] - q[1]) ** 2 + (p[2] - q[2]) ** 2
+        )
         self._last = ref
-        return Reference(ref.pos_m, ref.rot, alpha * ref.twist)
+        return ref if alpha == 1.0 else Reference(ref.pos_m, ref.rot, alpha * ref.twist)
 
 
 @dataclass(frozen=True)
@@ -134,6 +139,7 @@ class WaypointTrajectory:
     a_max_m_s2: float = 0.8
     dwell_s: float = 0.3
 
+    @cached_property
     def _segments(self) -> list[tuple[FloatArray, FloatArray, Trapezoid1D]]:
         pts = [np.asarray(p, dtype=float) for p in self.waypoints_m]
         segs = []
@@ -148,13 +154,13 @@ class WaypointTrajectory:
             )
         return segs
 
-    @property
+    @cached_property
     def period_s(self) -> float:
-        return sum(prof.duration_s + self.dwell_s for _, _, prof in self._segments())
+        return sum(prof.duration_s + self.dwell_s for _, _, prof in self._segments)
 
     def sample(self, tau_s: float) -> Reference:
         t = tau_s % self.period_s
-        segments = self._segments()
+        segments = self._segments
         p0, p1, prof = segments[-1]
         for k, (a, b, pr) in enumerate(segments):
             seg_t = pr.duration_s + self.dwell_s
