@@ -6,6 +6,7 @@ progress) and computes the summary with ``safety_sim.metrics``; it never imports
 
 from __future__ import annotations
 
+import functools
 import json
 import sys
 import time
@@ -71,6 +72,33 @@ PROFILE_SECTIONS = (
     "logging",
     "recording",
 )
+
+
+@functools.lru_cache(maxsize=8)
+def cached_scene(config: SceneConfig) -> Any:
+    """Compiling the cell takes about a second (the Panda's meshes); sweeps and checks run many
+    scenarios on the same cell in one process, so the compiled scene is reused (every run makes
+    its own MjData)."""
+    return build_scene(config)
+
+
+@functools.lru_cache(maxsize=32)
+def _task_setup(
+    config: SceneConfig, task_points: tuple[tuple[float, float, float], ...], margin_m: float
+) -> tuple[np.ndarray, WorkspaceCircle]:
+    """Initial configuration at the first task point (IK with mink) and the workspace circle
+    over IK configurations at every task point (cached: pure functions of their arguments)."""
+    scene = cached_scene(config)
+    model, ix = scene.model, scene.index
+    rot = site_rotation(model, EE_SITE, HOME_Q_RAD)
+    q0 = solve_pose(model, EE_SITE, np.array(task_points[0]), rot, HOME_Q_RAD)
+    qs, q = [], q0
+    for p in task_points:
+        q = solve_pose(model, EE_SITE, np.array(p), rot, q)
+        qs.append(q)
+    circle = fit_workspace_circle(model, ix.robot_qpos_adr, ix.robot_collision_geoms, qs, margin_m)
+    q0.setflags(write=False)
+    return q0, circle
 
 
 def make_reference(
@@ -141,7 +169,7 @@ class ClosedLoop:
         self.scenario = scenario
         self.limits = PANDA_LIMITS
         sn = scenario.sensing
-        self.scene = build_scene(
+        self.scene = cached_scene(
             SceneConfig(
                 robot_variant=scenario.robot.variant,
                 camera=CameraPose(
@@ -163,8 +191,11 @@ class ClosedLoop:
         self.reference, task_points = make_reference(
             scenario, rot, np.random.default_rng(task_seed)
         )
-        self.q0_rad = solve_pose(model, EE_SITE, task_points[0], rot, HOME_Q_RAD)
-        self.workspace = self._fit_workspace(rot, task_points)
+        self.q0_rad, self.workspace = _task_setup(
+            self.scene.config,
+            tuple(tuple(map(float, p)) for p in task_points),
+            scenario.controller.workspace_margin_m,
+        )
         c = scenario.controller
         velocity_limits: list[Any] = [
             MaxVelocityLimit(self.limits),
@@ -247,20 +278,6 @@ class ClosedLoop:
             config,
             c.t_acq_s,
             owner=ix.human_geom_owner,
-        )
-
-    def _fit_workspace(self, rot: Any, task_points: list[np.ndarray]) -> WorkspaceCircle:
-        ix = self.scene.index
-        qs, q = [], self.q0_rad
-        for p in task_points:
-            q = solve_pose(self.scene.model, EE_SITE, p, rot, q)
-            qs.append(q)
-        return fit_workspace_circle(
-            self.scene.model,
-            ix.robot_qpos_adr,
-            ix.robot_collision_geoms,
-            qs,
-            self.scenario.controller.workspace_margin_m,
         )
 
 

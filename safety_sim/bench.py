@@ -1,0 +1,277 @@
+"""``python -m safety_sim bench``: the performance figures, side by side in one run.
+
+a. the controller update (safe bounds + task + QP + command) in µs over recorded states of the
+   paper scenarios, for the fast and the reference implementation;
+b. the same control problem solved with ``mink.solve_ik`` (FrameTask + PostureTask +
+   ConfigurationLimit + a VelocityLimit set to the same safe bounds, solver piqp), and the ratio;
+c. the real-time factor of the closed loop on ``paper_fig6_work_nearby`` with the 512×424 camera
+   at 30 Hz, recording on and off, and with the camera off;
+d. where the time goes (the runner's per-section profile).
+Every figure is repeated (``--repeats``) and reported as min / median / max, because this
+machine is shared and noisy. The figures also go to a JSON file for later comparison.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses as dc
+import json
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from safety_sim.runner import ClosedLoop, run_scenario
+from safety_sim.scenario import Scenario, load_scenario
+from safety_sim.trajectory import TimeScaledReference
+
+PAPER = ("paper_fig5_approach", "paper_fig6_work_nearby")
+
+
+class _Columns:
+    """Keeps the step columns of a run (a minimal RunObserver)."""
+
+    def __init__(self) -> None:
+        self.chunks: list[dict[str, np.ndarray]] = []
+
+    def on_start(self, info: Any) -> None: ...
+
+    def on_steps(self, columns: dict[str, np.ndarray]) -> None:
+        self.chunks.append({k: v.copy() for k, v in columns.items()})
+
+    def on_frame(self, frame: Any) -> None: ...
+
+    def on_event(self, event: Any) -> None: ...
+
+    def on_finish(self, summary: dict[str, Any]) -> None: ...
+
+    def columns(self) -> dict[str, np.ndarray]:
+        return {k: np.concatenate([c[k] for c in self.chunks]) for k in self.chunks[0]}
+
+
+def _ground_truth(s: Scenario, duration_s: float) -> Scenario:
+    return dc.replace(
+        s, duration_s=duration_s, sensing=dc.replace(s.sensing, source="ground_truth")
+    )
+
+
+def _stats(values: list[float]) -> dict[str, float]:
+    return {
+        "min": float(min(values)),
+        "median": float(statistics.median(values)),
+        "max": float(max(values)),
+    }
+
+
+def recorded_states(duration_s: float, every: int) -> list[tuple[Scenario, dict[str, np.ndarray]]]:
+    """States of the paper scenarios (ground-truth sensing, to record them quickly)."""
+    out = []
+    for name in PAPER:
+        s = _ground_truth(load_scenario(name), duration_s)
+        grab = _Columns()
+        run_scenario(s, observers=[grab])
+        cols = grab.columns()
+        out.append((s, {k: v[1::every] for k, v in cols.items()}))
+    return out
+
+
+def _mink_solver(loop: ClosedLoop) -> Any:
+    import mink
+    from mink.lie import SE3
+
+    model = loop.scene.model
+    config = mink.Configuration(model)
+    g = loop.controller.gains
+    frame = mink.FrameTask(
+        "panda/ee_site", "site", position_cost=1.0, orientation_cost=1.0, gain=1.0
+    )
+    posture = mink.PostureTask(model, cost=float(np.sqrt(g.w_reg)))
+    posture.set_target(loop.limits.q_mid_rad)
+    velocity = mink.VelocityLimit(
+        model, {f"panda/joint{i + 1}": float(loop.limits.qd_max_rad_s[i]) for i in range(7)}
+    )
+    limits = [mink.ConfigurationLimit(model), velocity]
+
+    def solve(q: np.ndarray, ref: Any, bound: np.ndarray) -> np.ndarray:
+        config.update(q)
+        frame.set_target(SE3.from_rotation_and_translation(ref.rot, ref.pos_m))
+        velocity.limit = np.maximum(bound, 1e-9)
+        return mink.solve_ik(config, [frame, posture], 0.001, "piqp", limits=limits)
+
+    return solve
+
+
+def bench_controller(states: list[tuple[Scenario, dict[str, np.ndarray]]]) -> dict[str, Any]:
+    """Per-update wall times [µs] of the fast and reference controllers and of mink."""
+    from safety_sim.control.controller import VelocityQpController
+    from safety_sim.control.fast import FastVelocityQpController
+
+    times: dict[str, list[float]] = {"fast": [], "reference": [], "mink": []}
+    max_diff = 0.0
+    for s, cols in states:
+        loop = ClosedLoop(s)
+        ix, m, d = loop.scene.index, loop.scene.model, loop.sim.data
+        args = (m, ix.ee_site, ix.robot_dof_adr)
+        ctrls = {
+            "fast": FastVelocityQpController(
+                *args,
+                TimeScaledReference(loop.reference.trajectory),
+                loop.limits,
+                loop.controller.velocity_limits,
+            ),
+            "reference": VelocityQpController(
+                *args,
+                TimeScaledReference(loop.reference.trajectory),
+                loop.limits,
+                loop.controller.velocity_limits,
+            ),
+        }
+        mink_solve = _mink_solver(loop)
+        for i in range(len(cols["t_s"])):
+            q, qd, bound = cols["q_rad"][i], cols["qd_meas_rad_s"][i], cols["qd_bound_rad_s"][i]
+            d.qpos[:7], d.qvel[:7] = q, qd
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            tau = float(cols["t_s"][i])
+            outs = {}
+            for name, c in ctrls.items():
+                c.reference.tau_s = tau
+                c.reference._last = c.reference.trajectory.sample(tau)
+                c.last_cmd_rad_s = cols["qd_cmd_rad_s"][i].copy()
+                t0 = time.perf_counter()
+                outs[name] = c.update(d, q, qd, bound, 0.001)
+                times[name].append((time.perf_counter() - t0) * 1e6)
+            ref = ctrls["reference"].reference.peek()
+            t0 = time.perf_counter()
+            mink_solve(q, ref, bound)
+            times["mink"].append((time.perf_counter() - t0) * 1e6)
+            max_diff = max(
+                max_diff,
+                float(np.max(np.abs(outs["fast"].qd_cmd_rad_s - outs["reference"].qd_cmd_rad_s))),
+            )
+    res: dict[str, Any] = {
+        k: {"median_us": float(np.median(v)), "p99_us": float(np.percentile(v, 99))}
+        for k, v in times.items()
+    }
+    res["states"] = len(times["fast"])
+    res["fast_vs_reference_max_cmd_diff_rad_s"] = max_diff
+    res["mink_over_fast"] = res["mink"]["median_us"] / res["fast"]["median_us"]
+    return res
+
+
+def bench_loop(duration_s: float) -> dict[str, Any]:
+    """Real-time factor of the closed loop on paper_fig6_work_nearby in three settings."""
+    from safety_sim.recording import RerunRecorder
+
+    base = dc.replace(load_scenario("paper_fig6_work_nearby"), duration_s=duration_s)
+    out: dict[str, Any] = {}
+    settings = {
+        "camera_512x424_record": (base, True),
+        "camera_512x424_no_record": (base, False),
+        "camera_off_no_record": (_ground_truth(base, duration_s), False),
+    }
+    for name, (s, record) in settings.items():
+        observers = []
+        tmp = None
+        if record:
+            tmp = tempfile.TemporaryDirectory()
+            observers.append(RerunRecorder(Path(tmp.name) / "bench.rrd", depth_every=3))
+        summary = run_scenario(s, observers=observers)
+        out[name] = {
+            "real_time_factor": summary["real_time_factor"],
+            "controller_update_us": summary["controller_update_us"],
+            "profile_s": summary["profile_s"],
+            "sensing_cost_ms": summary.get("sensing", {}).get("sensing_cost_ms"),
+        }
+        if tmp is not None:
+            tmp.cleanup()
+    return out
+
+
+def run_bench(duration_s: float, repeats: int, every: int) -> dict[str, Any]:
+    states = recorded_states(duration_s=min(duration_s, 8.0), every=every)
+    ctrl_runs = [bench_controller(states) for _ in range(repeats)]
+    loop_runs = [bench_loop(duration_s) for _ in range(repeats)]
+    ctrl = {
+        k: {
+            "median_us": _stats([r[k]["median_us"] for r in ctrl_runs]),
+            "p99_us": _stats([r[k]["p99_us"] for r in ctrl_runs]),
+        }
+        for k in ("fast", "reference", "mink")
+    }
+    ctrl["mink_over_fast"] = _stats([r["mink_over_fast"] for r in ctrl_runs])
+    ctrl["states"] = ctrl_runs[0]["states"]
+    ctrl["fast_vs_reference_max_cmd_diff_rad_s"] = max(
+        r["fast_vs_reference_max_cmd_diff_rad_s"] for r in ctrl_runs
+    )
+    loops = {
+        k: {
+            "real_time_factor": _stats([r[k]["real_time_factor"] for r in loop_runs]),
+            "profile_s": loop_runs[-1][k]["profile_s"],
+            "sensing_cost_ms": loop_runs[-1][k]["sensing_cost_ms"],
+        }
+        for k in loop_runs[0]
+    }
+    return {
+        "machine": {"python": sys.version.split()[0], "platform": platform.platform()},
+        "settings": {"duration_s": duration_s, "repeats": repeats, "state_stride": every},
+        "controller": ctrl,
+        "closed_loop": loops,
+    }
+
+
+def format_report(r: dict[str, Any]) -> str:
+    c = r["controller"]
+
+    def mmm(s: dict[str, float], fmt: str = "{:.1f}") -> str:
+        return " / ".join(fmt.format(s[k]) for k in ("min", "median", "max"))
+
+    lines = [
+        f"controller update over {c['states']} recorded states (min / median / max of the repeats)",
+        f"  {'':<12}{'median [us]':>26}{'p99 [us]':>26}",
+    ]
+    for k in ("fast", "reference", "mink"):
+        lines.append(f"  {k:<12}{mmm(c[k]['median_us']):>26}{mmm(c[k]['p99_us']):>26}")
+    lines.append(f"  mink / fast median ratio: {mmm(c['mink_over_fast'], '{:.2f}')}")
+    lines.append(
+        f"  fast vs reference commands: max |diff| {c['fast_vs_reference_max_cmd_diff_rad_s']:.1e}"
+        " rad/s"
+    )
+    lines.append("closed loop on paper_fig6_work_nearby, real-time factor (min / median / max)")
+    for k, v in r["closed_loop"].items():
+        lines.append(f"  {k:<28}{mmm(v['real_time_factor'], '{:.2f}')}")
+    lines.append("where the time goes (last repeat, camera + recording) [s of wall time]")
+    prof = r["closed_loop"]["camera_512x424_record"]["profile_s"]
+    total = sum(prof.values())
+    for k, v in sorted(prof.items(), key=lambda kv: -kv[1]):
+        lines.append(f"  {k:<30}{v:8.3f}  {100 * v / total:5.1f} %")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m safety_sim bench", description=__doc__)
+    p.add_argument("--duration", type=float, default=6.0, help="simulated seconds per loop run")
+    p.add_argument("--repeats", type=int, default=3, help="repeats of every figure")
+    p.add_argument("--stride", type=int, default=5, help="use every n-th recorded state")
+    p.add_argument("--out", type=Path, default=None, help="JSON output (default runs/bench-*.json)")
+    args = p.parse_args(argv)
+    if args.duration <= 0 or args.repeats < 1 or args.stride < 1:
+        sys.stderr.write("safety_sim: error: --duration > 0, --repeats >= 1, --stride >= 1\n")
+        return 2
+    report = run_bench(args.duration, args.repeats, args.stride)
+    out = args.out or Path("runs") / f"bench-{time.strftime('%Y%m%d-%H%M%S')}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2))
+    print(format_report(report))
+    print(f"  figures: {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
