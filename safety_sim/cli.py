@@ -1,4 +1,9 @@
-"""``python -m safety_sim run|list`` (and the commands later issues add)."""
+"""``python -m safety_sim run|list|check|compare|sweep``.
+
+``check``, ``compare`` and ``sweep`` run scenarios in worker processes (``--jobs``, default
+min(2, CPUs)); ``--sensing ground_truth`` swaps a camera scenario's depth camera for the cheap
+ground-truth separation source, for quick runs.
+"""
 
 from __future__ import annotations
 
@@ -7,9 +12,12 @@ import dataclasses
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from safety_sim.errors import SafetySimError
+
+if TYPE_CHECKING:
+    from safety_sim.records import RunObserver
 
 RUNS_DIR = Path("runs")
 
@@ -32,6 +40,40 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def _int(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+
+
+def _add_batch_options(p: argparse.ArgumentParser) -> None:
+    """--jobs, --duration, --sensing: shared by check, compare and sweep."""
+    from safety_sim.parallel import default_jobs
+    from safety_sim.scenario import SENSING_SOURCES
+
+    p.add_argument(
+        "--jobs",
+        type=_positive_int,
+        default=default_jobs(),
+        help="worker processes (default min(2, CPUs))",
+    )
+    p.add_argument("--duration", type=_positive_float, help="override duration_s [s]")
+    p.add_argument(
+        "--sensing", choices=SENSING_SOURCES, help="override sensing.source (ground_truth: fast)"
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="python -m safety_sim", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -45,6 +87,42 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-record", action="store_true", help="write no rerun recording")
     run.add_argument("--spawn", action="store_true", help="also stream to a live rerun viewer")
     sub.add_parser("list", help="list the scenarios")
+
+    check = sub.add_parser("check", help="run scenarios in parallel and check their expectations")
+    check.add_argument("scenarios", nargs="*", metavar="SCENARIO", help="names or .toml (all)")
+    check.add_argument("--tag", help="only the scenarios with this tag (e.g. ci)")
+    check.add_argument("--out", type=Path, help="output directory (default runs/check-<time>)")
+    _add_batch_options(check)
+
+    compare = sub.add_parser("compare", help="one scenario under several safety modes")
+    compare.add_argument("scenario", help="a path to a .toml file or a name from scenarios/")
+    compare.add_argument(
+        "--modes",
+        default="braking_qp,zones,iso_ssm,none",
+        help="comma-separated controller modes (default: all four)",
+    )
+    compare.add_argument("--out", type=Path, help="output directory (default runs/compare-...)")
+    _add_batch_options(compare)
+
+    sweep = sub.add_parser("sweep", help="N seeded random variants of the human; unsafe counts")
+    sweep.add_argument("scenario", help="a path to a .toml file or a name from scenarios/")
+    sweep.add_argument("--n", type=_positive_int, required=True, help="number of variants")
+    sweep.add_argument("--seed", type=_int, required=True, help="seed of the variants")
+    sweep.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="local: process pool; ray: $RAY_ADDRESS or a running cluster, else a local Ray",
+    )
+    sweep.add_argument("--mode", help="override controller.mode")
+    sweep.add_argument("--out", type=Path, help="output directory (default runs/sweep-...)")
+    _add_batch_options(sweep)
+
+    bench = sub.add_parser("bench", help="controller and closed-loop speed, side by side")
+    bench.add_argument("--duration", type=_positive_float, default=6.0, help="loop runs [s]")
+    bench.add_argument("--repeats", type=_positive_int, default=3, help="repeats per figure")
+    bench.add_argument("--stride", type=_positive_int, default=5, help="every n-th state")
+    bench.add_argument("--out", type=Path, help="JSON output (default runs/bench-<time>.json)")
     return p
 
 
@@ -60,6 +138,21 @@ def _fmt(value: Any) -> str:
 
 
 def summary_table(summary: dict[str, Any]) -> str:
+    head = []
+    if summary.get("interrupted"):
+        head.append(
+            (
+                "INTERRUPTED",
+                f"at t = {_fmt(summary.get('sim_time_s'))} s (expectations "
+                "below are scored on the truncated run)",
+            )
+        )
+    if summary.get("error"):
+        head.append(("ERROR", str(summary["error"])))
+    return _format_table(head + _summary_rows(summary))
+
+
+def _summary_rows(summary: dict[str, Any]) -> list[tuple[str, str]]:
     keys = [
         "scenario",
         "controller_mode",
@@ -86,7 +179,7 @@ def summary_table(summary: dict[str, Any]) -> str:
         rows.append(
             (f"expect {r['key']}", ("PASS" if r["passed"] else "FAIL") + f" ({_fmt(r['actual'])})")
         )
-    return _format_table(rows)
+    return rows
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -105,7 +198,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             scenario, controller=dataclasses.replace(scenario.controller, mode=args.mode)
         )
     out = args.out or RUNS_DIR / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-    observers = []
+    observers: list[RunObserver] = []
     rrd = None if args.no_record else (args.rrd or out / "recording.rrd")
     if rrd is not None or args.spawn:
         from safety_sim.recording import RerunRecorder  # rerun is loaded only when recording
@@ -133,13 +226,83 @@ def cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stamp() -> str:
+    return time.strftime("%Y%m%d-%H%M%S")
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from safety_sim.check import format_table, run_check, select_scenarios
+    from safety_sim.overrides import Overrides
+
+    overrides = Overrides(duration_s=args.duration, sensing_source=args.sensing)
+    scenarios = select_scenarios(args.scenarios, args.tag)
+    out = args.out or RUNS_DIR / f"check-{_stamp()}"
+    outcomes = run_check(scenarios, overrides, args.jobs, out)
+    print(format_table(outcomes))
+    print(f"  summaries: {out}/<scenario>/summary.json")
+    return 0 if all(o.passed for o in outcomes) else 1
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from safety_sim.compare import format_table, parse_modes, run_compare
+    from safety_sim.overrides import Overrides
+    from safety_sim.scenario import load_scenario
+
+    modes = parse_modes(args.modes)
+    overrides = Overrides(duration_s=args.duration, sensing_source=args.sensing)
+    name = load_scenario(args.scenario).name
+    out = args.out or RUNS_DIR / f"compare-{name}-{_stamp()}"
+    rows = run_compare(args.scenario, modes, overrides, args.jobs, out)
+    print(format_table(rows))
+    print("  task time = sim_time_s / path_progress_m (simulated seconds per metre of task path)")
+    print("  path progress = reference path advanced; every mode pauses its reference (time")
+    print("  scaling) while its safety bound keeps the joints from following it")
+    print(f"  plot: {out / 'compare.png'}  figures: {out / 'compare.json'}")
+    return 1 if any(r.error for r in rows) else 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from safety_sim.overrides import Overrides
+    from safety_sim.scenario import load_scenario
+    from safety_sim.sweep import format_report, run_sweep
+
+    overrides = Overrides(duration_s=args.duration, sensing_source=args.sensing, mode=args.mode)
+    scenario = load_scenario(args.scenario)
+    out = args.out or RUNS_DIR / f"sweep-{scenario.name}-{_stamp()}"
+    rep = run_sweep(scenario, args.n, args.seed, overrides, args.jobs, args.backend, out)
+    print(f"sweep {scenario.name}: seed {args.seed}, {overrides.describe()}")
+    print(format_report(rep))
+    print(f"  files: {out / 'sweep.json'}, {out / 'sweep.csv'}, {out / 'sweep_hist.png'}")
+    return 1 if rep["unsafe"] or rep["crashed"] else 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from safety_sim import bench
+
+    argv = ["--duration", str(args.duration), "--repeats", str(args.repeats)]
+    argv += ["--stride", str(args.stride)]
+    if args.out:
+        argv += ["--out", str(args.out)]
+    return bench.main(argv)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    handlers = {"run": cmd_run, "list": cmd_list}
+    handlers = {
+        "run": cmd_run,
+        "list": cmd_list,
+        "check": cmd_check,
+        "compare": cmd_compare,
+        "sweep": cmd_sweep,
+        "bench": cmd_bench,
+    }
     try:
         return handlers[args.command](args)
     except SafetySimError as err:
         return _usage_error(str(err))
+    except KeyboardInterrupt:
+        sys.stderr.write("safety_sim: interrupted\n")
+        return 130
 
 
 if __name__ == "__main__":

@@ -11,6 +11,10 @@ FloatArray = NDArray[np.float64]
 STOPPED_RAD_S = 0.01  # "stopped": every measured |q̇_i| at or below this
 
 
+def _min_or_none(x: FloatArray) -> float | None:
+    return float(np.min(x)) if x.size else None
+
+
 def _max_or_zero(x: FloatArray) -> float:
     return float(np.max(x)) if x.size else 0.0
 
@@ -54,7 +58,8 @@ def task_metrics(cols: dict[str, FloatArray]) -> dict[str, Any]:
             "p99": float(np.percentile(upd, 99)) if upd.size else 0.0,
         },
         "qp_fallbacks": int(np.sum(cols["fallback"] > 0.5)),
-        "min_sensed_separation_m": float(np.min(cols["d_sensed_m"])) if err.size else None,
+        # before the first usable frame d_s is 0 by convention (bring-up), not a measurement
+        "min_sensed_separation_m": _min_or_none(cols["d_sensed_m"][cols["frame_age_s"] < 1e3]),
     }
 
 

@@ -23,7 +23,7 @@ STEP_FIELDS: dict[str, int] = {
     "qd_cmd_rad_s": 7,  # controller output
     "qd_lower_rad_s": 7,  # bounds the controller respected
     "qd_upper_rad_s": 7,
-    "qd_brake_rad_s": 7,  # |q̇_brake| of Eq. (5) at t'_stop: the envelope that guarantees braking
+    "qd_brake_rad_s": 7,  # |q̇_brake| of Eq. (5) at the frame's true age: the braking envelope
     "qd_bound_rad_s": 7,  # the bound the safety policy gave the QP (mode-dependent)
     "d_sensed_m": 1,  # d_s in use by the controller
     "d_footprint_m": 1,  # true footprint-to-circle distance (negative inside)

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import functools
 import json
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -213,7 +215,7 @@ class ClosedLoop:
             self.reference,
             self.limits,
             velocity_limits,
-            modulate=c.modulate_trajectory and c.mode == "braking_qp",
+            modulate=c.modulate_trajectory,
         )
         self.monitor = SeparationMonitor(
             v_h_m_s=c.v_h_m_s,
@@ -221,6 +223,7 @@ class ClosedLoop:
             t_acq_s=c.t_acq_s,
             rule=c.timing_rule,
             stale_timeout_s=c.stale_timeout_s,
+            frame_period_s=1.0 / scenario.sensing.rate_hz,
         )
         self.source = source or self._make_source()
         self.contact = ContactMonitor(model, ix.human_geoms, ix.robot_collision_geoms)
@@ -281,10 +284,19 @@ class ClosedLoop:
         )
 
 
-def derive_columns(cols: dict[str, np.ndarray], limits: Any) -> None:
-    """Columns that follow from others, computed per batch instead of per step: the Eq. (5)
-    envelope at the applied t'_stop and the Eq. (3) stopping time at the measured velocity."""
-    cols["qd_brake_rad_s"][:] = brake_velocity(cols["t_stop_available_s"][:, None], limits)
+def derive_columns(
+    cols: dict[str, np.ndarray], limits: Any, dt_s: float, t_acq_s: float
+) -> None:
+    """Columns that follow from others, computed per batch instead of per step.
+
+    ``qd_brake_rad_s`` is the braking envelope that holds whatever the timing rule: Eq. (5) at
+    t'_stop = t_col − Δt − max(age, t_acq) (the frame's true age). A joint inside it can stop
+    before a human moving at ≤ v_h reaches the workspace; the safety checks read it.
+    ``t_stop_required_s`` is Eq. (3) at the measured velocity.
+    """
+    age = np.maximum(cols["frame_age_s"], t_acq_s)
+    t_avail = np.maximum(cols["t_col_s"] - dt_s - age, 0.0)
+    cols["qd_brake_rad_s"][:] = brake_velocity(t_avail[:, None], limits)
     cols["t_stop_required_s"][:] = np.max(
         joint_stopping_times(cols["qd_meas_rad_s"], limits), axis=1
     )
@@ -309,7 +321,8 @@ def run_scenario(
     data = sim.data
     dt = loop.dt_s
     n_steps = int(round(scenario.duration_s / dt))
-    log = StepLog(n_steps, derive=lambda cols: derive_columns(cols, loop.limits))
+    t_acq = scenario.controller.t_acq_s
+    log = StepLog(n_steps, derive=lambda cols: derive_columns(cols, loop.limits, dt, t_acq))
     events: list[Event] = []
     cam_config = getattr(loop.source, "config", None)
     info = RunInfo(
@@ -343,9 +356,17 @@ def run_scenario(
     ee_speed = 0.0
     clock = time.perf_counter
     prof = dict.fromkeys(PROFILE_SECTIONS, 0.0)
+    # Ctrl-C sets a flag the loop reads once per step, so an interrupt never lands inside an
+    # observer (a recorder half-way through sending a batch would lose it).
+    stop_requested: list[bool] = []
+    previous_handler = None
+    if threading.current_thread() is threading.main_thread():
+        previous_handler = signal.signal(signal.SIGINT, lambda *_: stop_requested.append(True))
     wall_loop0 = time.perf_counter()
     try:
         for i in range(n_steps):
+            if stop_requested:
+                raise KeyboardInterrupt
             t = i * dt
             c0 = clock()
             sim.set_human(loop.human_poses(t))
@@ -475,6 +496,8 @@ def run_scenario(
         error = f"{type(err).__name__}: {err}"
         emit(Event(log.n * dt, "error", error))
     finally:
+        if previous_handler is not None:
+            signal.signal(signal.SIGINT, previous_handler)
         close = getattr(loop.source, "close", None)
         if close is not None:
             close()

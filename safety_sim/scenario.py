@@ -54,7 +54,7 @@ class ControllerSpec:
     mode: str = field(default="braking_qp", metadata=_choices(*CONTROLLER_MODES))
     v_h_m_s: float = 1.6
     t_acq_s: float = 0.03
-    timing_rule: str = field(default="conservative", metadata=_choices("conservative", "paper"))
+    timing_rule: str = field(default="held", metadata=_choices("held", "conservative", "paper"))
     stale_timeout_s: float = 0.2
     modulate_trajectory: bool = True
     lag_compensation: bool = True  # keep the measured, not only the commanded, q̇ in Eq. (6)

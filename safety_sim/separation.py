@@ -26,7 +26,7 @@ from safety_sim.sensing.ellipse import (
 from safety_sim.workspace import WorkspaceCircle
 
 FloatArray = NDArray[np.float64]
-TIMING_RULES = ("conservative", "paper")
+TIMING_RULES = ("held", "conservative", "paper")
 V_HUMAN_M_S = 1.6  # ISO/TS 15066 walking speed used by the paper
 
 
@@ -137,9 +137,15 @@ class SeparationMonitor:
     """Timing of Sec. IV.
 
     ``paper``: t'_stop = t_col − Δt − t_acq (Eq. 4), with the reading's d_s as if it were current.
-    ``conservative`` (default): t'_stop = t_col − Δt − age, age = t − t_capture ≥ t_acq: the human
-    may have approached at v_h since the frame was captured. Under both rules a reading older than
-    ``stale_timeout_s`` is aged conservatively, so a dead sensor drives the bounds to zero.
+    ``conservative``: t'_stop = t_col − Δt − age, age = t − t_capture ≥ t_acq: the human may have
+    approached at v_h since the frame was captured. Between frames the bound then falls and jumps
+    back up at every new frame, a 30 Hz sawtooth that makes the joints chatter when it binds.
+    ``held`` (default): t'_stop = t_col − Δt − max(age, t_acq + T_frame), T_frame the frame
+    period: the age a frame reaches just before the next one is due. It is never less
+    conservative than ``conservative`` (the subtracted time is at least the age), stays constant
+    between frames that arrive on time, and ages like ``conservative`` once frames are late.
+    Under every rule a reading older than ``stale_timeout_s`` is aged conservatively, so a dead
+    sensor drives the bounds to zero.
 
     Args:
         v_h_m_s: assumed maximum human speed [m/s].
@@ -154,13 +160,15 @@ class SeparationMonitor:
         v_h_m_s: float = V_HUMAN_M_S,
         dt_s: float = 0.001,
         t_acq_s: float = 0.03,
-        rule: str = "conservative",
+        rule: str = "held",
         stale_timeout_s: float = 0.2,
+        frame_period_s: float = 1.0 / 30.0,
     ) -> None:
         if rule not in TIMING_RULES:
             raise ValueError(f"timing rule {rule!r}: allowed {', '.join(TIMING_RULES)}")
         self.v_h_m_s, self.dt_s, self.t_acq_s = v_h_m_s, dt_s, t_acq_s
         self.rule, self.stale_timeout_s = rule, stale_timeout_s
+        self.frame_period_s = frame_period_s
         self._pending: deque[SeparationReading] = deque()
         self.current: SeparationReading | None = None
         self.frames_used = 0
@@ -185,6 +193,9 @@ class SeparationMonitor:
         t_col = r.distance_m / self.v_h_m_s
         if self.rule == "paper" and not stale:
             t_avail = available_stop_time(t_col, self.dt_s, self.t_acq_s)
+        elif self.rule == "held":
+            held = max(age, self.t_acq_s + self.frame_period_s)
+            t_avail = available_stop_time(t_col, self.dt_s, held)
         else:
             t_avail = available_stop_time(t_col, self.dt_s, max(age, self.t_acq_s))
         return SafetyState(r.distance_m, t_col, t_avail, age, stale, r)

@@ -25,7 +25,12 @@ def test_newest_usable_frame_wins():
 
 
 def test_paper_rule_is_eq4_and_conservative_subtracts_age():
-    for rule, expected in (("paper", 1.0 - 0.001 - 0.03), ("conservative", 1.0 - 0.001 - 0.05)):
+    cases = (
+        ("paper", 1.0 - 0.001 - 0.03),
+        ("conservative", 1.0 - 0.001 - 0.05),
+        ("held", 1.0 - 0.001 - (0.03 + 1 / 30)),  # the age the frame reaches before the next
+    )
+    for rule, expected in cases:
         mon = SeparationMonitor(rule=rule)
         mon.push(_reading(0.0, 1.6))
         s = mon.state(0.05)
@@ -33,8 +38,17 @@ def test_paper_rule_is_eq4_and_conservative_subtracts_age():
         assert s.t_stop_available_s == pytest.approx(expected)
 
 
-def test_dead_sensor_drives_available_time_to_zero_under_both_rules():
-    for rule in ("paper", "conservative"):
+def test_held_rule_is_constant_between_frames_and_ages_late_frames():
+    mon = SeparationMonitor(rule="held")
+    mon.push(_reading(0.0, 1.6))
+    a, b = mon.state(0.031).t_stop_available_s, mon.state(0.063).t_stop_available_s
+    assert a == b
+    late = mon.state(0.1)
+    assert late.t_stop_available_s == pytest.approx(1.0 - 0.001 - 0.1)
+
+
+def test_dead_sensor_drives_available_time_to_zero_under_every_rule():
+    for rule in ("paper", "conservative", "held"):
         mon = SeparationMonitor(rule=rule, stale_timeout_s=0.2)
         mon.push(_reading(0.0, 1.6))
         assert not mon.state(0.1).stale

@@ -31,7 +31,7 @@ def _run(rule: str) -> dict:
 
 @pytest.fixture(scope="module")
 def by_rule():
-    return {rule: _run(rule) for rule in ("paper", "conservative")}
+    return {rule: _run(rule) for rule in ("paper", "conservative", "held")}
 
 
 def test_paper_rule_can_leave_the_robot_moving_at_entry(by_rule):
@@ -40,7 +40,8 @@ def test_paper_rule_can_leave_the_robot_moving_at_entry(by_rule):
     assert paper["robot_max_joint_speed_at_workspace_entry_rad_s"] > 5 * STOPPED_RAD_S
 
 
-def test_conservative_rule_stops_in_time(by_rule):
-    cons = by_rule["conservative"]
+@pytest.mark.parametrize("rule", ["conservative", "held"])
+def test_conservative_rules_stop_in_time(by_rule, rule):
+    cons = by_rule[rule]
     assert cons["workspace_entry"]
     assert cons["robot_max_joint_speed_at_workspace_entry_rad_s"] <= STOPPED_RAD_S

@@ -1,0 +1,182 @@
+"""``check``: run scenarios in parallel and compare each summary with its expectations.
+
+This is the regression on braking before contact: every scenario of the library states what
+must hold (``[expect]`` in its TOML file) and ``check`` fails when one of them does not.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from safety_sim.errors import ScenarioError
+from safety_sim.overrides import Overrides
+from safety_sim.parallel import TaskFailure, run_local
+from safety_sim.scenario import Scenario, list_scenarios, load_scenario
+
+
+@dataclass(frozen=True)
+class CheckTask:
+    """One scenario to check; the worker loads ``scenario_path`` itself.
+
+    Attributes:
+        name: the scenario's name (for messages).
+        scenario_path: absolute path of its TOML file.
+        overrides: applied after loading.
+        out_dir: where the worker writes ``summary.json``.
+    """
+
+    name: str
+    scenario_path: str
+    overrides: Overrides
+    out_dir: Path
+
+
+@dataclass(frozen=True)
+class CheckOutcome:
+    """The verdict on one scenario.
+
+    Attributes:
+        name: scenario name.
+        status: ``"PASS"``, ``"FAIL"`` (an expectation does not hold) or ``"CRASH"`` (the run
+            raised, its worker died, or it was interrupted).
+        n_expectations: number of expectations in the scenario.
+        failures: one ``"figure = actual, expected ..."`` text per failing expectation, or the
+            error for a crash.
+        sim_time_s: simulated time [s] (0 for a crash).
+        wall_time_s: wall time of the run in its worker [s] (0 for a crash).
+    """
+
+    name: str
+    status: str
+    n_expectations: int
+    failures: tuple[str, ...]
+    sim_time_s: float
+    wall_time_s: float
+
+    @property
+    def passed(self) -> bool:
+        return self.status == "PASS"
+
+
+def run_check_task(task: CheckTask) -> dict[str, Any]:
+    """Worker: load, override, run; returns the summary (also written to ``out_dir``)."""
+    from safety_sim.runner import run_scenario
+
+    scenario = task.overrides.apply(load_scenario(task.scenario_path))
+    return run_scenario(scenario, out_dir=task.out_dir)
+
+
+def select_scenarios(names: Sequence[str], tag: str | None) -> list[Scenario]:
+    """The scenarios named (all in ``scenarios/`` if none), keeping those tagged ``tag``.
+
+    Raises:
+        ScenarioError: an unknown name or file, or no scenario left after the tag filter.
+    """
+    chosen = [load_scenario(n) for n in names] if names else list_scenarios()
+    unique: dict[str, Scenario] = {}
+    for s in chosen:
+        unique.setdefault(str(Path(s.source_path).resolve()), s)
+    selected = [s for s in unique.values() if tag is None or tag in s.tags]
+    if not selected:
+        tags = sorted({t for s in unique.values() for t in s.tags})
+        raise ScenarioError(
+            f"--tag {tag!r}: no selected scenario has it; tags in use: {', '.join(tags) or 'none'}"
+        )
+    return selected
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def describe_failure(row: dict[str, Any]) -> str:
+    """``"min_path_progress_m: path_progress_m = 0.7011, expected >= 1000"`` for one row of a
+    summary's ``expectations``."""
+    key, expected, actual = row["key"], row["expected"], row["actual"]
+    if key.startswith("min_"):
+        return f"{key}: {key[4:]} = {_fmt(actual)}, expected >= {_fmt(expected)}"
+    if key.startswith("max_"):
+        return f"{key}: {key[4:]} = {_fmt(actual)}, expected <= {_fmt(expected)}"
+    return f"{key} = {_fmt(actual)}, expected {_fmt(expected)}"
+
+
+def outcome(name: str, result: dict[str, Any] | TaskFailure) -> CheckOutcome:
+    """Judge one worker result: its summary, or the failure of the task."""
+    if isinstance(result, TaskFailure):
+        return CheckOutcome(name, "CRASH", 0, (result.message,), 0.0, 0.0)
+    rows = result.get("expectations", [])
+    sim_s, wall_s = float(result.get("sim_time_s", 0.0)), float(result.get("wall_time_s", 0.0))
+    if result.get("interrupted") or result.get("error"):
+        why = result.get("error") or "interrupted"
+        return CheckOutcome(name, "CRASH", len(rows), (str(why),), sim_s, wall_s)
+    failures = tuple(describe_failure(r) for r in rows if not r["passed"])
+    status = "FAIL" if failures else "PASS"
+    return CheckOutcome(name, status, len(rows), failures, sim_s, wall_s)
+
+
+def format_table(outcomes: Sequence[CheckOutcome]) -> str:
+    """The check table: one line per scenario, one more per extra failing expectation."""
+    header = ("scenario", "result", "expect", "sim [s]", "wall [s]", "failing figure")
+    rows: list[tuple[str, ...]] = []
+    for o in outcomes:
+        n_ok = o.n_expectations - (len(o.failures) if o.status == "FAIL" else 0)
+        count = "-" if o.status == "CRASH" else f"{n_ok}/{o.n_expectations}"
+        first = o.failures[0] if o.failures else ""
+        rows.append((o.name, o.status, count, f"{o.sim_time_s:.1f}", f"{o.wall_time_s:.1f}", first))
+        rows.extend(("", "", "", "", "", more) for more in o.failures[1:])
+    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header) - 1)]
+
+    def line(r: tuple[str, ...]) -> str:
+        return "  ".join(f"{c:<{w}}" for c, w in zip(r[:-1], widths, strict=True)) + "  " + r[-1]
+
+    n_pass = sum(o.passed for o in outcomes)
+    footer = f"{n_pass}/{len(outcomes)} scenarios pass"
+    return "\n".join([line(header).rstrip(), *(line(r).rstrip() for r in rows), footer])
+
+
+def run_check(
+    scenarios: Sequence[Scenario], overrides: Overrides, jobs: int, out_dir: Path
+) -> list[CheckOutcome]:
+    """Run ``scenarios`` in ``jobs`` processes, a progress line per finished one on stderr.
+
+    Writes ``out_dir/<scenario>/summary.json`` per run and ``out_dir/check.json``.
+    """
+    names: list[str] = []
+    for s in scenarios:
+        name = s.name if s.name not in names else f"{s.name}-{len(names)}"
+        names.append(name)
+    tasks = [
+        CheckTask(n, str(Path(s.source_path).resolve()), overrides, out_dir / n)
+        for n, s in zip(names, scenarios, strict=True)
+    ]
+    sys.stderr.write(
+        f"check: {len(tasks)} scenarios, {min(jobs, len(tasks))} jobs, {overrides.describe()}, "
+        f"output {out_dir}\n"
+    )
+    finished = 0
+
+    def progress(i: int, result: dict[str, Any] | TaskFailure) -> None:
+        nonlocal finished
+        finished += 1
+        o = outcome(names[i], result)
+        detail = f" ({o.failures[0]})" if o.failures else ""
+        sys.stderr.write(
+            f"[{finished}/{len(tasks)}] {o.name} {o.status} {o.wall_time_s:.1f} s{detail}\n"
+        )
+        sys.stderr.flush()
+
+    results = run_local(run_check_task, tasks, jobs, progress)
+    outcomes = [outcome(n, r) for n, r in zip(names, results, strict=True)]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    report = {"overrides": asdict(overrides), "outcomes": [asdict(o) for o in outcomes]}
+    (out_dir / "check.json").write_text(json.dumps(report, indent=2))
+    return outcomes

@@ -1,0 +1,221 @@
+"""``compare``: the same scenario and human script under several safety modes, side by side.
+
+Figures per mode (from each run's summary):
+
+- path progress [m]: arc length of the task path the reference got through
+  (``path_progress_m``). Only ``braking_qp`` slows its reference down (the paper's online time
+  scaling, α from |q̇_brake|); a baseline's reference runs on while its robot is held, so for
+  the baselines this is the commanded progress and the robot's lag shows as tracking error;
+- task time [s/m]: simulated time per metre of task path, ``sim_time_s / path_progress_m``;
+  the time the task costs under that mode (lower is better; ``None`` if the robot never moved);
+- tracking error RMS [m];
+- min separation [m]: smallest true 3D robot-human distance;
+- robot speed at workspace entry and at contact [rad/s]: largest measured |q̇ᵢ| while the
+  human's footprint is inside the workspace circle / while touching; ``None`` if it never
+  happened.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from safety_sim.errors import ScenarioError
+from safety_sim.metrics import STOPPED_RAD_S
+from safety_sim.overrides import Overrides
+from safety_sim.parallel import TaskFailure, run_local
+from safety_sim.scenario import CONTROLLER_MODES, load_scenario
+
+DEFAULT_MODES = ("braking_qp", "zones", "iso_ssm", "none")
+
+
+@dataclass(frozen=True)
+class CompareTask:
+    """One mode to run; the worker loads ``scenario_path`` and applies ``overrides``."""
+
+    scenario_path: str
+    overrides: Overrides
+    out_dir: Path
+
+
+@dataclass(frozen=True)
+class ModeFigures:
+    """The compared figures of one mode (units in the names; see the module docstring)."""
+
+    mode: str
+    path_progress_m: float | None = None
+    task_time_s_per_m: float | None = None
+    tracking_error_rms_m: float | None = None
+    min_separation_m: float | None = None
+    speed_at_entry_rad_s: float | None = None
+    speed_at_contact_rad_s: float | None = None
+    stopped_before_workspace_entry: bool | None = None
+    contact_while_moving: bool | None = None
+    error: str | None = None
+
+
+COLUMNS = (
+    ("path progress [m]", "path_progress_m"),
+    ("task time [s/m]", "task_time_s_per_m"),
+    ("track err RMS [m]", "tracking_error_rms_m"),
+    ("min sep [m]", "min_separation_m"),
+    ("entry speed [rad/s]", "speed_at_entry_rad_s"),
+    ("contact speed [rad/s]", "speed_at_contact_rad_s"),
+)
+
+
+def parse_modes(text: str) -> tuple[str, ...]:
+    """``"braking_qp,zones"`` -> ``("braking_qp", "zones")``; raises ScenarioError if bad."""
+    modes = tuple(m.strip() for m in text.split(",") if m.strip())
+    bad = [m for m in modes if m not in CONTROLLER_MODES]
+    if bad or not modes:
+        raise ScenarioError(
+            f"--modes {text!r}: allowed a comma-separated list of {', '.join(CONTROLLER_MODES)}"
+        )
+    if len(set(modes)) != len(modes):
+        raise ScenarioError(f"--modes {text!r}: a mode is listed twice")
+    return modes
+
+
+def run_compare_task(task: CompareTask) -> dict[str, Any]:
+    """Worker: load, override (mode included), run; returns the summary."""
+    from safety_sim.runner import run_scenario
+
+    scenario = task.overrides.apply(load_scenario(task.scenario_path))
+    return run_scenario(scenario, out_dir=task.out_dir)
+
+
+def figures(mode: str, result: dict[str, Any] | TaskFailure) -> ModeFigures:
+    """The compared figures from one run's summary (all ``None`` for a failed run)."""
+    if isinstance(result, TaskFailure):
+        return ModeFigures(mode, error=result.message)
+    progress = result.get("path_progress_m")
+    sim_time = result.get("sim_time_s")
+    task_time = sim_time / progress if progress and sim_time is not None else None
+    return ModeFigures(
+        mode=mode,
+        path_progress_m=progress,
+        task_time_s_per_m=task_time,
+        tracking_error_rms_m=result.get("tracking_error_rms_m"),
+        min_separation_m=result.get("min_separation_m"),
+        speed_at_entry_rad_s=result.get("robot_max_joint_speed_at_workspace_entry_rad_s")
+        if result.get("workspace_entry")
+        else None,
+        speed_at_contact_rad_s=result.get("robot_max_joint_speed_at_contact_rad_s")
+        if result.get("contact")
+        else None,
+        stopped_before_workspace_entry=result.get("stopped_before_workspace_entry"),
+        contact_while_moving=result.get("contact_while_moving"),
+        error=result.get("error"),
+    )
+
+
+def _cell(value: Any) -> str:
+    if value is None:
+        return "n/a"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def format_table(rows: Sequence[ModeFigures]) -> str:
+    """One line per mode; ``safe`` is "yes" when the robot was still at entry and at contact."""
+    header = ("mode", *(c for c, _ in COLUMNS), "safe")
+    lines: list[tuple[str, ...]] = []
+    for r in rows:
+        if r.error:
+            lines.append((r.mode, *(["n/a"] * len(COLUMNS)), f"CRASH: {r.error}"))
+            continue
+        safe = bool(r.stopped_before_workspace_entry) and not r.contact_while_moving
+        cells = tuple(_cell(getattr(r, attr)) for _, attr in COLUMNS)
+        lines.append((r.mode, *cells, "yes" if safe else "NO"))
+    widths = [max(len(x[i]) for x in [header, *lines]) for i in range(len(header))]
+    return "\n".join(
+        "  ".join(f"{c:<{w}}" for c, w in zip(x, widths, strict=True)).rstrip()
+        for x in [header, *lines]
+    )
+
+
+def plot(rows: Sequence[ModeFigures], title: str, path: Path) -> None:
+    """Bar charts of the compared figures, one panel per figure, one bar per mode (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 3, figsize=(12, 6.5))
+    modes = [r.mode for r in rows]
+    for ax, (label, attr) in zip(axes.flat, COLUMNS, strict=True):
+        values = [getattr(r, attr) for r in rows]
+        heights = [0.0 if v is None else float(v) for v in values]
+        bars = ax.bar(modes, heights, color=["C0", "C1", "C2", "C3", "C4"][: len(modes)])
+        for bar, v in zip(bars, values, strict=True):
+            ax.annotate(
+                _cell(v),
+                (bar.get_x() + bar.get_width() / 2, bar.get_height()),
+                ha="center",
+                va="bottom",
+                fontsize=8,
+            )
+        if attr.startswith("speed_at"):
+            ax.axhline(STOPPED_RAD_S, color="k", ls="--", lw=0.8, label="stopped")
+            ax.legend(fontsize=7, loc="upper left")
+        ax.set_title(label, fontsize=10)
+        ax.tick_params(axis="x", labelsize=8)
+        ax.margins(y=0.15)
+    fig.suptitle(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def run_compare(
+    scenario_name: str,
+    modes: Sequence[str],
+    overrides: Overrides,
+    jobs: int,
+    out_dir: Path,
+) -> list[ModeFigures]:
+    """Run every mode in ``jobs`` processes; writes ``out_dir/<mode>/summary.json``,
+    ``out_dir/compare.json`` and ``out_dir/compare.png``."""
+    scenario = load_scenario(scenario_name)
+    path = str(Path(scenario.source_path).resolve())
+    tasks = [
+        CompareTask(
+            path,
+            Overrides(overrides.duration_s, overrides.sensing_source, mode),
+            out_dir / mode,
+        )
+        for mode in modes
+    ]
+    sys.stderr.write(
+        f"compare {scenario.name}: {', '.join(modes)}; {min(jobs, len(tasks))} jobs, "
+        f"{overrides.describe()}, output {out_dir}\n"
+    )
+    finished = 0
+
+    def progress(i: int, result: dict[str, Any] | TaskFailure) -> None:
+        nonlocal finished
+        finished += 1
+        what = result.message if isinstance(result, TaskFailure) else "done"
+        sys.stderr.write(f"[{finished}/{len(tasks)}] {modes[i]} {what}\n")
+        sys.stderr.flush()
+
+    results = run_local(run_compare_task, tasks, jobs, progress)
+    rows = [figures(m, r) for m, r in zip(modes, results, strict=True)]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    report = {
+        "scenario": scenario.name,
+        "overrides": asdict(overrides),
+        "task_time_definition": "sim_time_s / path_progress_m [s per metre of task path]",
+        "modes": [asdict(r) for r in rows],
+    }
+    (out_dir / "compare.json").write_text(json.dumps(report, indent=2))
+    duration = overrides.duration_s or scenario.duration_s
+    plot(rows, f"{scenario.name}: {duration:g} s, same human script", out_dir / "compare.png")
+    return rows

@@ -1,0 +1,62 @@
+"""Command-line overrides of a scenario (duration, sensing source, controller mode).
+
+The batch commands (``check``, ``compare``, ``sweep``) pass an :class:`Overrides` to their worker
+processes, which load the scenario themselves and apply it there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from safety_sim.errors import ScenarioError
+from safety_sim.scenario import CONTROLLER_MODES, SENSING_SOURCES, Scenario
+
+
+@dataclass(frozen=True)
+class Overrides:
+    """Fields replaced in a loaded scenario; ``None`` keeps the scenario's value.
+
+    Attributes:
+        duration_s: run length [s] (``duration_s``).
+        sensing_source: ``sensing.source``, one of ``SENSING_SOURCES``; ``"ground_truth"`` is much
+            cheaper than ``"camera"`` (no ray-cast depth image per frame).
+        mode: ``controller.mode``, one of ``CONTROLLER_MODES``.
+    """
+
+    duration_s: float | None = None
+    sensing_source: str | None = None
+    mode: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.duration_s is not None and not self.duration_s > 0:
+            raise ScenarioError(f"--duration {self.duration_s}: must be > 0")
+        if self.sensing_source is not None and self.sensing_source not in SENSING_SOURCES:
+            raise ScenarioError(
+                f"--sensing {self.sensing_source!r}: allowed {', '.join(SENSING_SOURCES)}"
+            )
+        if self.mode is not None and self.mode not in CONTROLLER_MODES:
+            raise ScenarioError(f"--mode {self.mode!r}: allowed {', '.join(CONTROLLER_MODES)}")
+
+    def apply(self, scenario: Scenario) -> Scenario:
+        """The scenario with the overridden fields replaced (the input is not modified)."""
+        if self.duration_s is not None:
+            scenario = dataclasses.replace(scenario, duration_s=self.duration_s)
+        if self.sensing_source is not None:
+            sensing = dataclasses.replace(scenario.sensing, source=self.sensing_source)
+            scenario = dataclasses.replace(scenario, sensing=sensing)
+        if self.mode is not None:
+            controller = dataclasses.replace(scenario.controller, mode=self.mode)
+            scenario = dataclasses.replace(scenario, controller=controller)
+        return scenario
+
+    def describe(self) -> str:
+        """One line for progress output, e.g. ``"duration 2 s, sensing ground_truth"``."""
+        parts = []
+        if self.duration_s is not None:
+            parts.append(f"duration {self.duration_s:g} s")
+        if self.sensing_source is not None:
+            parts.append(f"sensing {self.sensing_source}")
+        if self.mode is not None:
+            parts.append(f"mode {self.mode}")
+        return ", ".join(parts) or "no overrides"

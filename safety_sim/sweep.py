@@ -1,0 +1,287 @@
+"""``sweep``: N seeded random variants of a scenario's human, run in parallel, unsafe outcomes
+counted.
+
+A run is **unsafe** when the robot moved while the human's footprint was inside the workspace
+circle (``stopped_before_workspace_entry`` false) or while touching it (``contact_while_moving``).
+The claim holds only for a human within v_h, so variants whose measured human speed exceeds v_h
+(``human_respects_v_h`` false) are counted apart and left out of the unsafe count's denominator
+and of the figures' distributions. Variants are drawn by ``safety_sim.variants``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from safety_sim.metrics import STOPPED_RAD_S
+from safety_sim.overrides import Overrides
+from safety_sim.parallel import TaskFailure, run_tasks
+from safety_sim.scenario import Scenario
+from safety_sim.variants import VariantRanges, make_variant
+
+FLAGS = (
+    "workspace_entry",
+    "stopped_before_workspace_entry",
+    "contact",
+    "contact_while_moving",
+    "human_respects_v_h",
+)
+FIGURES = (
+    "min_separation_m",
+    "min_sensed_separation_m",
+    "robot_max_joint_speed_at_workspace_entry_rad_s",
+    "robot_max_joint_speed_at_contact_rad_s",
+    "path_progress_m",
+    "tracking_error_rms_m",
+    "human_max_speed_m_s",
+    "first_workspace_entry_s",
+)
+# Figures meaningful only for runs where the event happened (else the summary reports 0).
+CONDITIONAL = {
+    "robot_max_joint_speed_at_workspace_entry_rad_s": "workspace_entry",
+    "robot_max_joint_speed_at_contact_rad_s": "contact",
+    "first_workspace_entry_s": "workspace_entry",
+}
+CSV_FIELDS = ("index", "unsafe", "unsafe_at_entry", "unsafe_at_contact", *FLAGS, *FIGURES)
+
+
+@dataclass(frozen=True)
+class SweepTask:
+    """One variant: the base scenario travels with the task (no shared filesystem needed on a
+    Ray cluster) and the worker draws the variant itself.
+
+    Attributes:
+        base: the base scenario, command-line overrides applied.
+        seed: the sweep's seed.
+        index: the variant's index; its generator is ``default_rng([seed, index])``.
+        ranges: how far variants depart from the base human.
+    """
+
+    base: Scenario
+    seed: int
+    index: int
+    ranges: VariantRanges = field(default_factory=VariantRanges)
+
+
+def variant_of(task: SweepTask) -> Scenario:
+    """The scenario the task runs (deterministic in the task)."""
+    return make_variant(task.base, task.seed, task.index, task.ranges)
+
+
+def record(index: int, summary: dict[str, Any], variant: Scenario) -> dict[str, Any]:
+    """A run's key figures, its verdict and its human script (one row of sweep.json)."""
+    row: dict[str, Any] = {"index": index}
+    row.update({k: summary.get(k) for k in FLAGS})
+    row.update({k: summary.get(k) for k in FIGURES})
+    at_entry = not summary.get("stopped_before_workspace_entry", False)
+    at_contact = bool(summary.get("contact_while_moving", False))
+    row.update(unsafe=at_entry or at_contact, unsafe_at_entry=at_entry)
+    row.update(unsafe_at_contact=at_contact, error=summary.get("error"))
+    row["wall_time_s"] = summary.get("wall_time_s")
+    row["human"] = asdict(variant.human)
+    return row
+
+
+def run_variant(task: SweepTask) -> dict[str, Any]:
+    """Worker (local process or Ray task): draw variant ``task.index``, run it, return its row."""
+    from safety_sim.runner import run_scenario
+
+    variant = variant_of(task)
+    return record(task.index, run_scenario(variant), variant)
+
+
+def failed_record(task: SweepTask, failure: TaskFailure) -> dict[str, Any]:
+    """The row of a variant whose run raised or whose worker died."""
+    row: dict[str, Any] = {"index": task.index, **{k: None for k in (*FLAGS, *FIGURES)}}
+    row.update(unsafe=None, unsafe_at_entry=None, unsafe_at_contact=None, error=failure.message)
+    row.update(wall_time_s=None, human=asdict(variant_of(task).human))
+    return row
+
+
+def _stats(values: Sequence[float]) -> dict[str, Any]:
+    if not values:
+        return {"n": 0, "min": None, "median": None, "max": None}
+    a = np.asarray(values, dtype=float)
+    return {
+        "n": len(values),
+        "min": float(a.min()),
+        "median": float(np.median(a)),
+        "max": float(a.max()),
+    }
+
+
+def report(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Counts of outcomes and min/median/max of each figure over the judged runs.
+
+    Judged runs: completed and within v_h. Conditional figures (speed at entry / at contact,
+    entry time) are taken over the judged runs where the event happened.
+    """
+    done = [r for r in rows if r["error"] is None and r["unsafe"] is not None]
+    judged = [r for r in done if r["human_respects_v_h"]]
+    distributions = {}
+    for k in FIGURES:
+        cond = CONDITIONAL.get(k)
+        vals = [r[k] for r in judged if r.get(k) is not None and (cond is None or r[cond])]
+        distributions[k] = _stats(vals)
+    return {
+        "variants": len(rows),
+        "completed": len(done),
+        "crashed": len(rows) - len(done),
+        "over_v_h": sum(not r["human_respects_v_h"] for r in done),
+        "over_v_h_unsafe": sum(bool(r["unsafe"]) for r in done if not r["human_respects_v_h"]),
+        "judged": len(judged),
+        "unsafe": sum(bool(r["unsafe"]) for r in judged),
+        "unsafe_at_workspace_entry": sum(bool(r["unsafe_at_entry"]) for r in judged),
+        "unsafe_at_contact": sum(bool(r["unsafe_at_contact"]) for r in judged),
+        "workspace_entries": sum(bool(r["workspace_entry"]) for r in judged),
+        "contacts": sum(bool(r["contact"]) for r in judged),
+        "unsafe_indices": [r["index"] for r in judged if r["unsafe"]],
+        "crashed_indices": sorted({r["index"] for r in rows} - {r["index"] for r in done}),
+        "distributions": distributions,
+    }
+
+
+def _num(value: Any) -> str:
+    return "n/a" if value is None else f"{value:.4g}"
+
+
+def format_report(rep: dict[str, Any]) -> str:
+    """The counts and a figure table (min / median / max over n runs)."""
+    lines = [
+        f"  variants {rep['variants']}: completed {rep['completed']}, crashed {rep['crashed']}, "
+        f"human over v_h {rep['over_v_h']} (excluded; {rep['over_v_h_unsafe']} of them unsafe)",
+        f"  unsafe {rep['unsafe']}/{rep['judged']}: moving at workspace entry "
+        f"{rep['unsafe_at_workspace_entry']}, moving at contact {rep['unsafe_at_contact']} "
+        f"(entries {rep['workspace_entries']}, contacts {rep['contacts']})",
+    ]
+    if rep["unsafe_indices"]:
+        lines.append(f"  unsafe variants: {rep['unsafe_indices']}")
+    if rep["crashed_indices"]:
+        lines.append(f"  crashed variants: {rep['crashed_indices']}")
+    width = max(len(k) for k in FIGURES)
+    lines.append(f"  {'figure':<{width}}  {'n':>3}  {'min':>9}  {'median':>9}  {'max':>9}")
+    for k, st in rep["distributions"].items():
+        lines.append(
+            f"  {k:<{width}}  {st['n']:>3}  {_num(st['min']):>9}  {_num(st['median']):>9}  "
+            f"{_num(st['max']):>9}"
+        )
+    return "\n".join(lines)
+
+
+def write_csv(rows: Sequence[dict[str, Any]], path: Path) -> None:
+    """One line per variant: verdict, flags and figures (the human script is in sweep.json)."""
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=[*CSV_FIELDS, "error"], extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def plot_histograms(rows: Sequence[dict[str, Any]], title: str, path: Path) -> None:
+    """Histograms of min separation, robot speed at workspace entry and path progress (PNG),
+    over the judged runs; unsafe runs are stacked in red."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
+
+    judged = [r for r in rows if r["unsafe"] is not None and r["human_respects_v_h"]]
+    panels = (
+        ("min_separation_m", "min separation [m]"),
+        ("robot_max_joint_speed_at_workspace_entry_rad_s", "robot speed at entry [rad/s]"),
+        ("path_progress_m", "path progress [m]"),
+    )
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    for ax, (key, label) in zip(axes, panels, strict=True):
+        cond = CONDITIONAL.get(key)
+        use = [r for r in judged if r.get(key) is not None and (cond is None or r[cond])]
+        safe = [r[key] for r in use if not r["unsafe"]]
+        unsafe = [r[key] for r in use if r["unsafe"]]
+        values = safe + unsafe
+        if key.startswith("robot_max"):  # keep the "stopped" threshold in view
+            ax.axvline(STOPPED_RAD_S, color="k", ls="--", lw=0.8, label="stopped")
+            values.append(2 * STOPPED_RAD_S)
+        if use:
+            lo, hi = min(values), max(values)
+            bins = np.linspace(lo, hi if hi > lo else lo + 1e-3, 21)
+            ax.hist([safe, unsafe], bins=bins, stacked=True, color=["C0", "C3"])
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.set_xlabel(label)
+        ax.set_ylabel("runs")
+        ax.set_title(f"{label.split(' [')[0]} (n={len(use)}, unsafe {len(unsafe)})", fontsize=9)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def run_sweep(
+    scenario: Scenario,
+    n: int,
+    seed: int,
+    overrides: Overrides,
+    jobs: int,
+    backend: str,
+    out_dir: Path,
+    ranges: VariantRanges | None = None,
+) -> dict[str, Any]:
+    """Run ``n`` variants on ``backend``; writes sweep.json, sweep.csv and sweep_hist.png into
+    ``out_dir`` and returns the report (see :func:`report`)."""
+    ranges = ranges or VariantRanges()
+    base = overrides.apply(scenario)
+    tasks = [SweepTask(base, seed, i, ranges) for i in range(n)]
+    sys.stderr.write(
+        f"sweep {scenario.name}: {n} variants, seed {seed}, backend {backend}, {jobs} jobs, "
+        f"{overrides.describe()}, output {out_dir}\n"
+    )
+    finished = 0
+    wall0 = time.perf_counter()
+
+    def progress(i: int, result: dict[str, Any] | TaskFailure) -> None:
+        nonlocal finished
+        finished += 1
+        if isinstance(result, TaskFailure):
+            what = f"CRASH {result.message}"
+        else:
+            what = "UNSAFE" if result["unsafe"] else "safe"
+            if not result["human_respects_v_h"]:
+                what += " (human over v_h)"
+            what += f", min sep {_num(result['min_separation_m'])} m"
+        sys.stderr.write(f"[{finished}/{n}] variant {i} {what}\n")
+        sys.stderr.flush()
+
+    results = run_tasks(run_variant, tasks, jobs, backend, progress)
+    rows = [
+        failed_record(t, r) if isinstance(r, TaskFailure) else r
+        for t, r in zip(tasks, results, strict=True)
+    ]
+    rep = report(rows)
+    settings = {
+        "scenario": scenario.name,
+        "scenario_path": scenario.source_path,
+        "n": n,
+        "seed": seed,
+        "rng": "numpy.random.default_rng([seed, index]) per variant",
+        "backend": backend,
+        "jobs": jobs,
+        "overrides": asdict(overrides),
+        "ranges": asdict(ranges),
+        "v_h_m_s": scenario.controller.v_h_m_s,
+        "unsafe": "stopped_before_workspace_entry false or contact_while_moving true",
+        "wall_time_s": round(time.perf_counter() - wall0, 3),
+    }
+    out_dir.mkdir(parents=True, exist_ok=True)
+    doc = {"settings": settings, "report": rep, "runs": rows}
+    (out_dir / "sweep.json").write_text(json.dumps(doc, indent=2))
+    write_csv(rows, out_dir / "sweep.csv")
+    title = f"{scenario.name}: {n} variants, seed {seed}"
+    plot_histograms(rows, title, out_dir / "sweep_hist.png")
+    return rep

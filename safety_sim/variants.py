@@ -1,0 +1,203 @@
+"""Seeded random variants of a scenario's human, for sweeps.
+
+Variant ``index`` of ``seed`` draws only from ``numpy.random.default_rng([seed, index])``, so
+it is the same whatever the number of variants, of jobs, or the backend. Drawn, for the
+scenario's (first) human, within :class:`VariantRanges`:
+
+- the start point, uniform in a square around the original;
+- the start heading and each turn's target heading, uniform around the original;
+- each walk's speed, uniform in [``speed_min_fraction`` · v_h, v_h], and its target, jittered in
+  a small square, so the human still walks where the base scenario goes (up to the robot, away);
+- each pause, turn, reach and retract duration, scaled uniformly by ``duration_scale``;
+- each reach target, jittered in a cube.
+
+The human's speed is the largest speed of any capsule end point (walking plus arm swing and
+turning, as ``safety_sim.metrics`` measures it), so a fast reach or turn could exceed v_h even
+when every walk respects it. :func:`enforce_speed_limit` predicts each phase's peak speed by
+sampling the script and stretches a reach, retract or turn over ``v_h_margin`` · v_h (slows a
+walk over v_h), so variants respect v_h by construction; the run's ``human_respects_v_h`` stays
+the judge.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from safety_sim.human import HumanMotion
+from safety_sim.scenario import HumanSpec, PhaseSpec, Scenario
+from safety_sim.scene import HUMAN_XML
+
+FloatArray = NDArray[np.float64]
+SAMPLE_DT_S = 0.002  # speed prediction step [s]; the runner differentiates at 1 ms
+STRETCH_PASSES = 4  # stretching a phase shifts later ones in time; a few passes settle it
+
+
+@dataclass(frozen=True)
+class VariantRanges:
+    """How far a variant may depart from the base scenario's human.
+
+    Attributes:
+        start_jitter_m: half-width of the square around the original start point [m].
+        heading_jitter_deg: half-width of the uniform jitter of the start and turn headings [deg].
+        speed_min_fraction: walk speeds are uniform in [this · v_h, v_h].
+        duration_scale: (low, high) uniform factor on pause, turn, reach, retract durations.
+        walk_target_jitter_m: half-width of the square around each walk target [m].
+        reach_target_jitter_m: half-width of the cube around each reach target [m].
+        v_h_margin: reaches, retracts and turns are slowed to at most this · v_h.
+    """
+
+    start_jitter_m: float = 0.4
+    heading_jitter_deg: float = 20.0
+    speed_min_fraction: float = 0.4
+    duration_scale: tuple[float, float] = (0.5, 1.5)
+    walk_target_jitter_m: float = 0.1
+    reach_target_jitter_m: float = 0.15
+    v_h_margin: float = 0.9
+
+
+def variant_rng(seed: int, index: int) -> np.random.Generator:
+    """The generator of variant ``index``: ``default_rng([seed, index])``."""
+    return np.random.default_rng([seed, index])
+
+
+def _round(x: float) -> float:
+    return round(float(x), 4)
+
+
+def _jitter_phase(
+    p: PhaseSpec, rng: np.random.Generator, v_h_m_s: float, r: VariantRanges
+) -> PhaseSpec:
+    if p.kind == "walk":
+        assert p.to_m is not None  # validated at scenario load
+        dx, dy = rng.uniform(-r.walk_target_jitter_m, r.walk_target_jitter_m, 2)
+        speed = rng.uniform(r.speed_min_fraction * v_h_m_s, v_h_m_s)
+        return dataclasses.replace(
+            p, to_m=(_round(p.to_m[0] + dx), _round(p.to_m[1] + dy)), speed_m_s=_round(speed)
+        )
+    duration = _round(p.duration_s * rng.uniform(*r.duration_scale))
+    if p.kind == "turn":
+        heading = p.heading_deg + rng.uniform(-r.heading_jitter_deg, r.heading_jitter_deg)
+        return dataclasses.replace(p, duration_s=duration, heading_deg=_round(heading))
+    if p.kind == "reach":
+        assert p.target_m is not None  # validated at scenario load
+        d = rng.uniform(-r.reach_target_jitter_m, r.reach_target_jitter_m, 3)
+        target = (_round(p.target_m[0] + d[0]), _round(p.target_m[1] + d[1]))
+        z = _round(max(0.1, p.target_m[2] + d[2]))
+        return dataclasses.replace(p, duration_s=duration, target_m=(*target, z))
+    return dataclasses.replace(p, duration_s=duration)  # pause, retract
+
+
+def random_human(
+    base: HumanSpec, v_h_m_s: float, rng: np.random.Generator, ranges: VariantRanges
+) -> HumanSpec:
+    """A jittered copy of ``base`` (draws in a fixed order), before the speed limit."""
+    dx, dy = rng.uniform(-ranges.start_jitter_m, ranges.start_jitter_m, 2)
+    heading = base.heading_deg + rng.uniform(-ranges.heading_jitter_deg, ranges.heading_jitter_deg)
+    phases = tuple(_jitter_phase(p, rng, v_h_m_s, ranges) for p in base.phases)
+    return HumanSpec(
+        start_xy_m=(_round(base.start_xy_m[0] + dx), _round(base.start_xy_m[1] + dy)),
+        heading_deg=_round(heading),
+        phases=phases,
+    )
+
+
+@functools.lru_cache(maxsize=1)
+def _capsule_end_points() -> dict[str, FloatArray]:
+    """Per mocap body of ``assets/human.xml``: its capsules' end points in the body frame [m]."""
+    model = mujoco.MjModel.from_xml_path(str(HUMAN_XML))
+    points: dict[str, list[FloatArray]] = {}
+    axis = np.zeros(3)
+    for g in range(model.ngeom):
+        mujoco.mju_rotVecQuat(axis, np.array([0.0, 0.0, 1.0]), model.geom_quat[g])
+        half = model.geom_size[g, 1]
+        body = model.body(model.geom_bodyid[g]).name
+        points.setdefault(body, []).extend(
+            [model.geom_pos[g] - half * axis, model.geom_pos[g] + half * axis]
+        )
+    return {b: np.array(p) for b, p in points.items()}
+
+
+def _end_points_world(motion: HumanMotion, t_s: float) -> FloatArray:
+    rot = np.zeros(9)
+    out = []
+    poses = motion.body_poses(t_s)
+    for body, local in _capsule_end_points().items():
+        pose = poses[body]
+        mujoco.mju_quat2Mat(rot, pose.quat_wxyz)
+        out.append(local @ rot.reshape(3, 3).T + pose.pos_m)
+    return np.concatenate(out)
+
+
+def phase_windows(spec: HumanSpec) -> list[tuple[float, float]]:
+    """Start and end time [s] of each phase (a walk lasts distance / speed)."""
+    windows, t, xy = [], 0.0, np.asarray(spec.start_xy_m, dtype=float)
+    for p in spec.phases:
+        if p.kind == "walk":
+            assert p.to_m is not None
+            to = np.asarray(p.to_m, dtype=float)
+            duration = float(np.linalg.norm(to - xy)) / p.speed_m_s
+            xy = to
+        else:
+            duration = p.duration_s
+        windows.append((t, t + duration))
+        t += duration
+    return windows
+
+
+def phase_peak_speeds(spec: HumanSpec, dt_s: float = SAMPLE_DT_S) -> list[float]:
+    """Predicted peak speed [m/s] of any capsule end point during each phase."""
+    windows = phase_windows(spec)
+    if not windows:
+        return []
+    motion = HumanMotion(spec.script())
+    times = np.arange(0.0, windows[-1][1] + 2 * dt_s, dt_s)
+    pts = np.stack([_end_points_world(motion, float(t)) for t in times])
+    speed = np.max(np.linalg.norm(np.diff(pts, axis=0), axis=2), axis=1) / dt_s
+    mid = times[:-1] + dt_s / 2
+    peaks = []
+    for t0, t1 in windows:
+        inside = (mid >= t0) & (mid < t1)
+        peaks.append(float(np.max(speed[inside])) if np.any(inside) else 0.0)
+    return peaks
+
+
+def enforce_speed_limit(spec: HumanSpec, v_h_m_s: float, margin: float) -> HumanSpec:
+    """Slow down the phases whose predicted peak speed exceeds the limit.
+
+    A reach, retract or turn over ``margin`` · v_h gets its duration stretched by the ratio (its
+    peak speed scales with 1 / duration); a walk over v_h (an arm held out while walking) is
+    slowed to ``margin`` · v_h by the same ratio.
+    """
+    limit = margin * v_h_m_s
+    for _ in range(STRETCH_PASSES):
+        phases = list(spec.phases)
+        changed = False
+        for i, (p, peak) in enumerate(zip(phases, phase_peak_speeds(spec), strict=True)):
+            if p.kind == "walk" and peak > v_h_m_s * (1 + 1e-6):
+                phases[i] = dataclasses.replace(p, speed_m_s=_round(p.speed_m_s * limit / peak))
+                changed = True
+            elif p.kind in ("turn", "reach", "retract") and peak > limit and p.duration_s > 0:
+                stretched = np.ceil(p.duration_s * peak / limit * 1000) / 1000
+                phases[i] = dataclasses.replace(p, duration_s=float(stretched))
+                changed = True
+        if not changed:
+            break
+        spec = dataclasses.replace(spec, phases=tuple(phases))
+    return spec
+
+
+def make_variant(
+    scenario: Scenario, seed: int, index: int, ranges: VariantRanges | None = None
+) -> Scenario:
+    """Variant ``index`` of ``scenario`` under ``seed``: its human randomised, all else kept."""
+    ranges = ranges or VariantRanges()
+    v_h = scenario.controller.v_h_m_s
+    human = random_human(scenario.human, v_h, variant_rng(seed, index), ranges)
+    human = enforce_speed_limit(human, v_h, ranges.v_h_margin)
+    return dataclasses.replace(scenario, name=f"{scenario.name}-v{index}", human=human)
