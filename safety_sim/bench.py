@@ -118,7 +118,7 @@ def bench_controller(states: list[tuple[Scenario, dict[str, np.ndarray]]]) -> di
         loop = ClosedLoop(s)
         ix, m, d = loop.scene.index, loop.scene.model, loop.sim.data
         args = (m, ix.ee_site, ix.robot_dof_adr)
-        ctrls = {
+        ctrls: dict[str, Any] = {
             "fast": FastVelocityQpController(
                 *args,
                 TimeScaledReference(loop.reference.trajectory),
@@ -177,7 +177,7 @@ def bench_loop(duration_s: float) -> dict[str, Any]:
         "camera_off_no_record": (_ground_truth(base, duration_s), False),
     }
     for name, (s, record) in settings.items():
-        observers = []
+        observers: list[Any] = []
         tmp = None
         if record:
             tmp = tempfile.TemporaryDirectory()
@@ -198,7 +198,7 @@ def run_bench(duration_s: float, repeats: int, every: int) -> dict[str, Any]:
     states = recorded_states(duration_s=min(duration_s, 8.0), every=every)
     ctrl_runs = [bench_controller(states) for _ in range(repeats)]
     loop_runs = [bench_loop(duration_s) for _ in range(repeats)]
-    ctrl = {
+    ctrl: dict[str, Any] = {
         k: {
             "median_us": _stats([r[k]["median_us"] for r in ctrl_runs]),
             "p99_us": _stats([r[k]["p99_us"] for r in ctrl_runs]),

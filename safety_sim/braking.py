@@ -121,7 +121,8 @@ def safe_velocity_bounds(
 class BrakingModel(Protocol):
     """What the controller needs to know of the robot's braking capability."""
 
-    limits: JointLimits
+    @property
+    def limits(self) -> JointLimits: ...
 
     def brake_velocity(self, t_stop_available_s: float | FloatArray) -> FloatArray:
         """|q̇_brake| [rad/s], shape (n,), for the given available stopping time [s]."""

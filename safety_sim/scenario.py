@@ -152,8 +152,8 @@ def _type_name(tp: Any) -> str:
 def _convert(value: Any, tp: Any, path: str, meta: dict[str, Any]) -> Any:
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        return _convert(value, args[0], path, meta)
+        options = [a for a in typing.get_args(tp) if a is not type(None)]
+        return _convert(value, options[0], path, meta)
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise ScenarioError(f"{path}: expected a table")

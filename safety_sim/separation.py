@@ -177,11 +177,11 @@ class SeparationMonitor:
         self._pending.append(reading)
 
     def state(self, t_s: float) -> SafetyState:
-        newest = None
+        newest: SeparationReading | None = None
         while self._pending and self._pending[0].t_usable_s <= t_s + 1e-12:
-            r = self._pending.popleft()
-            if self.current is None or r.t_capture_s >= self.current.t_capture_s:
-                newest = r
+            head = self._pending.popleft()
+            if self.current is None or head.t_capture_s >= self.current.t_capture_s:
+                newest = head
         if newest is not None:
             self.current = newest
             self.frames_used += 1

@@ -19,7 +19,8 @@ class PolicyInput:
 
 
 class SafetyPolicy(Protocol):
-    name: str
+    @property
+    def name(self) -> str: ...
 
     def velocity_bound(self, inp: PolicyInput) -> FloatArray:
         """|q̇_bound| [rad/s], shape (7,)."""

@@ -61,7 +61,7 @@ ROBOT_COLLISION_GEOMGROUP: tuple[int, ...] = (0, 0, 0, 1, 0, 0)
 #: How :meth:`RayCastDepthCamera.capture_human_points` finds the hits (first = default).
 HUMAN_CAPTURE_METHODS: tuple[str, ...] = ("analytic", "raycast")
 # Fewer fallback rays than this are cast on the calling thread alone (thread hand-off costs more).
-_MIN_THREADED_RAYS = 2048
+_MIN_THREADED_RAYS = 512
 
 
 @dataclass(frozen=True)
@@ -982,8 +982,9 @@ class RayCastDepthCamera:
         )
         dist = hits.dist.reshape(-1)[flat]
         geom = hits.geom_id.reshape(-1)[flat]
-        if hits.fallback_geoms.size:
-            self._cast_fallback(data, pos, rot, hits.fallback_geoms, box, flat, pixels, dist, geom)
+        cast = np.flatnonzero(hits.cast_mask.reshape(-1)[flat])
+        if cast.size:
+            self._cast_fallback(data, pos, hits.fallback_geoms, pixels[cast], cast, dist, geom)
         dist[np.isinf(dist)] = np.nan
         return PixelHits(pixels, dist, geom)
 
@@ -991,49 +992,36 @@ class RayCastDepthCamera:
         self,
         data: mujoco.MjData,
         pos: FloatArray,
-        rot: FloatArray,
         geoms: IntArray,
-        box: tuple[int, int, int, int],
-        flat: IntArray,
         pixels: IntArray,
+        index: IntArray,
         dist: FloatArray,
         geom: npt.NDArray[np.int32],
     ) -> None:
-        """Cast ``mj_multiRay`` over the groups of ``geoms`` where they can be seen; keep nearer.
+        """Cast ``mj_multiRay`` over the groups of ``geoms`` for ``pixels``; keep nearer hits.
 
-        Only the masked pixels inside the geoms' projected bounding spheres are cast. The cutoff
-        drops a geom whose bounding sphere lies beyond every analytic hit of the batch (such a
-        geom cannot be nearer on any of these rays); per ray the nearer hit wins, an exact tie
-        the lower geom id, as within ``mj_multiRay``.
+        ``dist[index]``/``geom[index]`` hold the primitives' hits of those pixels (+inf / -1 for
+        none). The cutoff drops a geom whose bounding sphere lies beyond every primitive hit of
+        the batch (it cannot be nearer on any of these rays); per ray the nearer hit wins, an
+        exact tie the lower geom id, as within ``mj_multiRay``.
         """
-        reach = np.zeros((box[1] - box[0], box[3] - box[2]), dtype=bool)
-        frects = geom_pixel_rects(self.model, data, geoms, pos, rot, self.intrinsics, 1)
-        for u0, u1, v0, v1 in frects:
-            v0, v1 = max(int(v0), box[0]), min(int(v1) + 1, box[1])
-            u0, u1 = max(int(u0), box[2]), min(int(u1) + 1, box[3])
-            if v0 < v1 and u0 < u1:
-                reach[v0 - box[0] : v1 - box[0], u0 - box[2] : u1 - box[2]] = True
-        sel = np.flatnonzero(reach.reshape(-1)[flat])
-        if sel.size == 0:
-            return
-        pix = pixels[sel]
-        t_near, g_near = dist[sel], geom[sel]
+        t_near, g_near = dist[index], geom[index]
         cutoff = self._caster.cutoff_m
-        length = np.sqrt(self._grid.dd.reshape(-1)[pix])  # |ray| [m per unit distance]
         if np.all(np.isfinite(t_near)):
+            length = np.sqrt(self._grid.dd.reshape(-1)[pixels])  # |ray| per unit distance
             cutoff = min(cutoff, float((t_near * length).max()) * (1.0 + 1e-9) + 1e-9)
         groups = np.zeros(mujoco.mjNGROUP, dtype=int)
         groups[np.clip(self.model.geom_group[geoms], 0, mujoco.mjNGROUP - 1)] = 1
         caster = self._fallback_caster(tuple(groups.tolist()))
-        n_chunks = self.n_threads if sel.size >= _MIN_THREADED_RAYS else 1
-        order, chunks = interleave_chunks(np.arange(sel.size), n_chunks)
-        d_cast, g_cast = caster.cast(data, pos, self._vec_pixel[pix[order]], chunks, cutoff)
+        n_chunks = self.n_threads if pixels.size >= _MIN_THREADED_RAYS else 1
+        order, chunks = interleave_chunks(np.arange(pixels.size), n_chunks)
+        d_cast, g_cast = caster.cast(data, pos, self._vec_pixel[pixels[order]], chunks, cutoff)
         d_r = np.empty_like(d_cast)
         g_r = np.empty_like(g_cast)
         d_r[order], g_r[order] = d_cast, g_cast
         nearer = (d_r >= 0.0) & ((d_r < t_near) | ((d_r == t_near) & (g_r < g_near)))
-        dist[sel[nearer]] = d_r[nearer]
-        geom[sel[nearer]] = g_r[nearer]
+        dist[index[nearer]] = d_r[nearer]
+        geom[index[nearer]] = g_r[nearer]
 
     def _fallback_caster(self, geomgroup: tuple[int, ...]) -> RayCaster:
         caster = self._fallback_casters.get(geomgroup)
