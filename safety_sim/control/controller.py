@@ -41,6 +41,25 @@ class ControlOutput:
     update_s: float  # wall time of the whole update
 
 
+def braking_stop(last_cmd_rad_s: FloatArray, limits: JointLimits, dt_s: float) -> FloatArray:
+    """Maximum-deceleration stop: each joint's command falls by q̈_max·Δt toward zero."""
+    step = limits.qdd_max_rad_s2 * dt_s
+    return np.sign(last_cmd_rad_s) * np.maximum(np.abs(last_cmd_rad_s) - step, 0.0)
+
+
+def fallback_command(
+    last_cmd_rad_s: FloatArray,
+    lower: FloatArray,
+    upper: FloatArray,
+    limits: JointLimits,
+    dt_s: float,
+) -> FloatArray:
+    """What is sent when a QP answer is rejected: the braking stop, kept inside the bounds
+    (widened to contain 0, so that stopping is always allowed)."""
+    stop = braking_stop(last_cmd_rad_s, limits, dt_s)
+    return np.clip(stop, np.minimum(lower, 0.0), np.maximum(upper, 0.0))
+
+
 def time_scaling(
     jacobian: FloatArray, twist_nominal: FloatArray, qd_brake_rad_s: FloatArray
 ) -> float:
@@ -100,10 +119,7 @@ class VelocityQpController:
         self.fallbacks = 0
 
     def braking_stop(self, dt_s: float) -> FloatArray:
-        """Maximum-deceleration stop: each joint's command falls by q̈_max·Δt toward zero."""
-        step = self.limits.qdd_max_rad_s2 * dt_s
-        prev = self.last_cmd_rad_s
-        return np.sign(prev) * np.maximum(np.abs(prev) - step, 0.0)
+        return braking_stop(self.last_cmd_rad_s, self.limits, dt_s)
 
     def update(
         self,
@@ -137,7 +153,7 @@ class VelocityQpController:
         )
         if fallback:
             self.fallbacks += 1
-            cmd = np.clip(self.braking_stop(dt_s), np.minimum(lower, 0.0), np.maximum(upper, 0.0))
+            cmd = fallback_command(self.last_cmd_rad_s, lower, upper, self.limits, dt_s)
         else:
             cmd = np.clip(sol.x, lower, upper)
         self.last_cmd_rad_s = cmd

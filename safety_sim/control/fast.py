@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from safety_sim.braking import JointLimits
-from safety_sim.control.controller import BOUND_TOL_RAD_S, ControlOutput
+from safety_sim.control.controller import BOUND_TOL_RAD_S, ControlOutput, fallback_command
 from safety_sim.control.limits import (
     BrakingVelocityLimit,
     JointPositionLimit,
@@ -102,11 +102,6 @@ class FastVelocityQpController:
         b = np.minimum(b, qd_brake)
         return -b[1], b[0]
 
-    def braking_stop(self, dt_s: float) -> FloatArray:
-        step = self.limits.qdd_max_rad_s2 * dt_s
-        prev = self.last_cmd_rad_s
-        return np.sign(prev) * np.maximum(np.abs(prev) - step, 0.0)
-
     def update(
         self,
         data: mujoco.MjData,
@@ -165,7 +160,7 @@ class FastVelocityQpController:
         fallback = not (rank >= 0 and float(np.abs(cmd - x).max()) <= BOUND_TOL_RAD_S)
         if fallback:
             self.fallbacks += 1
-            cmd = np.clip(self.braking_stop(dt_s), np.minimum(lower, 0.0), np.maximum(upper, 0.0))
+            cmd = fallback_command(self.last_cmd_rad_s, lower, upper, self.limits, dt_s)
         self.last_cmd_rad_s = cmd
         return ControlOutput(
             qd_cmd_rad_s=cmd,
