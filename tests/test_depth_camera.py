@@ -13,6 +13,7 @@ import pytest
 
 from safety_sim.errors import ResourceError, ScenarioError
 from safety_sim.sensing.depth_camera import (
+    HUMAN_CAPTURE_METHODS,
     CameraIntrinsics,
     GLDepthCamera,
     RayCastDepthCamera,
@@ -326,6 +327,165 @@ def test_human_only_capture_equals_full_frame(cell, full_res_camera, human_xy, q
         unoccluded = np.isin(human_cam.capture(data).geom_id, index.human_geoms)
         occluded = unoccluded & np.isin(full.geom_id, index.robot_collision_geoms)
         assert occluded.sum() > 50 and labels.sum() > 50
+
+
+# ------------------------------------------------------------ analytic vs ray-cast human capture
+
+ROBOT_REACHING = [0.0, 0.7, 0.0, -1.3, 0.0, 2.0, 0.8]
+
+
+def _reach_arms(scene, data: mujoco.MjData) -> None:
+    """Both human arms stretched out along -x (towards the robot), from the shoulders."""
+    mocap = scene.index.human_mocap
+    quat = [np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0]  # 90 deg about y: -z -> -x
+    for side in ("l", "r"):
+        upper, lower = mocap[f"human_upper_arm_{side}"], mocap[f"human_lower_arm_{side}"]
+        data.mocap_quat[upper] = data.mocap_quat[lower] = quat
+        data.mocap_pos[lower] = data.mocap_pos[upper] + [-0.30, 0.0, 0.0]
+
+
+@pytest.fixture(scope="module")
+def obstacle_cell():
+    from safety_sim.scene import BoxObstacle, SceneConfig, build_scene
+
+    return build_scene(SceneConfig(obstacles=(BoxObstacle((1.0, 0.3, 0.5), (0.12, 0.35, 0.5)),)))
+
+
+@pytest.fixture(scope="module")
+def obstacle_camera(obstacle_cell):
+    index = obstacle_cell.index
+    with RayCastDepthCamera(obstacle_cell.model, index.camera, CameraIntrinsics()) as cam:
+        yield cam
+
+
+def _posed(scene, human_xy, qpos, arms: bool) -> mujoco.MjData:
+    data = mujoco.MjData(scene.model)
+    _place_human(scene, data, *human_xy)
+    if arms:
+        _reach_arms(scene, data)
+    data.qpos[scene.index.robot_qpos_adr] = qpos
+    mujoco.mj_kinematics(scene.model, data)
+    return data
+
+
+def _assert_same_hits(a, r) -> None:
+    np.testing.assert_array_equal(a.pixel_index, r.pixel_index)
+    np.testing.assert_array_equal(a.geom_id, r.geom_id)
+    np.testing.assert_array_equal(np.isnan(a.dist_m), np.isnan(r.dist_m))
+    hit = np.isfinite(r.dist_m)
+    np.testing.assert_allclose(a.dist_m[hit], r.dist_m[hit], rtol=0.0, atol=1e-9)
+
+
+def _assert_same_frame(a, r) -> None:
+    assert a.dropped == r.dropped and a.latency_s == r.latency_s and a.human_only
+    np.testing.assert_array_equal(a.depth_m, r.depth_m)  # NaN where NaN, else equal float32
+    np.testing.assert_array_equal(a.geom_id, r.geom_id)
+
+
+@pytest.mark.parametrize(
+    ("with_obstacle", "human_xy", "qpos", "arms", "occluder"),
+    [
+        (False, (1.5, 0.0), [0.0] * 7, False, None),
+        (False, (0.9, 0.2), [0.0] * 7, False, None),
+        # Behind the robot as the camera sees it: the arm hides part of the body.
+        (False, (0.75, 0.45), [0.6, 0.3, 0.0, -1.2, 0.0, 1.5, 0.0], False, "robot"),
+        # The human reaches towards the robot, the robot towards the human.
+        (False, (1.1, -0.1), ROBOT_REACHING, True, None),
+        # Behind an obstacle box: the box hides the legs.
+        (True, (1.7, 0.55), [0.0] * 7, False, "obstacle"),
+        (True, (1.2, -0.3), ROBOT_REACHING, True, None),
+    ],
+)
+def test_analytic_human_capture_equals_raycast(
+    cell,
+    obstacle_cell,
+    full_res_camera,
+    obstacle_camera,
+    with_obstacle,
+    human_xy,
+    qpos,
+    arms,
+    occluder,
+):
+    scene = obstacle_cell if with_obstacle else cell
+    cam = obstacle_camera if with_obstacle else full_res_camera
+    index = scene.index
+    data = _posed(scene, human_xy, qpos, arms)
+    humans = index.human_geoms
+    fast = cam.human_hits(data, humans)
+    plain = cam.human_hits(data, humans, method="raycast")
+    _assert_same_hits(fast, plain)
+    assert fast.n_cast < 0.25 * plain.n_cast and plain.n_cast == plain.pixel_index.size
+    labels = np.isin(plain.geom_id, humans)
+    assert labels.sum() > 500
+    # Noiseless frames and the human points in them are identical.
+    f_fast = cam.capture_human_points(data, humans)
+    f_plain = cam.capture_human_points(data, humans, method="raycast")
+    _assert_same_frame(f_fast, f_plain)
+    np.testing.assert_array_equal(
+        human_points(deproject(f_fast), humans), human_points(deproject(f_plain), humans)
+    )
+    # With every fault on, one seed gives the same frames by either method.
+    faults = SensorFaults(
+        depth_noise_std_at_1m_m=0.003,
+        pixel_dropout_prob=0.05,
+        frame_drop_prob=0.25,
+        latency_jitter_s=0.004,
+    )
+    rng_fast, rng_plain = np.random.default_rng(7), np.random.default_rng(7)
+    for _ in range(4):
+        _assert_same_frame(
+            cam.capture_human_points(data, humans, rng_fast, faults),
+            cam.capture_human_points(data, humans, rng_plain, faults, method="raycast"),
+        )
+    if occluder is not None:
+        # The occluder hides part of the human: a human-only camera sees the human there.
+        intr = cam.intrinsics
+        unoccluded = RayCastDepthCamera(
+            scene.model, index.camera, intr, geomgroup=(0, 1, 0, 0, 0, 0), n_threads=2
+        ).capture(data)
+        sees_human = np.isin(unoccluded.geom_id.reshape(-1)[plain.pixel_index], humans)
+        ids = (
+            index.robot_collision_geoms
+            if occluder == "robot"
+            else [scene.model.geom("obstacle_0").id]
+        )
+        hidden = sees_human & np.isin(fast.geom_id, ids)
+        assert hidden.sum() > 50
+
+
+def test_analytic_capture_without_static_cache(cell):
+    # Without the cache the floor plane is intersected analytically too.
+    intr = CameraIntrinsics().scaled(256, 212)
+    index = cell.index
+    with RayCastDepthCamera(cell.model, index.camera, intr, cache_static=False) as cam:
+        assert index.robot_collision_geoms[0] in cam._primitives.other_geoms  # the base link
+        for human_xy, qpos, arms in (
+            ((1.5, 0.0), [0.0] * 7, False),
+            ((0.75, 0.45), [0.6, 0.3, 0.0, -1.2, 0.0, 1.5, 0.0], False),
+            ((1.1, -0.1), ROBOT_REACHING, True),
+            ((4.5, 2.5), [0.0] * 7, False),  # far: rays beyond the floor's edge and the range
+        ):
+            data = _posed(cell, human_xy, qpos, arms)
+            fast = cam.human_hits(data, index.human_geoms)
+            _assert_same_hits(fast, cam.human_hits(data, index.human_geoms, method="raycast"))
+            assert np.isin(fast.geom_id, index.human_geoms).sum() > 30
+
+
+def test_human_capture_method_is_checked(cell):
+    cam = RayCastDepthCamera(cell.model, cell.index.camera, LOW, n_threads=1)
+    data = mujoco.MjData(cell.model)
+    mujoco.mj_kinematics(cell.model, data)
+    with pytest.raises(ScenarioError, match="analytic, raycast"):
+        cam.capture_human_points(data, cell.index.human_geoms, method="gl")
+    with pytest.raises(ScenarioError):
+        cam.human_hits(data, cell.index.human_geoms, method="fast")
+    # Nobody in view: an empty (not dropped) frame by either method.
+    _place_human(cell, data, -30.0, 0.0)
+    mujoco.mj_kinematics(cell.model, data)
+    for method in HUMAN_CAPTURE_METHODS:
+        frame = cam.capture_human_points(data, cell.index.human_geoms, method=method)
+        assert not frame.dropped and np.all(np.isnan(frame.depth_m))
 
 
 # ---------------------------------------------------------------------------------- faults

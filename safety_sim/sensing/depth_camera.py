@@ -24,8 +24,13 @@ threads interleaved (pixel i to thread i mod n) so the threads get equal work.
 
 Speed: the hits of static geoms (welded to the world: floor, obstacles, robot base) are cached, and
 each frame casts only the pixels that can see a moving geom (:class:`RayCastDepthCamera`,
-``cache_static``); :meth:`RayCastDepthCamera.capture_human_points` casts only the pixels that can
-see the human. Both give bit-identical depths to casting every pixel.
+``cache_static``); both give bit-identical depths to casting every pixel.
+:meth:`RayCastDepthCamera.capture_human_points` images only the pixels that can see the human;
+by default (``method="analytic"``) it starts from the cached static hits, intersects the moving
+primitives (the human's capsules) in numpy (:mod:`safety_sim.sensing.analytic_rays`) and casts
+``mj_multiRay`` over the robot's collision meshes only on the rays that can meet them in front of
+what is already hit, which gives the same hits as casting every masked pixel (``"raycast"``)
+several times faster.
 
 Faults (:class:`SensorFaults`) draw random numbers only from the ``numpy.random.Generator`` passed
 to ``capture``, in a fixed order: frame drop, latency jitter, depth noise, pixel dropout (each draw
@@ -49,6 +54,7 @@ import numpy as np
 import numpy.typing as npt
 
 from safety_sim.errors import ResourceError, ScenarioError
+from safety_sim.sensing.analytic_rays import PrimitiveRayScene, half_open, pixel_grid
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -57,6 +63,10 @@ IntArray = npt.NDArray[np.int64]
 COLLISION_GEOMGROUP: tuple[int, ...] = (1, 1, 0, 1, 0, 0)
 #: Robot collision meshes only (used by the robot self-filter).
 ROBOT_COLLISION_GEOMGROUP: tuple[int, ...] = (0, 0, 0, 1, 0, 0)
+#: How :meth:`RayCastDepthCamera.capture_human_points` finds the hits (first = default).
+HUMAN_CAPTURE_METHODS: tuple[str, ...] = ("analytic", "raycast")
+# Fewer fallback rays than this are cast on the calling thread alone (thread hand-off costs more).
+_MIN_THREADED_RAYS = 256
 
 
 @dataclass(frozen=True)
@@ -245,6 +255,25 @@ class DepthFrame:
             array.flags.writeable = False
 
 
+@dataclass(frozen=True)
+class PixelHits:
+    """Noiseless first hits of some pixels' rays (before faults and range gating).
+
+    Attributes:
+        pixel_index: Row-major pixel indices (v * W + u), ascending, shape (N,) int64.
+        dist_m: Ray distance in units of the pixel ray ``(x_n, y_n, -1)``, i.e. the depth along
+            the optical axis [m], shape (N,) float64; NaN for no hit.
+        geom_id: Geom hit, shape (N,) int32; -1 for no hit.
+        n_cast: How many of these rays were cast with ``mj_multiRay`` (the rest were found
+            analytically or in the static cache).
+    """
+
+    pixel_index: IntArray
+    dist_m: FloatArray
+    geom_id: npt.NDArray[np.int32]
+    n_cast: int = 0
+
+
 def camera_pose(
     model: mujoco.MjModel, data: mujoco.MjData, camera_id: int
 ) -> tuple[FloatArray, FloatArray]:
@@ -361,6 +390,7 @@ class RayCaster:
         vec: FloatArray,
         geom: npt.NDArray[np.int32],
         dist: FloatArray,
+        cutoff_m: float,
     ) -> None:
         n = dist.shape[0]
         if n:
@@ -376,31 +406,41 @@ class RayCaster:
                 dist,
                 None,
                 n,
-                self.cutoff_m,
+                cutoff_m,
             )
 
     def cast(
-        self, data: mujoco.MjData, pnt: FloatArray, vec: FloatArray, chunks: list[slice]
+        self,
+        data: mujoco.MjData,
+        pnt: FloatArray,
+        vec: FloatArray,
+        chunks: list[slice],
+        cutoff_m: float | None = None,
     ) -> tuple[FloatArray, npt.NDArray[np.int32]]:
         """Cast rays ``vec`` (N, 3) from ``pnt`` (3,); chunk k on thread k.
+
+        ``cutoff_m`` overrides the caster's cutoff for this call.
 
         Returns:
             Distance in units of each ray vector (-1 for no hit), shape (N,), and hit geom (N,).
         """
         n = vec.shape[0]
+        cutoff = self.cutoff_m if cutoff_m is None else float(cutoff_m)
         dist = np.empty(n, dtype=np.float64)
         geom = np.empty(n, dtype=np.int32)
         if self._pool is None or len(chunks) == 1:
-            self._cast(data, pnt, vec, geom, dist)
+            self._cast(data, pnt, vec, geom, dist, cutoff)
             return dist, geom
         futures = []
         for k, sl in enumerate(chunks[1:]):
             scratch = self._scratch[k]
             for name in _POSE_FIELDS:
                 getattr(scratch, name)[:] = getattr(data, name)
-            futures.append(self._pool.submit(self._cast, scratch, pnt, vec[sl], geom[sl], dist[sl]))
+            futures.append(
+                self._pool.submit(self._cast, scratch, pnt, vec[sl], geom[sl], dist[sl], cutoff)
+            )
         s0 = chunks[0]
-        self._cast(data, pnt, vec[s0], geom[s0], dist[s0])
+        self._cast(data, pnt, vec[s0], geom[s0], dist[s0], cutoff)
         for fut in futures:
             fut.result()
         return dist, geom
@@ -472,51 +512,44 @@ def _sphere_pixel_extents(
 ) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
     """Unrounded pixel-coordinate extents (u_lo, u_hi, v_lo, v_hi) (K, 4) and visibility (K,)."""
     c = np.asarray(centers_cam, dtype=np.float64).reshape(-1, 3)
-    r = np.asarray(radii_m, dtype=np.float64).reshape(-1)
-    fwd = -c[:, 2]
+    r = np.asarray(radii_m, dtype=np.float64).reshape(-1, 1)
+    fwd = -c[:, 2:3]
+    lateral = c[:, :2]  # x and y handled together, (K, 2)
     half_pi = np.pi / 2.0
     # tan(+-pi/2) is huge but finite; clip far outside the image before any rounding.
     big = 4.0 * (intrinsics.width_px + intrinsics.height_px)
-
-    def tan_interval(lateral: FloatArray) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
-        d = np.hypot(lateral, fwd)
-        inside = d <= r
-        alpha = np.arctan2(lateral, fwd)
-        beta = np.arcsin(np.clip(r / np.maximum(d, 1e-300), 0.0, 1.0))
-        visible = inside | (np.abs(alpha) - beta < half_pi)
-        lo = np.where(inside, -half_pi, np.maximum(alpha - beta, -half_pi))
-        hi = np.where(inside, half_pi, np.minimum(alpha + beta, half_pi))
-        return np.clip(np.tan(lo), -big, big), np.clip(np.tan(hi), -big, big), visible
-
-    tx_lo, tx_hi, vis_x = tan_interval(c[:, 0])
-    ty_lo, ty_hi, vis_y = tan_interval(c[:, 1])
+    d = np.hypot(lateral, fwd)
+    inside = d <= r
+    alpha = np.arctan2(lateral, fwd)
+    beta = np.arcsin(np.minimum(np.maximum(r / np.maximum(d, 1e-300), 0.0), 1.0))
+    visible = inside | (np.abs(alpha) - beta < half_pi)
+    lo = np.where(inside, -half_pi, np.maximum(alpha - beta, -half_pi))
+    hi = np.where(inside, half_pi, np.minimum(alpha + beta, half_pi))
+    t_lo = np.minimum(np.maximum(np.tan(lo), -big), big)  # columns: x, y
+    t_hi = np.minimum(np.maximum(np.tan(hi), -big), big)
     # Pixel u's centre ray has x_n = (u + 0.5 - cx) / fx; row v's has y_n = (cy - v - 0.5) / fy.
-    extents = np.stack(
-        [
-            tx_lo * intrinsics.fx_px + intrinsics.cx_px - 0.5,
-            tx_hi * intrinsics.fx_px + intrinsics.cx_px - 0.5,
-            intrinsics.cy_px - 0.5 - ty_hi * intrinsics.fy_px,
-            intrinsics.cy_px - 0.5 - ty_lo * intrinsics.fy_px,
-        ],
-        axis=1,
-    )
-    return extents, vis_x & vis_y
+    i = intrinsics
+    extents = np.empty((c.shape[0], 4))
+    extents[:, 0] = t_lo[:, 0] * i.fx_px + i.cx_px - 0.5
+    extents[:, 1] = t_hi[:, 0] * i.fx_px + i.cx_px - 0.5
+    extents[:, 2] = i.cy_px - 0.5 - t_hi[:, 1] * i.fy_px
+    extents[:, 3] = i.cy_px - 0.5 - t_lo[:, 1] * i.fy_px
+    return extents, np.asarray(visible.all(axis=1), dtype=bool)
 
 
 def _round_extents(
-    extents: FloatArray, intrinsics: CameraIntrinsics, inflate_px: int
+    extents: FloatArray, intrinsics: CameraIntrinsics, inflate_px: int | npt.ArrayLike
 ) -> npt.NDArray[np.int64]:
-    """Inclusive integer pixel bounds (u0, u1, v0, v1) (K, 4) of extents, clipped to the image."""
+    """Inclusive integer pixel bounds (u0, u1, v0, v1) (K, 4) of extents, clipped to the image.
+
+    ``inflate_px`` may be one margin per row, shape (K,).
+    """
     w, h = intrinsics.width_px, intrinsics.height_px
-    return np.stack(
-        [
-            np.clip(np.ceil(extents[:, 0]) - inflate_px, 0, w),
-            np.clip(np.floor(extents[:, 1]) + inflate_px, -1, w - 1),
-            np.clip(np.ceil(extents[:, 2]) - inflate_px, 0, h),
-            np.clip(np.floor(extents[:, 3]) + inflate_px, -1, h - 1),
-        ],
-        axis=1,
-    ).astype(np.int64)
+    pad = np.asarray(inflate_px).reshape(-1, 1)
+    out = np.empty(extents.shape)
+    out[:, 0::2] = np.minimum(np.maximum(np.ceil(extents[:, 0::2]) - pad, 0), (w, h))
+    out[:, 1::2] = np.minimum(np.maximum(np.floor(extents[:, 1::2]) + pad, -1), (w - 1, h - 1))
+    return out.astype(np.int64)
 
 
 def sphere_pixel_bounds(
@@ -548,30 +581,32 @@ def sphere_pixel_bounds(
     return bounds
 
 
-def geom_pixel_mask(
+def geom_pixel_rects(
     model: mujoco.MjModel,
     data: mujoco.MjData,
     geom_ids: Sequence[int] | npt.ArrayLike,
     camera_pos_m: FloatArray,
     camera_rot: FloatArray,
     intrinsics: CameraIntrinsics,
-    inflate_px: int = 1,
-) -> npt.NDArray[np.bool_]:
-    """Conservative mask of the pixels whose rays can hit any of ``geom_ids``, shape (H, W).
+    inflate_px: int | npt.ArrayLike = 1,
+) -> npt.NDArray[np.int64]:
+    """Conservative pixel rectangle of each geom, inclusive ``(u0, u1, v0, v1)``, shape (K, 4).
 
     Each geom is bounded by its bounding sphere (``model.geom_rbound`` about ``data.geom_xpos``),
     projected with :func:`sphere_pixel_bounds`. A capsule lying wholly in front of the camera is
     bounded more tightly by the bounding box of its two end-cap spheres' extents: the ray slopes
     x/z and y/z are quasi-linear there, so their extremes over the (convex) capsule are attained at
-    extreme points, which all lie on the end caps.
+    extreme points, which all lie on the end caps. A geom that cannot be seen gets an empty
+    rectangle (u0 > u1). ``inflate_px`` may be one margin per geom, shape (K,). Each row is
+    computed on its own (element-wise, no BLAS), so a geom's rectangle does not depend on which
+    other geoms are asked for in the same call.
     """
     ids = np.asarray(geom_ids, dtype=np.int64).reshape(-1)
-    mask = np.zeros((intrinsics.height_px, intrinsics.width_px), dtype=bool)
-    if ids.size == 0:
-        return mask
     k = ids.size
-    pos_cam = (data.geom_xpos[ids] - camera_pos_m) @ camera_rot  # (k, 3)
-    axis_cam = data.geom_xmat[ids].reshape(k, 3, 3)[:, :, 2] @ camera_rot  # capsule axes
+    if k == 0:
+        return np.empty((0, 4), dtype=np.int64)
+    pos_cam = _rows_times(data.geom_xpos[ids] - camera_pos_m, camera_rot)  # (k, 3)
+    axis_cam = _rows_times(data.geom_xmat[ids][:, 2::3], camera_rot)  # capsule axes (z columns)
     half_len = model.geom_size[ids, 1]
     cap_radius = model.geom_size[ids, 0]
     ends = np.stack(
@@ -594,9 +629,37 @@ def geom_pixel_mask(
         ],
         axis=1,
     )
+    pad = np.broadcast_to(np.asarray(inflate_px), (k,))
+    bounds = _round_extents(box, intrinsics, pad)
     # A sphere behind the camera is invisible (capsules only use end caps when in front).
-    shown = visible.reshape(k, 2).all(axis=1)
-    for u0, u1, v0, v1 in _round_extents(box[shown], intrinsics, inflate_px):
+    bounds[~visible.reshape(k, 2).all(axis=1)] = (1, 0, 1, 0)
+    return bounds
+
+
+def _rows_times(vectors: FloatArray, rot: FloatArray) -> FloatArray:
+    """``vectors @ rot`` for (k, 3) rows, element-wise so every row rounds the same way."""
+    v = np.asarray(vectors, dtype=np.float64)
+    return v[:, 0:1] * rot[0] + v[:, 1:2] * rot[1] + v[:, 2:3] * rot[2]
+
+
+def geom_pixel_mask(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    geom_ids: Sequence[int] | npt.ArrayLike,
+    camera_pos_m: FloatArray,
+    camera_rot: FloatArray,
+    intrinsics: CameraIntrinsics,
+    inflate_px: int = 1,
+) -> npt.NDArray[np.bool_]:
+    """Conservative mask of the pixels whose rays can hit any of ``geom_ids``, shape (H, W).
+
+    The union of the rectangles of :func:`geom_pixel_rects`.
+    """
+    mask = np.zeros((intrinsics.height_px, intrinsics.width_px), dtype=bool)
+    rects = geom_pixel_rects(
+        model, data, geom_ids, camera_pos_m, camera_rot, intrinsics, inflate_px
+    )
+    for u0, u1, v0, v1 in rects:
         if u0 <= u1 and v0 <= v1:
             mask[v0 : v1 + 1, u0 : u1 + 1] = True
     return mask
@@ -643,6 +706,13 @@ class RayCastDepthCamera:
     cached hit is used. The result is bit-identical to casting every pixel (``cache_static=False``;
     checked in the tests), at a fraction of the cost. The cache is disabled automatically when a
     moving geom is a plane (unbounded).
+
+    Human-only capture (:meth:`capture_human_points`, default ``method="analytic"``) uses the same
+    cache (its first frame casts it, like the first :meth:`capture`): on the human-mask pixels the
+    static hits are read from it, the moving primitives (the human's capsules) are intersected
+    in numpy and only rays that can meet a moving non-primitive geom (the robot links' collision
+    meshes) in front of that are cast. Without the cache every primitive, the floor included, is
+    intersected analytically.
 
     Args:
         model: Compiled model.
@@ -700,10 +770,23 @@ class RayCastDepthCamera:
         self._static_dist = np.empty(0)
         self._static_geom = np.empty(0, dtype=np.int32)
         self._static_data = mujoco.MjData(model) if self.cache_static else None
+        # Analytic human-only capture: moving primitives in numpy, the other moving geoms by
+        # mj_multiRay, on top of the cached static hits (everything per frame without the cache).
+        self._primitives = PrimitiveRayScene(
+            model, geomgroup, camera_body, self._moving_geoms if self.cache_static else None
+        )
+        self._static_base_key: bytes | None = None
+        self._static_base: tuple[FloatArray, npt.NDArray[np.int32]] | None = None
+        i = self.intrinsics
+        self._grid = pixel_grid(i.width_px, i.height_px, i.fx_px, i.fy_px, i.cx_px, i.cy_px)
+        self._project = functools.partial(sphere_pixel_bounds, intrinsics=i, inflate_px=1)
+        self._fallback_casters: dict[tuple[int, ...], RayCaster] = {}
 
     def close(self) -> None:
         """Stop the worker threads (also done when the camera is garbage collected)."""
         self._caster.close()
+        for caster in self._fallback_casters.values():
+            caster.close()
 
     def __enter__(self) -> RayCastDepthCamera:
         return self
@@ -823,31 +906,230 @@ class RayCastDepthCamera:
         rng: np.random.Generator | None = None,
         faults: SensorFaults = NO_FAULTS,
         inflate_px: int = 1,
+        method: str = "analytic",
     ) -> DepthFrame:
-        """Like :meth:`capture`, casting only the rays of pixels that can see a human geom.
+        """Like :meth:`capture`, computing only the rays of pixels that can see a human geom.
 
         The human geoms' bounding spheres are projected into the image (:func:`geom_pixel_mask`,
-        inflated by ``inflate_px``) and only those pixels are cast. The rays still test every geom
-        group of the camera (world + human + robot collision), because the robot or an obstacle
-        can occlude the human: on the masked pixels the depth and geom id are bit-identical to
-        :meth:`capture` without noise (with noise the draws differ but follow the same law), so
-        the human points equal the full frame's. Pixels outside the mask are NaN / -1 and the
-        frame has ``human_only=True``.
+        inflated by ``inflate_px``) and only those pixels get a ray. The rays still test every
+        geom group of the camera (world + human + robot collision), because the robot or an
+        obstacle can occlude the human: on the masked pixels depth and geom id are those of
+        :meth:`capture` without noise, so the human points equal the full frame's. Pixels outside
+        the mask are NaN / -1 and the frame has ``human_only=True``.
+
+        Methods (:meth:`human_hits`): ``"raycast"`` casts every masked pixel with
+        ``mj_multiRay``; ``"analytic"`` (default, ~5x faster) intersects the primitives (floor,
+        boxes, capsules) in numpy and casts with ``mj_multiRay`` only the masked rays that can
+        meet another geom (the robot's meshes). Both give the same hits (to ~1e-15 m, equal geom
+        ids; a ray grazing a surface to within ~1e-9 m may go either way), hence the same float32
+        frame, and the faults draw the same random numbers in the same order: with one seed the
+        two methods return identical frames.
         """
+        if method not in HUMAN_CAPTURE_METHODS:
+            raise ScenarioError(
+                f"capture method {method!r}: allowed {', '.join(HUMAN_CAPTURE_METHODS)}"
+            )
         dropped, jitter = _frame_faults(rng, faults)
         pos, rot = self.pose(data)
         t_s = float(data.time)
         if dropped:
             return _empty_frame(self.intrinsics, t_s, pos, rot, True, jitter, True)
         self._world_rays(rot)
+        if method == "raycast":
+            mask = geom_pixel_mask(
+                self.model, data, human_geom_ids, pos, rot, self.intrinsics, inflate_px
+            )
+            n_px = self.intrinsics.n_pixels
+            dist = np.full(n_px, np.nan)
+            geom = np.full(n_px, -1, dtype=np.int32)
+            self._cast_into(data, pos, mask, dist, geom)
+            return _make_frame(
+                self.intrinsics, t_s, pos, rot, dist, geom, rng, faults, jitter, True
+            )
+        hits = self._analytic_human_hits(data, pos, rot, human_geom_ids, inflate_px)
+        return _frame_from_hits(self.intrinsics, t_s, pos, rot, hits, rng, faults, jitter)
+
+    def human_hits(
+        self,
+        data: mujoco.MjData,
+        human_geom_ids: Sequence[int] | npt.ArrayLike,
+        inflate_px: int = 1,
+        method: str = "analytic",
+    ) -> PixelHits:
+        """Noiseless float64 hits of the pixels of :meth:`human_mask` (no faults, no range gate).
+
+        What :meth:`capture_human_points` images; see there for ``method``.
+        """
+        if method not in HUMAN_CAPTURE_METHODS:
+            raise ScenarioError(
+                f"capture method {method!r}: allowed {', '.join(HUMAN_CAPTURE_METHODS)}"
+            )
+        pos, rot = self.pose(data)
+        self._world_rays(rot)
+        if method == "analytic":
+            return self._analytic_human_hits(data, pos, rot, human_geom_ids, inflate_px)
         mask = geom_pixel_mask(
             self.model, data, human_geom_ids, pos, rot, self.intrinsics, inflate_px
         )
-        n_px = self.intrinsics.n_pixels
-        dist = np.full(n_px, np.nan)
-        geom = np.full(n_px, -1, dtype=np.int32)
-        self._cast_into(data, pos, mask, dist, geom)
-        return _make_frame(self.intrinsics, t_s, pos, rot, dist, geom, rng, faults, jitter, True)
+        pixels = np.flatnonzero(mask.reshape(-1))
+        dist, geom = self._caster.cast(data, pos, self._vec_pixel[pixels], [slice(0, pixels.size)])
+        dist[dist < 0.0] = np.nan
+        return PixelHits(pixels, dist, geom, int(pixels.size))
+
+    def _analytic_human_hits(
+        self,
+        data: mujoco.MjData,
+        pos: FloatArray,
+        rot: FloatArray,
+        human_geom_ids: Sequence[int] | npt.ArrayLike,
+        inflate_px: int,
+    ) -> PixelHits:
+        """Hits of the human-mask pixels: primitives analytically, the rest by ``mj_multiRay``.
+
+        Only the bounding box of the mask is worked on: the mask itself is the union of the
+        human geoms' rectangles, so its pixels come out in ascending order.
+        """
+        intr = self.intrinsics
+        # One projection for the mask (inflate_px) and for the scene's moving geoms (1 px).
+        human = np.asarray(human_geom_ids, dtype=np.int64).reshape(-1)
+        scene = self._primitives.geoms
+        pads = np.concatenate([np.full(human.size, inflate_px), np.ones(scene.size, dtype=int)])
+        bounds = geom_pixel_rects(
+            self.model, data, np.concatenate([human, scene]), pos, rot, intr, pads
+        )
+        known = {int(g): half_open(b) for g, b in zip(scene, bounds[human.size :], strict=True)}
+        rects = bounds[: human.size]
+        rects = rects[(rects[:, 0] <= rects[:, 1]) & (rects[:, 2] <= rects[:, 3])]
+        if rects.shape[0] == 0:
+            return PixelHits(np.empty(0, dtype=np.int64), np.empty(0), np.empty(0, dtype=np.int32))
+        box = (
+            int(rects[:, 2].min()),
+            int(rects[:, 3].max()) + 1,
+            int(rects[:, 0].min()),
+            int(rects[:, 1].max()) + 1,
+        )
+        in_box = np.zeros((box[1] - box[0], box[3] - box[2]), dtype=bool)
+        for u0, u1, v0, v1 in rects - np.array([box[2], box[2], box[0], box[0]]):
+            in_box[v0 : v1 + 1, u0 : u1 + 1] = True
+        base = None
+        if self.cache_static:
+            static_dist, static_geom = self._static_image(data, pos, rot)
+            base = (
+                static_dist[box[0] : box[1], box[2] : box[3]],
+                static_geom[box[0] : box[1], box[2] : box[3]],
+            )
+        hits = self._primitives.nearest_hits(
+            data, pos, rot, self._grid, box, self._project, self._caster.cutoff_m, base, known
+        )
+        rows = np.arange(box[0], box[1]) * intr.width_px
+        pixels = (rows[:, None] + np.arange(box[2], box[3])[None, :])[in_box]  # ascending
+        dist = hits.dist[in_box]
+        geom = hits.geom_id[in_box]
+        cast = np.flatnonzero(hits.cast_mask[in_box])
+        if cast.size:
+            self._cast_fallback(data, pos, hits.fallback_geoms, pixels[cast], cast, dist, geom)
+        np.putmask(dist, np.isinf(dist), np.nan)
+        return PixelHits(pixels, dist, geom, int(cast.size))
+
+    def _static_image(
+        self, data: mujoco.MjData, pos: FloatArray, rot: FloatArray
+    ) -> tuple[FloatArray, npt.NDArray[np.int32]]:
+        """The static geoms' hits as (H, W) images, +inf / -1 where none (cached with them)."""
+        static_dist, static_geom = self._static_hits(data, pos, rot)
+        if self._static_base is None or self._static_base_key != self._static_key:
+            shape = (self.intrinsics.height_px, self.intrinsics.width_px)
+            dist = np.where(static_dist >= 0.0, static_dist, np.inf).reshape(shape)
+            geom = static_geom.reshape(shape).copy()
+            for array in (dist, geom):
+                array.flags.writeable = False
+            self._static_base = (dist, geom)
+            self._static_base_key = self._static_key
+        return self._static_base
+
+    def _cast_fallback(
+        self,
+        data: mujoco.MjData,
+        pos: FloatArray,
+        geoms: IntArray,
+        pixels: IntArray,
+        index: IntArray,
+        dist: FloatArray,
+        geom: npt.NDArray[np.int32],
+    ) -> None:
+        """Cast ``mj_multiRay`` over the groups of ``geoms`` for ``pixels``; keep nearer hits.
+
+        ``dist[index]``/``geom[index]`` hold the primitives' hits of those pixels (+inf / -1 for
+        none). The cutoff drops a geom whose bounding sphere lies beyond every primitive hit of
+        the batch (it cannot be nearer on any of these rays); per ray the nearer hit wins, an
+        exact tie the lower geom id, as within ``mj_multiRay``.
+        """
+        t_near, g_near = dist[index], geom[index]
+        cutoff = self._caster.cutoff_m
+        if np.all(np.isfinite(t_near)):
+            length = np.sqrt(self._grid.dd.reshape(-1)[pixels])  # |ray| per unit distance
+            cutoff = min(cutoff, float((t_near * length).max()) * (1.0 + 1e-9) + 1e-9)
+        groups = np.zeros(mujoco.mjNGROUP, dtype=int)
+        groups[np.clip(self.model.geom_group[geoms], 0, mujoco.mjNGROUP - 1)] = 1
+        caster = self._fallback_caster(tuple(groups.tolist()))
+        n_chunks = self.n_threads if pixels.size >= _MIN_THREADED_RAYS else 1
+        order, chunks = interleave_chunks(np.arange(pixels.size), n_chunks)
+        d_cast, g_cast = caster.cast(data, pos, self._vec_pixel[pixels[order]], chunks, cutoff)
+        d_r = np.empty_like(d_cast)
+        g_r = np.empty_like(g_cast)
+        d_r[order], g_r[order] = d_cast, g_cast
+        nearer = (d_r >= 0.0) & ((d_r < t_near) | ((d_r == t_near) & (g_r < g_near)))
+        dist[index[nearer]] = d_r[nearer]
+        geom[index[nearer]] = g_r[nearer]
+
+    def _fallback_caster(self, geomgroup: tuple[int, ...]) -> RayCaster:
+        caster = self._fallback_casters.get(geomgroup)
+        if caster is None:
+            caster = RayCaster(
+                self.model,
+                geomgroup,
+                self._caster.body_exclude,
+                self._caster.cutoff_m,
+                self.n_threads,
+            )
+            self._fallback_casters[geomgroup] = caster
+        return caster
+
+
+def _frame_from_hits(
+    intrinsics: CameraIntrinsics,
+    t_s: float,
+    pos: FloatArray,
+    rot: FloatArray,
+    hits: PixelHits,
+    rng: np.random.Generator | None,
+    faults: SensorFaults,
+    latency_s: float,
+) -> DepthFrame:
+    """Human-only frame from the hits of some pixels (NaN / -1 elsewhere).
+
+    The faults see the hit pixels in ascending pixel order, as :func:`_make_frame` sees the
+    non-NaN pixels of a full-size array, so they draw the same numbers for the same pixels.
+    """
+    depth_c = _apply_faults(hits.dist_m.copy(), intrinsics, rng, faults)
+    geom_c = hits.geom_id.copy()
+    geom_c[~np.isfinite(depth_c)] = -1
+    n_px = intrinsics.n_pixels
+    depth = np.full(n_px, np.nan, dtype=np.float32)
+    geom = np.full(n_px, -1, dtype=np.int32)
+    depth[hits.pixel_index] = depth_c
+    geom[hits.pixel_index] = geom_c
+    shape = (intrinsics.height_px, intrinsics.width_px)
+    return DepthFrame(
+        t_capture_s=t_s,
+        depth_m=depth.reshape(shape),
+        geom_id=geom.reshape(shape),
+        camera_pos_m=pos,
+        camera_rot=rot,
+        dropped=False,
+        latency_s=latency_s,
+        intrinsics=intrinsics,
+        human_only=True,
+    )
 
 
 class GLDepthCamera:
@@ -945,66 +1227,100 @@ class GLDepthCamera:
         )
 
 
-def _median_ms(fn: Callable[[], object], n_frames: int) -> float:
-    times = []
+def _median_ms(fns: dict[str, Callable[[], object]], n_frames: int) -> dict[str, float]:
+    """Median wall time [ms] of each function, timed round robin (frame k of every variant
+    back to back) so that a change of machine load affects all variants alike."""
+    times: dict[str, list[float]] = {name: [] for name in fns}
     for _ in range(n_frames):
-        t0 = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(times)
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[name].append((time.perf_counter() - t0) * 1e3)
+    return {name: statistics.median(t) for name, t in times.items()}
 
 
 def benchmark_capture(
     n_frames: int = 20,
     n_threads: Sequence[int] = (1, 2),
     intrinsics: CameraIntrinsics | None = None,
-    human_xy_m: tuple[float, float] = (1.5, 0.0),
-) -> dict[str, float]:
-    """Median per-frame cost [ms] of full-frame vs human-only capture on the real cell.
+    human_xy_m: Sequence[tuple[float, float]] = ((1.5, 0.0), (0.9, 0.2)),
+) -> dict[str, dict[str, float]]:
+    """Median per-frame cost [ms] of full-frame and human-only capture on the real cell.
 
-    The human stands at ``human_xy_m`` (robot at its zero configuration), no faults. The
-    full frame is timed with the static-geometry cache (warm, the steady state of a mounted
-    camera) and without it (every pixel cast every frame).
+    For each human position (the robot at its zero configuration, no faults): the full frame
+    with the static-geometry cache (warm, the steady state of a mounted camera) and without it
+    (every pixel cast every frame), and the human-only capture by both methods
+    (:meth:`RayCastDepthCamera.capture_human_points`), all timed round robin in one run.
 
     Args:
         n_frames: Frames timed per variant.
         n_threads: Thread counts to time.
         intrinsics: Camera intrinsics; default Kinect v2 (512 x 424).
-        human_xy_m: Where the human's root stands [m].
+        human_xy_m: Where the human's root stands [m], one entry per scene.
 
     Returns:
-        For each thread count n: ``"full_<n>t_ms"`` (static cache), ``"full_nocache_<n>t_ms"``,
-        ``"human_<n>t_ms"``; plus ``"human_pixel_fraction"`` and ``"moving_pixel_fraction"``
-        (share of pixels cast per frame by the human-only / cached full capture), ``"width_px"``
-        and ``"height_px"``.
+        Per position, keyed ``"x,y"`` (e.g. ``"1.5,0"``): for each thread count n
+        ``"full_<n>t_ms"`` (static cache), ``"full_nocache_<n>t_ms"``, ``"human_raycast_<n>t_ms"``,
+        ``"human_analytic_<n>t_ms"``; plus ``"human_pixel_fraction"`` (share of the image in the
+        human mask), ``"cast_fraction"`` (share of the masked pixels the analytic method still
+        ray casts), ``"moving_pixel_fraction"`` (share cast by the cached full capture),
+        ``"width_px"`` and ``"height_px"``. :func:`format_benchmark` prints it as a table.
     """
     from safety_sim.scene import build_scene  # the cell needs Menagerie; import on demand
 
     scene = build_scene()
     model, index = scene.model, scene.index
-    data = mujoco.MjData(model)
-    root = index.human_mocap["human_root"]
-    delta = np.array([human_xy_m[0], human_xy_m[1], 0.0]) - data.mocap_pos[root]
-    delta[2] = 0.0
-    data.mocap_pos[:] = data.mocap_pos + delta  # every human segment moves with the root
-    mujoco.mj_kinematics(model, data)
     intr = intrinsics or CameraIntrinsics()
-    result: dict[str, float] = {"width_px": intr.width_px, "height_px": intr.height_px}
     humans = index.human_geoms
-    for n in n_threads:
-        with RayCastDepthCamera(model, index.camera, intr, n_threads=n) as cam:
-            cam.capture(data)  # warm-up: fills the static cache
-            result[f"full_{n}t_ms"] = _median_ms(lambda: cam.capture(data), n_frames)
-            cam.capture_human_points(data, humans)
-            result[f"human_{n}t_ms"] = _median_ms(
-                lambda: cam.capture_human_points(data, humans), n_frames
-            )
-            result["human_pixel_fraction"] = float(cam.human_mask(data, humans).mean())
+    root = index.human_mocap["human_root"]
+    results: dict[str, dict[str, float]] = {}
+    cameras = {
+        (n, cache): RayCastDepthCamera(model, index.camera, intr, n_threads=n, cache_static=cache)
+        for n in n_threads
+        for cache in (True, False)
+    }
+    try:
+        for x, y in human_xy_m:
+            data = mujoco.MjData(model)
+            delta = np.array([x, y, 0.0]) - data.mocap_pos[root]
+            delta[2] = 0.0
+            data.mocap_pos[:] = data.mocap_pos + delta  # every human segment moves with the root
+            mujoco.mj_kinematics(model, data)
+            res: dict[str, float] = {"width_px": intr.width_px, "height_px": intr.height_px}
+            fns: dict[str, Callable[[], object]] = {}
+            for n in n_threads:
+                cam, cam_nc = cameras[(n, True)], cameras[(n, False)]
+                fns[f"full_{n}t_ms"] = functools.partial(cam.capture, data)
+                fns[f"full_nocache_{n}t_ms"] = functools.partial(cam_nc.capture, data)
+                for method in ("raycast", "analytic"):
+                    fns[f"human_{method}_{n}t_ms"] = functools.partial(
+                        cam.capture_human_points, data, humans, method=method
+                    )
+            for fn in fns.values():
+                fn()  # warm-up: fills the static caches
+            res.update(_median_ms(fns, n_frames))
+            cam = cameras[(n_threads[0], True)]
+            hits = cam.human_hits(data, humans)
+            res["human_pixel_fraction"] = hits.pixel_index.size / intr.n_pixels
+            res["cast_fraction"] = hits.n_cast / max(hits.pixel_index.size, 1)
             pos, rot = cam.pose(data)
-            result["moving_pixel_fraction"] = float(
+            res["moving_pixel_fraction"] = float(
                 geom_pixel_mask(model, data, cam._moving_geoms, pos, rot, intr).mean()
             )
-        with RayCastDepthCamera(model, index.camera, intr, n_threads=n, cache_static=False) as cam:
-            cam.capture(data)
-            result[f"full_nocache_{n}t_ms"] = _median_ms(lambda: cam.capture(data), n_frames)
-    return result
+            results[f"{x:g},{y:g}"] = res
+    finally:
+        for camera in cameras.values():
+            camera.close()
+    return results
+
+
+def format_benchmark(results: dict[str, dict[str, float]]) -> str:
+    """:func:`benchmark_capture`'s result as a text table, one column per human position."""
+    positions = list(results)
+    rows = [k for k in results[positions[0]] if k not in ("width_px", "height_px")]
+    first = results[positions[0]]
+    head = f"{int(first['width_px'])}x{int(first['height_px'])}"
+    lines = [f"{head:<24}" + "".join(f"{'human at ' + p:>18}" for p in positions)]
+    for key in rows:
+        lines.append(f"{key:<24}" + "".join(f"{results[p][key]:>18.3f}" for p in positions))
+    return "\n".join(lines)
