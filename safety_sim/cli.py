@@ -20,6 +20,10 @@ if TYPE_CHECKING:
     from safety_sim.records import RunObserver
 
 RUNS_DIR = Path("runs")
+# One depth image in 10 frames (3 Hz): raw 512x424 images are 0.43 MB each and would otherwise
+# be 90 % of a recording; the point cloud and everything else stay at the full 30 Hz.
+RECORD_DEPTH_EVERY = 10
+RECORD_HUMAN_STRIDE = 4  # every 4th human point: still ~3-5 k points, a quarter of the bytes
 
 
 class _Parser(argparse.ArgumentParser):
@@ -203,7 +207,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     if rrd is not None or args.spawn:
         from safety_sim.recording import RerunRecorder  # rerun is loaded only when recording
 
-        observers.append(RerunRecorder(rrd, spawn=args.spawn, depth_every=3))
+        observers.append(
+            RerunRecorder(
+                rrd,
+                spawn=args.spawn,
+                depth_every=RECORD_DEPTH_EVERY,
+                human_stride=RECORD_HUMAN_STRIDE,
+            )
+        )
     summary = run_scenario(scenario, out_dir=out, progress=not args.quiet, observers=observers)
     print(summary_table(summary))
     print(f"  summary: {out / 'summary.json'}")

@@ -66,6 +66,8 @@ class RerunRecorder:
             makes a live viewer lag less. Default: 1 s for a file only, 0.2 s with ``spawn``.
         depth_every: log every n-th depth image (1 = all of them; they cost ≈ 0.4 MB each).
         cloud_stride: keep every n-th point of the full camera cloud (``cloud_points_m``).
+        human_stride: keep every n-th human point (``human_points_m``; 10-20 k per frame at
+            512x424, 0.2 MB, the largest part of a recording at 30 Hz).
         close_timeout_s: at most this long [s] is waited for the stream to drain on close.
         recording_id: rerun recording id; a fresh UUID by default, so runs never merge.
 
@@ -82,6 +84,7 @@ class RerunRecorder:
         flush_interval_s: float | None = None,
         depth_every: int = 1,
         cloud_stride: int = 1,
+        human_stride: int = 1,
         close_timeout_s: float = 30.0,
         recording_id: str | None = None,
     ) -> None:
@@ -97,6 +100,7 @@ class RerunRecorder:
         self.flush_interval_s = flush_interval_s
         self.depth_every = depth_every
         self.cloud_stride = cloud_stride
+        self.human_stride = max(1, int(human_stride))
         self.close_timeout_s = close_timeout_s
         self.stream = rr.RecordingStream(
             application_id, recording_id=recording_id or str(uuid.uuid4())
@@ -273,7 +277,14 @@ class RerunRecorder:
                 if body.path == paths.CAMERA and cam is not None:
                     p, q = cam.world_pose(p, q)
                 self._send(body.path, tc, rr.Transform3D.columns(translation=p, quaternion=xyzw(q)))
-        self._send_point_rows(paths.HUMAN_POINTS, tc, [f.human_points_m for f in frames])
+        self._send_point_rows(
+            paths.HUMAN_POINTS,
+            tc,
+            [
+                None if f.human_points_m is None else f.human_points_m[:: self.human_stride]
+                for f in frames
+            ],
+        )
         self._send_point_rows(
             paths.CLOUD_POINTS,
             tc,
