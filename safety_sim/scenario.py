@@ -15,6 +15,9 @@ from typing import Any
 
 from safety_sim.errors import ScenarioError
 from safety_sim.human import ARMS, PHASE_KINDS, HumanScript, Phase
+from safety_sim.sensing.depth_camera import CameraIntrinsics
+
+KINECT_V2 = CameraIntrinsics()
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 CONTROLLER_MODES = ("braking_qp", "none", "zones", "iso_ssm")
@@ -77,13 +80,14 @@ class SensingSpec:
     """Where d_s comes from. The camera fields follow a Kinect v2 by default."""
 
     source: str = field(default="ground_truth", metadata=_choices(*SENSING_SOURCES))
-    rate_hz: float = 30.0
-    width_px: int = 512
-    height_px: int = 424
-    fov_x_deg: float = 70.6
-    fov_y_deg: float = 60.0
-    min_range_m: float = 0.5
-    max_range_m: float = 4.5
+    # The Kinect v2 data-sheet values are written once, in CameraIntrinsics.
+    rate_hz: float = KINECT_V2.rate_hz
+    width_px: int = KINECT_V2.width_px
+    height_px: int = KINECT_V2.height_px
+    fov_x_deg: float = KINECT_V2.fov_x_deg
+    fov_y_deg: float = KINECT_V2.fov_y_deg
+    min_range_m: float = KINECT_V2.min_range_m
+    max_range_m: float = KINECT_V2.max_range_m
     camera_pos_m: tuple[float, float, float] = (-0.6, -0.3, 2.3)
     camera_target_m: tuple[float, float, float] = (1.5, 0.0, 0.5)
     classifier: str = field(default="ideal", metadata=_choices("ideal", "realistic"))
