@@ -18,7 +18,7 @@ at v_h, so a dead sensor brings the robot to a stop.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import mujoco
 import numpy as np
@@ -162,7 +162,7 @@ class CameraSource:
                 t, latency, True, d, ellipse=ellipse, nearest_xy_m=nearest, points_m=points
             )
         cost = time.perf_counter() - t0
-        reading = _with_cost(reading, cost)
+        reading = replace(reading, cost_s=cost)
         self.stats.t_s.append(t)
         self.stats.sensed_m.append(reading.distance_m)
         self.stats.true_m.append(self._true_distance(data))
@@ -195,9 +195,3 @@ class CameraSource:
         self.camera.close()
         if self._self_filter is not None:
             self._self_filter.close()
-
-
-def _with_cost(r: SeparationReading, cost_s: float) -> SeparationReading:
-    from dataclasses import replace
-
-    return replace(r, cost_s=cost_s)

@@ -681,10 +681,24 @@ def _make_frame(
     dist[dist < 0.0] = np.nan
     depth = _apply_faults(dist, intrinsics, rng, faults)
     geom[~np.isfinite(depth)] = -1
+    return _assemble_frame(intrinsics, t_s, pos, rot, depth, geom, latency_s, human_only)
+
+
+def _assemble_frame(
+    intrinsics: CameraIntrinsics,
+    t_s: float,
+    pos: FloatArray,
+    rot: FloatArray,
+    depth: npt.NDArray[np.floating],
+    geom: npt.NDArray[np.int32],
+    latency_s: float,
+    human_only: bool,
+) -> DepthFrame:
+    """A frame from per-pixel depth and geom ids in pixel order, shape (H * W,)."""
     shape = (intrinsics.height_px, intrinsics.width_px)
     return DepthFrame(
         t_capture_s=t_s,
-        depth_m=depth.astype(np.float32).reshape(shape),
+        depth_m=depth.astype(np.float32, copy=False).reshape(shape),
         geom_id=geom.reshape(shape),
         camera_pos_m=pos,
         camera_rot=rot,
@@ -1118,18 +1132,7 @@ def _frame_from_hits(
     geom = np.full(n_px, -1, dtype=np.int32)
     depth[hits.pixel_index] = depth_c
     geom[hits.pixel_index] = geom_c
-    shape = (intrinsics.height_px, intrinsics.width_px)
-    return DepthFrame(
-        t_capture_s=t_s,
-        depth_m=depth.reshape(shape),
-        geom_id=geom.reshape(shape),
-        camera_pos_m=pos,
-        camera_rot=rot,
-        dropped=False,
-        latency_s=latency_s,
-        intrinsics=intrinsics,
-        human_only=True,
-    )
+    return _assemble_frame(intrinsics, t_s, pos, rot, depth, geom, latency_s, True)
 
 
 class GLDepthCamera:
