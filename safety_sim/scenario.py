@@ -15,6 +15,7 @@ from typing import Any
 
 from safety_sim.errors import ScenarioError
 from safety_sim.human import ARMS, PHASE_KINDS, HumanScript, Phase
+from safety_sim.scene import CameraPose
 from safety_sim.sensing.depth_camera import CameraIntrinsics
 
 KINECT_V2 = CameraIntrinsics()
@@ -88,8 +89,8 @@ class SensingSpec:
     fov_y_deg: float = KINECT_V2.fov_y_deg
     min_range_m: float = KINECT_V2.min_range_m
     max_range_m: float = KINECT_V2.max_range_m
-    camera_pos_m: tuple[float, float, float] = (-0.6, -0.3, 2.3)
-    camera_target_m: tuple[float, float, float] = (1.5, 0.0, 0.5)
+    camera_pos_m: tuple[float, float, float] = CameraPose.pos_m
+    camera_target_m: tuple[float, float, float] = CameraPose.target_m
     classifier: str = field(default="ideal", metadata=_choices("ideal", "realistic"))
     capture: str = field(default="human_only", metadata=_choices("human_only", "full"))
     unseen_distance_m: float = 0.0

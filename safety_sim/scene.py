@@ -42,10 +42,14 @@ class BoxObstacle:
 
 @dataclass(frozen=True)
 class CameraPose:
-    """Depth camera placement in the robot base (= world) frame [m]."""
+    """Depth camera placement in the robot base (= world) frame [m].
 
-    pos_m: tuple[float, float, float] = (-0.9, -0.6, 2.0)
-    target_m: tuple[float, float, float] = (1.3, 0.2, 0.7)
+    The default is the cell's calibrated pose (as in the paper's Fig. 1: behind and above the
+    robot, looking over it at the human's approach area); scenarios start from it too.
+    """
+
+    pos_m: tuple[float, float, float] = (-0.6, -0.3, 2.3)
+    target_m: tuple[float, float, float] = (1.5, 0.0, 0.5)
     fovy_deg: float = 60.0
 
 
