@@ -15,8 +15,10 @@ from typing import Any
 
 from safety_sim.errors import ScenarioError
 from safety_sim.human import ARMS, PHASE_KINDS, HumanScript, Phase
+from safety_sim.policies import IsoSsmPolicy, ZonesPolicy
 from safety_sim.scene import CameraPose
 from safety_sim.sensing.depth_camera import CameraIntrinsics
+from safety_sim.separation import TIMING_RULES, V_HUMAN_M_S
 
 KINECT_V2 = CameraIntrinsics()
 
@@ -56,9 +58,9 @@ class TaskSpec:
 @dataclass(frozen=True)
 class ControllerSpec:
     mode: str = field(default="braking_qp", metadata=_choices(*CONTROLLER_MODES))
-    v_h_m_s: float = 1.6
+    v_h_m_s: float = V_HUMAN_M_S
     t_acq_s: float = 0.03
-    timing_rule: str = field(default="held", metadata=_choices("held", "conservative", "paper"))
+    timing_rule: str = field(default="held", metadata=_choices(*TIMING_RULES))
     stale_timeout_s: float = 0.2
     modulate_trajectory: bool = True
     lag_compensation: bool = True  # keep the measured, not only the commanded, q̇ in Eq. (6)
@@ -66,14 +68,13 @@ class ControllerSpec:
     # mink.lie and piqp. Equal commands to solver tolerance (tests/test_fast_controller.py).
     implementation: str = field(default="fast", metadata=_choices("fast", "reference"))
     workspace_margin_m: float = 0.10
-    # zones baseline
-    slow_radius_m: float = 1.0
-    stop_radius_m: float = 0.3
-    slow_scale: float = 0.3
-    # iso_ssm baseline
-    reaction_time_s: float = 0.1
-    sensor_uncertainty_m: float = 0.05
-    intrusion_distance_m: float = 0.0
+    # zones and iso_ssm baselines: the defaults are the policies' own
+    slow_radius_m: float = ZonesPolicy.slow_radius_m
+    stop_radius_m: float = ZonesPolicy.stop_radius_m
+    slow_scale: float = ZonesPolicy.slow_scale
+    reaction_time_s: float = IsoSsmPolicy.reaction_time_s
+    sensor_uncertainty_m: float = IsoSsmPolicy.sensor_uncertainty_m
+    intrusion_distance_m: float = IsoSsmPolicy.intrusion_distance_m
 
 
 @dataclass(frozen=True)
