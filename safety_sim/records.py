@@ -120,7 +120,7 @@ class RunInfo:
     model: Any  # mujoco.MjModel
     scene_index: Any
     workspace: Any  # WorkspaceCircle
-    camera: Any = None  # (intrinsics, pose) when a camera is used
+    camera: Any = None  # the CameraIntrinsics when a camera is used (its pose is in the model)
 
 
 class RunObserver(Protocol):

@@ -330,7 +330,7 @@ def run_scenario(
         model=model,
         scene_index=ix,
         workspace=loop.workspace,
-        camera=None if cam_config is None else (cam_config.intrinsics, None),
+        camera=None if cam_config is None else cam_config.intrinsics,
     )
     for ob in observers:
         ob.on_start(info)
