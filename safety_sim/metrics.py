@@ -59,7 +59,9 @@ def task_metrics(cols: dict[str, FloatArray]) -> dict[str, Any]:
         },
         "qp_fallbacks": int(np.sum(cols["fallback"] > 0.5)),
         # before the first usable frame d_s is 0 by convention (bring-up), not a measurement
-        "min_sensed_separation_m": _min_or_none(cols["d_sensed_m"][cols["frame_age_s"] < 1e3]),
+        "min_sensed_separation_m": _min_or_none(
+            cols["d_sensed_m"][np.isfinite(cols["frame_age_s"])]
+        ),
     }
 
 

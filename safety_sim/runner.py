@@ -457,7 +457,7 @@ def run_scenario(
                     "d_robot_human_m": d3,
                     "t_col_s": safety.t_col_s,
                     "t_stop_available_s": safety.t_stop_available_s,
-                    "frame_age_s": min(safety.frame_age_s, 1e3),
+                    "frame_age_s": safety.frame_age_s,  # inf before the first usable frame
                     "v_des_norm_m_s": float(np.sqrt(out.v_des[:3] @ out.v_des[:3])),
                     "tracking_error_m": out.tracking_error_m,
                     "ee_pos_m": out.ee_pos_m,
