@@ -141,8 +141,7 @@ def bench_controller(states: list[tuple[Scenario, dict[str, np.ndarray]]]) -> di
             tau = float(cols["t_s"][i])
             outs = {}
             for name, c in ctrls.items():
-                c.reference.tau_s = tau
-                c.reference._last = c.reference.trajectory.sample(tau)
+                c.reference.seek(tau)
                 c.last_cmd_rad_s = cols["qd_cmd_rad_s"][i].copy()
                 t0 = time.perf_counter()
                 outs[name] = c.update(d, q, qd, bound, 0.001)

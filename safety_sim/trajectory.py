@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 from mink.lie import SO3
@@ -53,10 +53,10 @@ class Trapezoid1D:
         return self.length_m - 0.5 * a * r * r, a * r
 
 
-@dataclass(frozen=True)
-class Reference:
+class Reference(NamedTuple):
     """Desired end-effector state: position [m] (3,), orientation, twist (6,)
-    = (linear [m/s], angular [rad/s]) in the world frame."""
+    = (linear [m/s], angular [rad/s]) in the world frame. (A NamedTuple: one is built every
+    control step, and a frozen dataclass costs ~1 µs more.)"""
 
     pos_m: FloatArray
     rot: SO3
@@ -111,6 +111,13 @@ class TimeScaledReference:
         self.tau_s = 0.0
         self.path_progress_m = 0.0
         self._last = trajectory.sample(0.0)
+        self._last_pos_m = self._last.pos_m.tolist()  # floats: math.dist on them is cheapest
+
+    def seek(self, tau_s: float) -> None:
+        """Jump to τ = ``tau_s`` [s] without counting path progress (to replay recorded states)."""
+        self.tau_s = tau_s
+        self._last = self.trajectory.sample(tau_s)
+        self._last_pos_m = self._last.pos_m.tolist()
 
     def peek(self) -> Reference:
         """Reference at the current τ with the nominal (unscaled) twist."""
@@ -120,11 +127,9 @@ class TimeScaledReference:
         """Move τ by α·Δt and return the reference there, its twist scaled by α."""
         self.tau_s += alpha * dt_s
         ref = self.trajectory.sample(self.tau_s)
-        p, q = ref.pos_m, self._last.pos_m
-        self.path_progress_m += math.sqrt(
-            (p[0] - q[0]) ** 2 + (p[1] - q[1]) ** 2 + (p[2] - q[2]) ** 2
-        )
-        self._last = ref
+        p = ref.pos_m.tolist()
+        self.path_progress_m += math.dist(p, self._last_pos_m)
+        self._last, self._last_pos_m = ref, p
         return ref if alpha == 1.0 else Reference(ref.pos_m, ref.rot, alpha * ref.twist)
 
 

@@ -49,8 +49,7 @@ def test_fast_equals_reference_on_recorded_states(recorded):
         mujoco.mj_comPos(m, d)
         tau = 0.9 * cols["t_s"][i]  # any reference time: both see the same
         for c in (ref_ctrl, fast):
-            c.reference.tau_s = tau
-            c.reference._last = c.reference.trajectory.sample(tau)
+            c.reference.seek(tau)
             c.last_cmd_rad_s = cols["qd_cmd_rad_s"][i - 1].copy()
         a = ref_ctrl.update(d, q, qd, bound, 0.001)
         b = fast.update(d, q, qd, bound, 0.001)

@@ -10,7 +10,7 @@ instead and reports the event.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -26,8 +26,10 @@ FloatArray = NDArray[np.float64]
 BOUND_TOL_RAD_S = 1e-7
 
 
-@dataclass(frozen=True)
-class ControlOutput:
+class ControlOutput(NamedTuple):
+    """What one controller update produced (a NamedTuple: built every 1 ms, and a frozen
+    dataclass costs ~2 µs more to construct)."""
+
     qd_cmd_rad_s: FloatArray  # (7,) the command sent
     lower_rad_s: FloatArray  # (7,) the bounds it had to respect
     upper_rad_s: FloatArray  # (7,)

@@ -1,0 +1,212 @@
+"""Compiled kernels of the fast controller's update (numba, ``cache=True``).
+
+Why: at 1 kHz the update is bound by Python's per-call cost (about 1 µs per numpy call on the
+reference machine, some 60 calls per update), not by arithmetic on 7-vectors. Each kernel does
+the work of many numpy calls in one; the arithmetic is the straightforward formulation's, term by
+term (see :class:`~safety_sim.control.controller.VelocityQpController`), and
+``tests/test_control_kernels.py`` / ``tests/test_fast_controller.py`` compare them.
+
+Numba's dispatch costs about 0.25 µs per argument, so the per-step state travels in a few packed
+arrays whose rows are named below.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# Rows of the per-step work array ``W`` [rad/s unless noted], shape (N_ROWS, max(n, 6)).
+LO, HI, HI_QP, X, C, CMD, ERR, V_DES, EE_POS = range(9)
+N_ROWS = 9
+# Rows of the constant array ``K``, shape (N_CONST, n).
+# KP holds K_p (6,) of Eq. (7) in its first 6 columns; KP_REG and KP_REG_Q_REG are K_reg and
+# K_reg q_reg of Eq. (9).
+Q_MAX_M, Q_MIN_M, CAP, TWO_A, KP_REG_Q_REG, KP_REG, KP, SCALARS = range(8)
+N_CONST = 8
+# Columns of the SCALARS row.
+INV_LOOKAHEAD, W_REG = range(2)
+# Modes of the time scaling.
+HOLD, MODULATE, FULL_SPEED = 0, 1, 2
+FF_REG = 1e-6  # Tikhonov term of the feed-forward solve, as in time_scaling
+BOX_WIDEN = 1e-12  # mju_boxQP needs lower < upper strictly; see FastVelocityQpController
+
+
+@njit(cache=True)
+def jacobian_and_scaling(
+    jac: np.ndarray,
+    dofs: np.ndarray,
+    twist0: np.ndarray,
+    qd_brake: np.ndarray,
+    JJ: np.ndarray,
+    mode: int,
+) -> float:
+    """Fill ``JJ`` (6 + n, n) with the site Jacobian J (rows 0-5, from ``jac`` (6, nv) = the
+    stacked translational and rotational Jacobians, columns ``dofs``) and JᵀJ (rows 6..), and
+    return the time-scaling factor α ∈ [0, 1] of the paper's online time scaling:
+    α = min(1, min_i |q̇_brake,i| / |q̇_ff,i|) with q̇_ff = (JᵀJ + 1e-6 I)⁻¹ Jᵀ ξ_ff
+    (``control.controller.time_scaling``); α = 0 when holding, 1 when not modulating or ξ_ff = 0.
+    """
+    n = dofs.shape[0]
+    for r in range(6):
+        for k in range(n):
+            JJ[r, k] = jac[r, dofs[k]]
+    for i in range(n):
+        for k in range(i, n):
+            s = 0.0
+            for r in range(6):
+                s += JJ[r, i] * JJ[r, k]
+            JJ[6 + i, k] = s
+            JJ[6 + k, i] = s
+    if mode == HOLD:
+        return 0.0
+    if mode == FULL_SPEED:
+        return 1.0
+    moving = False
+    for r in range(6):
+        if twist0[r] != 0.0:
+            moving = True
+    if not moving:
+        return 1.0
+    # Cholesky factor L of JᵀJ + 1e-6 I, then L Lᵀ q̇_ff = Jᵀ ξ_ff.
+    L = np.zeros((n, n))
+    for i in range(n):
+        for k in range(i + 1):
+            s = JJ[6 + i, k] + (FF_REG if i == k else 0.0)
+            for m in range(k):
+                s -= L[i, m] * L[k, m]
+            L[i, k] = math.sqrt(s) if i == k else s / L[k, k]
+    y = np.empty(n)
+    for i in range(n):
+        s = 0.0
+        for r in range(6):
+            s += JJ[r, i] * twist0[r]
+        for m in range(i):
+            s -= L[i, m] * y[m]
+        y[i] = s / L[i, i]
+    ratio = np.inf
+    for i in range(n - 1, -1, -1):
+        s = y[i]
+        for m in range(i + 1, n):
+            s -= L[m, i] * y[m]
+        y[i] = s / L[i, i]
+    for i in range(n):
+        need = abs(y[i])
+        if need > 1e-9:  # a joint the feed-forward does not move never binds
+            ratio = min(ratio, qd_brake[i] / need)
+    return min(1.0, max(0.0, ratio))
+
+
+@njit(cache=True)
+def _mat2quat(m: np.ndarray) -> tuple[float, float, float, float]:
+    """MuJoCo's ``mju_mat2Quat`` (largest-component branch, then normalised), (9,) → wxyz."""
+    tr = m[0] + m[4] + m[8]
+    if tr > 0.0:
+        w = 0.5 * math.sqrt(1.0 + tr)
+        x, y, z = 0.25 * (m[7] - m[5]) / w, 0.25 * (m[2] - m[6]) / w, 0.25 * (m[3] - m[1]) / w
+    elif m[0] > m[4] and m[0] > m[8]:
+        x = 0.5 * math.sqrt(1.0 + m[0] - m[4] - m[8])
+        w, y, z = 0.25 * (m[7] - m[5]) / x, 0.25 * (m[1] + m[3]) / x, 0.25 * (m[2] + m[6]) / x
+    elif m[4] > m[8]:
+        y = 0.5 * math.sqrt(1.0 - m[0] + m[4] - m[8])
+        w, x, z = 0.25 * (m[2] - m[6]) / y, 0.25 * (m[1] + m[3]) / y, 0.25 * (m[5] + m[7]) / y
+    else:
+        z = 0.5 * math.sqrt(1.0 - m[0] - m[4] + m[8])
+        w, x, y = 0.25 * (m[3] - m[1]) / z, 0.25 * (m[2] + m[6]) / z, 0.25 * (m[5] + m[7]) / z
+    s = math.sqrt(w * w + x * x + y * y + z * z)
+    return w / s, x / s, y / s, z / s
+
+
+@njit(cache=True)
+def rotation_error(xmat: np.ndarray, quat_des: np.ndarray, out: np.ndarray) -> None:
+    """World-frame rotation error log(R_d Rᵀ) [rad] into ``out`` (3,), from the site's rotation
+    matrix ``xmat`` (9,) and the desired orientation ``quat_des`` (wxyz): R · log(Rᵀ R_d), where
+    log(Rᵀ R_d) is MuJoCo's ``mju_subQuat(quat_des, quat(R))`` (= mink.lie's SO3 ``rminus``)."""
+    w, x, y, z = _mat2quat(xmat)
+    # q = conj(q_site) ⊗ q_des
+    a0, a1, a2, a3 = quat_des[0], quat_des[1], quat_des[2], quat_des[3]
+    qw = w * a0 + x * a1 + y * a2 + z * a3
+    qx = w * a1 - x * a0 - y * a3 + z * a2
+    qy = w * a2 + x * a3 - y * a0 - z * a1
+    qz = w * a3 - x * a2 + y * a1 - z * a0
+    sin_half = math.sqrt(qx * qx + qy * qy + qz * qz)
+    if sin_half < 1e-15:  # mju_normalize3 below mjMINVAL: no rotation
+        rb0 = rb1 = rb2 = 0.0
+    else:
+        angle = 2.0 * math.atan2(sin_half, qw)
+        if angle > math.pi:
+            angle -= 2.0 * math.pi
+        f = angle / sin_half
+        rb0, rb1, rb2 = qx * f, qy * f, qz * f
+    for r in range(3):
+        out[r] = xmat[3 * r] * rb0 + xmat[3 * r + 1] * rb1 + xmat[3 * r + 2] * rb2
+
+
+@njit(cache=True)
+def qp_setup(
+    JJ: np.ndarray,
+    site: np.ndarray,
+    ref: np.ndarray,
+    q: np.ndarray,
+    qd_brake: np.ndarray,
+    last_cmd: np.ndarray,
+    K: np.ndarray,
+    P: np.ndarray,
+    W: np.ndarray,
+    inline_bounds: bool,
+) -> float:
+    """Eqs. (7), (9) and the Hessian and gradient of Eq. (10), and the box; returns the
+    end-effector position error [m].
+
+    ``site`` (12,): the site position [m] then its rotation matrix; ``ref`` (13,): the desired
+    position [m], orientation (wxyz) and twist ξ_d (6,) (already scaled by α). Writes into ``W``:
+    the tracking error and v_des = K_p e + ξ_d (rows ERR, V_DES), the site position (EE_POS), the
+    bounds (LO, HI; computed here when ``inline_bounds``: Table I velocity ∩ joint-position
+    look-ahead ∩ |q̇_brake| of Eq. (6), as the three limit objects; given otherwise), the QP's
+    upper bound widened for mju_boxQP (HI_QP), the warm start (X: the previous command clipped
+    into the box) and the gradient c = −2 (Jᵀ v_des + ω_reg q̇_reg) (C), with
+    q̇_reg = K_reg (q_reg − q) of Eq. (9); and P = 2 (JᵀJ + ω_reg I) into ``P``.
+    """
+    n = q.shape[0]
+    inv_la, w = K[SCALARS, INV_LOOKAHEAD], K[SCALARS, W_REG]
+    for r in range(3):
+        W[ERR, r] = ref[r] - site[r]
+        W[EE_POS, r] = site[r]
+    rotation_error(site[3:12], ref[3:7], W[ERR, 3:6])
+    for r in range(6):
+        W[V_DES, r] = K[KP, r] * W[ERR, r] + ref[7 + r]
+    for i in range(n):
+        if inline_bounds:
+            gap_hi = max(K[Q_MAX_M, i] - q[i], 0.0)
+            gap_lo = max(q[i] - K[Q_MIN_M, i], 0.0)
+            b_hi = min(min(gap_hi * inv_la, math.sqrt(K[TWO_A, i] * gap_hi)), K[CAP, i])
+            b_lo = min(min(gap_lo * inv_la, math.sqrt(K[TWO_A, i] * gap_lo)), K[CAP, i])
+            W[HI, i] = min(b_hi, qd_brake[i])
+            W[LO, i] = -min(b_lo, qd_brake[i])
+        lo, hi = W[LO, i], W[HI, i]
+        W[HI_QP, i] = max(hi, lo + BOX_WIDEN)
+        W[X, i] = min(max(last_cmd[i], lo), hi)
+        s = 0.0
+        for r in range(6):
+            s += JJ[r, i] * W[V_DES, r]
+        W[C, i] = -2.0 * (s + w * (K[KP_REG_Q_REG, i] - K[KP_REG, i] * q[i]))
+        for k in range(n):
+            P[i, k] = 2.0 * (JJ[6 + i, k] + (w if i == k else 0.0))
+    e = W[ERR]
+    return math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+
+
+@njit(cache=True)
+def clip_command(W: np.ndarray, n: int) -> float:
+    """The command = the QP's answer clipped into the true box (row CMD); returns how far the
+    answer was outside it [rad/s] (inf for NaN), so one comparison detects every failure."""
+    dev = 0.0
+    for i in range(n):
+        x = W[X, i]
+        if x != x:
+            return np.inf
+        c = min(max(x, W[LO, i]), W[HI, i])
+        W[CMD, i] = c
+        dev = max(dev, abs(c - x))
+    return dev
