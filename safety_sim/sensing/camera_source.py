@@ -30,7 +30,9 @@ from safety_sim.sensing.depth_camera import (
     DepthFrame,
     RayCastDepthCamera,
     SensorFaults,
+    pixel_rays_camera,
 )
+from safety_sim.sensing.kernels import select_human_points
 from safety_sim.sensing.point_cloud import (
     BackgroundSubtractor,
     RobotSelfFilter,
@@ -88,6 +90,11 @@ class CameraSource:
         self.owner = np.zeros(len(human_geoms), dtype=int) if owner is None else owner
         self._owner_lut = np.zeros(model.ngeom, dtype=int)
         self._owner_lut[human_geoms] = self.owner
+        # Person per geom, -1 for the others: the ideal tracker's labels, read per hit pixel.
+        self._owner_of_geom = np.full(model.ngeom, -1, dtype=np.int64)
+        self._owner_of_geom[human_geoms] = self.owner
+        self._one_person = np.unique(self.owner).size == 1
+        self._rays_cam = pixel_rays_camera(config.intrinsics)
         self.latency_s = latency_s
         self.camera = RayCastDepthCamera(
             model, camera_id, config.intrinsics, n_threads=config.n_threads
@@ -132,32 +139,43 @@ class CameraSource:
             return SeparationReading(t, self.latency_s, False, np.inf, dropped=True)
         t0 = time.perf_counter()
         full = cfg.capture == "full" or cfg.classifier == "realistic"
+        hits = None
         if full:
             frame = self.camera.capture(data, rng, cfg.faults)
         else:
-            frame = self.camera.capture_human_points(data, self.human_geoms, rng, cfg.faults)
+            frame, hits = self.camera.capture_human_frame(
+                data, self.human_geoms, rng, cfg.faults
+            )
         latency = self.latency_s + frame.latency_s
         if frame.dropped:
             self.stats.dropped += 1
             return SeparationReading(t, latency, False, np.inf, dropped=True)
-        if cfg.classifier == "realistic":
-            assert self._background is not None
-            mask = classify_human_mask(frame, self._background, self._self_filter, data)
+        if hits is not None and cfg.classifier == "ideal":
+            # The human points of the mask pixels alone: the same points, in the same order, as
+            # deproject(frame, human_label_mask(frame)) over the whole image.
+            p_cam, owner = select_human_points(
+                hits.pixel_index, hits.dist_m, hits.geom_id, self._owner_of_geom, self._rays_cam
+            )
+            points = p_cam @ frame.camera_rot.T + frame.camera_pos_m
         else:
-            mask = human_label_mask(frame, self.human_geoms)
-        cloud = deproject(frame, pixel_mask=mask)
-        points = cloud.points_m
-        if cfg.classifier == "ideal":  # the tracker knows who is who: one ellipse per person
-            owner = self._owner_lut[cloud.geom_id]
-        else:  # one cluster: conservative for several people
-            owner = np.zeros(len(points), dtype=int)
+            if cfg.classifier == "realistic":
+                assert self._background is not None
+                mask = classify_human_mask(frame, self._background, self._self_filter, data)
+            else:
+                mask = human_label_mask(frame, self.human_geoms)
+            cloud = deproject(frame, pixel_mask=mask)
+            points = cloud.points_m
+            if cfg.classifier == "ideal":  # the tracker knows who is who: one ellipse per person
+                owner = self._owner_lut[cloud.geom_id]
+            else:  # one cluster: conservative for several people
+                owner = np.zeros(len(points), dtype=int)
         self.last_frame = frame
         if len(points) == 0:
             reading = SeparationReading(t, latency, False, cfg.unseen_distance_m)
         else:
-            d, ellipse, nearest = grouped_separation(
-                split_by_owner(points[:, :2], owner), self.circle
-            )
+            one = self._one_person or cfg.classifier != "ideal"
+            groups = [points[:, :2]] if one else split_by_owner(points[:, :2], owner)
+            d, ellipse, nearest = grouped_separation(groups, self.circle)
             reading = SeparationReading(
                 t, latency, True, d, ellipse=ellipse, nearest_xy_m=nearest, points_m=points
             )

@@ -939,6 +939,8 @@ class RayCastDepthCamera:
         frame, and the faults draw the same random numbers in the same order: with one seed the
         two methods return identical frames.
         """
+        if method == "analytic":
+            return self.capture_human_frame(data, human_geom_ids, rng, faults, inflate_px)[0]
         if method not in HUMAN_CAPTURE_METHODS:
             raise ScenarioError(
                 f"capture method {method!r}: allowed {', '.join(HUMAN_CAPTURE_METHODS)}"
@@ -960,6 +962,29 @@ class RayCastDepthCamera:
             return _make_frame(
                 self.intrinsics, t_s, pos, rot, dist, geom, rng, faults, jitter, True
             )
+        raise AssertionError("unreachable")  # "analytic" returned above
+
+    def capture_human_frame(
+        self,
+        data: mujoco.MjData,
+        human_geom_ids: Sequence[int] | npt.ArrayLike,
+        rng: np.random.Generator | None = None,
+        faults: SensorFaults = NO_FAULTS,
+        inflate_px: int = 1,
+    ) -> tuple[DepthFrame, PixelHits | None]:
+        """:meth:`capture_human_points` (``method="analytic"``), and the frame's values on the
+        mask pixels (None for a dropped frame).
+
+        The hits carry what the frame holds there after the faults and the range gate: depth
+        [m] (float64, NaN for no return) and geom id (-1 there), so a consumer of the human
+        points can work on the mask pixels instead of the whole (H, W) image.
+        """
+        dropped, jitter = _frame_faults(rng, faults)
+        pos, rot = self.pose(data)
+        t_s = float(data.time)
+        if dropped:
+            return _empty_frame(self.intrinsics, t_s, pos, rot, True, jitter, True), None
+        self._world_rays(rot)
         hits = self._analytic_human_hits(data, pos, rot, human_geom_ids, inflate_px)
         return _frame_from_hits(self.intrinsics, t_s, pos, rot, hits, rng, faults, jitter)
 
@@ -1118,8 +1143,10 @@ def _frame_from_hits(
     rng: np.random.Generator | None,
     faults: SensorFaults,
     latency_s: float,
-) -> DepthFrame:
-    """Human-only frame from the hits of some pixels (NaN / -1 elsewhere).
+) -> tuple[DepthFrame, PixelHits]:
+    """Human-only frame from the hits of some pixels (NaN / -1 elsewhere), and those pixels'
+    final values (faults and range gate applied, as
+    :meth:`RayCastDepthCamera.capture_human_frame` returns them).
 
     The faults see the hit pixels in ascending pixel order, as :func:`_make_frame` sees the
     non-NaN pixels of a full-size array, so they draw the same numbers for the same pixels.
@@ -1132,7 +1159,8 @@ def _frame_from_hits(
     geom = np.full(n_px, -1, dtype=np.int32)
     depth[hits.pixel_index] = depth_c
     geom[hits.pixel_index] = geom_c
-    return _assemble_frame(intrinsics, t_s, pos, rot, depth, geom, latency_s, True)
+    frame = _assemble_frame(intrinsics, t_s, pos, rot, depth, geom, latency_s, True)
+    return frame, PixelHits(hits.pixel_index, depth_c, geom_c, hits.n_cast)
 
 
 class GLDepthCamera:
