@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 import signal
 import sys
 import threading
@@ -30,6 +31,7 @@ from safety_sim.expectations import check_expectations
 from safety_sim.ground_truth import ContactMonitor, footprint_distance, human_capsules
 from safety_sim.human import HumanMotion
 from safety_sim.metrics import round_floats, safety_metrics, task_metrics
+from safety_sim.pipeline import Captured, make_capture
 from safety_sim.policies import (
     BrakingQpPolicy,
     IsoSsmPolicy,
@@ -38,7 +40,7 @@ from safety_sim.policies import (
     SafetyPolicy,
     ZonesPolicy,
 )
-from safety_sim.records import Event, FrameRecord, RunInfo, RunObserver, StepLog
+from safety_sim.records import Event, RunInfo, RunObserver, StepLog
 from safety_sim.scenario import Scenario
 from safety_sim.scene import (
     EE_SITE,
@@ -73,6 +75,7 @@ PROFILE_SECTIONS = (
     "robot_interface_and_logging",
     "logging",
     "recording",
+    "sensing_worker",  # the captures' own time, on the worker thread when threaded
 )
 
 
@@ -162,6 +165,14 @@ class Progress:
         pct = f"{100 * frac:5.1f}%"
         self.stream.write(f"[{bar}] {pct}  t={t_s:6.2f}/{self.total_s:.2f} s  {rtf:5.1f}x{end}")
         self.stream.flush()
+
+
+def _cores() -> int:
+    """CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
 
 
 class ClosedLoop:
@@ -308,8 +319,12 @@ def run_scenario(
     observers: list[RunObserver] | None = None,
     progress: bool = False,
     loop: ClosedLoop | None = None,
+    threaded_sensing: bool = True,
 ) -> dict[str, Any]:
     """Run one scenario; returns the summary (also written to ``out_dir/summary.json``).
+
+    ``threaded_sensing`` captures sensor frames on a second thread while the loop goes on
+    (:mod:`safety_sim.pipeline`; the run is identical either way), when there are two cores.
 
     Ctrl-C ends the run early with ``"interrupted": true``; an exception is recorded as
     ``"error"`` and re-raised after the summary and the observers have been finalised.
@@ -362,6 +377,20 @@ def run_scenario(
     previous_handler = None
     if threading.current_thread() is threading.main_thread():
         previous_handler = signal.signal(signal.SIGINT, lambda *_: stop_requested.append(True))
+    capture = make_capture(
+        loop.source, loop.rng, model, t_acq, dt, threaded=threaded_sensing and _cores() > 1
+    )
+
+    def deliver(got: Captured) -> float:
+        """Hand a capture to the monitor and the observers; returns the observers' time [s]."""
+        prof["sensing_worker"] += got.cost_s
+        if not got.reading.dropped:
+            loop.monitor.push(got.reading)
+        c = clock()
+        for ob in observers:
+            ob.on_frame(got.record)
+        return clock() - c
+
     wall_loop0 = time.perf_counter()
     try:
         for i in range(n_steps):
@@ -394,28 +423,15 @@ def run_scenario(
             c3 = clock()
             c_rec = 0.0
             if i % period_steps == 0:
-                reading = loop.source.capture(data, loop.rng)
-                c_sense = clock()
-                if not reading.dropped:
-                    loop.monitor.push(reading)
-                frame = getattr(loop.source, "last_frame", None)
-                for ob in observers:
-                    ob.on_frame(
-                        FrameRecord(
-                            t_s=t,
-                            body_pos_m=data.xpos.copy(),
-                            body_quat_wxyz=data.xquat.copy(),
-                            human_points_m=reading.points_m,
-                            depth_m=None if frame is None else frame.depth_m,
-                            ellipse_xy_m=None
-                            if reading.ellipse is None
-                            else reading.ellipse.boundary(64),
-                            nearest_xy_m=reading.nearest_xy_m,
-                        )
-                    )
-                c_rec = clock() - c_sense
-                prof["sensing"] += c_sense - c3
+                got = capture.collect(i, final=True)  # the previous frame, if still in flight
+                if got is not None:
+                    c_rec += deliver(got)
+                capture.submit(i, t, data)
+            got = capture.collect(i)
+            if got is not None:
+                c_rec += deliver(got)
             c4 = clock()
+            prof["sensing"] += c4 - c3 - c_rec
             safety = loop.monitor.state(t)
             if safety.stale != was_stale:
                 if safety.stale or any(e.kind == "stale_sensor" for e in events):
@@ -498,6 +514,11 @@ def run_scenario(
     finally:
         if previous_handler is not None:
             signal.signal(signal.SIGINT, previous_handler)
+        if error is None and not interrupted:
+            last = capture.collect(n_steps, final=True)  # delivered in line as well
+            if last is not None:
+                deliver(last)
+        capture.close()
         close = getattr(loop.source, "close", None)
         if close is not None:
             close()
