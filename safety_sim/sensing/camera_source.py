@@ -143,9 +143,7 @@ class CameraSource:
         if full:
             frame = self.camera.capture(data, rng, cfg.faults)
         else:
-            frame, hits = self.camera.capture_human_frame(
-                data, self.human_geoms, rng, cfg.faults
-            )
+            frame, hits = self.camera.capture_human_frame(data, self.human_geoms, rng, cfg.faults)
         latency = self.latency_s + frame.latency_s
         if frame.dropped:
             self.stats.dropped += 1

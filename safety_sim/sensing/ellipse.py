@@ -25,6 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import ConvexHull, QhullError
 
 from safety_sim.errors import SafetySimError
+from safety_sim.sensing.kernels import mvee_weights
 
 __all__ = [
     "Ellipse2D",
@@ -471,8 +472,11 @@ def _newton_step(
     return None
 
 
-def _mvee_weights(verts: FloatArray, tol: float, max_iter: int) -> tuple[FloatArray, int, bool]:
+def _mvee_weights_py(verts: FloatArray, tol: float, max_iter: int) -> tuple[FloatArray, int, bool]:
     """Khachiyan / Todd-Yildirim iterations with Newton re-optimisation on the core set.
+
+    The readable reference of the compiled ``kernels.mvee_weights`` that the fit runs (the same
+    iterates; the tests compare the two).
 
     Dual problem: maximise ``f(u) = log det M(u)``, ``M(u) = sum_i u_i q_i q_i^T``, over the
     unit simplex, with lifted points ``q_i = (x_i, 1)``. With ``g_i = q_i^T M(u)^{-1} q_i``,
@@ -625,7 +629,7 @@ def min_area_enclosing_ellipse(
            curve, where Qhull would dominate the run time; the result is the same because the
            maximum of the convex ``g`` below is always attained at hull vertices).
         3. Khachiyan's algorithm in the Todd-Yildirim form with away/drop steps, accelerated by
-           Newton re-optimisation of the weights on the core set (see ``_mvee_weights``):
+           Newton re-optimisation of the weights on the core set (see ``_mvee_weights_py``):
            weights ``u`` on the unit simplex, lifted points ``q_i = (x_i, 1)``,
            ``M(u) = sum_i u_i q_i q_i^T``, ``g_i = q_i^T M(u)^{-1} q_i``. Convergence
            criterion: ``max_i g_i <= 3 (1 + tol)``, i.e. every point satisfies
@@ -705,7 +709,7 @@ def min_area_enclosing_ellipse(
             verts = cand[:, ConvexHull(cand.T).vertices]
         except QhullError:
             verts = cand
-    u, steps, converged = _mvee_weights(verts, tol, max_iter)
+    u, steps, converged = mvee_weights(np.ascontiguousarray(verts), float(tol), int(max_iter))
     if not converged:
         warnings.warn(
             f"min_area_enclosing_ellipse: no convergence to tol={tol} in {steps} steps; "
