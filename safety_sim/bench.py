@@ -165,23 +165,32 @@ def bench_controller(states: list[tuple[Scenario, dict[str, np.ndarray]]]) -> di
 
 
 def bench_loop(duration_s: float) -> dict[str, Any]:
-    """Real-time factor of the closed loop on paper_fig6_work_nearby in three settings."""
+    """Real-time factor of the closed loop on paper_fig6_work_nearby in four settings; the
+    recorder is set up as ``python -m safety_sim run`` sets it up."""
+    from safety_sim.cli import RECORD_DEPTH_EVERY, RECORD_HUMAN_STRIDE
     from safety_sim.recording import RerunRecorder
 
     base = dc.replace(load_scenario("paper_fig6_work_nearby"), duration_s=duration_s)
     out: dict[str, Any] = {}
-    settings = {
-        "camera_512x424_record": (base, True),
-        "camera_512x424_no_record": (base, False),
-        "camera_off_no_record": (_ground_truth(base, duration_s), False),
+    settings = {  # scenario, record, threaded sensing
+        "camera_512x424_record": (base, True, True),
+        "camera_512x424_record_inline": (base, True, False),
+        "camera_512x424_no_record": (base, False, True),
+        "camera_off_no_record": (_ground_truth(base, duration_s), False, True),
     }
-    for name, (s, record) in settings.items():
+    for name, (s, record, threaded) in settings.items():
         observers: list[Any] = []
         tmp = None
         if record:
             tmp = tempfile.TemporaryDirectory()
-            observers.append(RerunRecorder(Path(tmp.name) / "bench.rrd", depth_every=3))
-        summary = run_scenario(s, observers=observers)
+            observers.append(
+                RerunRecorder(
+                    Path(tmp.name) / "bench.rrd",
+                    depth_every=RECORD_DEPTH_EVERY,
+                    human_stride=RECORD_HUMAN_STRIDE,
+                )
+            )
+        summary = run_scenario(s, observers=observers, threaded_sensing=threaded)
         out[name] = {
             "real_time_factor": summary["real_time_factor"],
             "controller_update_us": summary["controller_update_us"],
@@ -244,12 +253,26 @@ def format_report(r: dict[str, Any]) -> str:
     )
     lines.append("closed loop on paper_fig6_work_nearby, real-time factor (min / median / max)")
     for k, v in r["closed_loop"].items():
-        lines.append(f"  {k:<28}{mmm(v['real_time_factor'], '{:.2f}')}")
-    lines.append("where the time goes (last repeat, camera + recording) [s of wall time]")
-    prof = r["closed_loop"]["camera_512x424_record"]["profile_s"]
+        lines.append(f"  {k:<32}{mmm(v['real_time_factor'], '{:.2f}')}")
+    lines.append(
+        "where the time goes (last repeat, camera + recording): the loop's thread [s of wall"
+        " time]; the sensor thread's own time apart"
+    )
+    prof = dict(r["closed_loop"]["camera_512x424_record"]["profile_s"])
+    worker = prof.pop("sensing_worker", 0.0)
     total = sum(prof.values())
     for k, v in sorted(prof.items(), key=lambda kv: -kv[1]):
         lines.append(f"  {k:<30}{v:8.3f}  {100 * v / total:5.1f} %")
+    lines.append(f"  {'(sensor thread: captures)':<30}{worker:8.3f}")
+    lines.append("targets (issue 6), medians")
+    fast, ratio = c["fast"]["median_us"]["median"], c["mink_over_fast"]["median"]
+    rtf = r["closed_loop"]["camera_512x424_record"]["real_time_factor"]["median"]
+    for label, value, target, ok in (
+        ("controller update [us]", fast, "<= 30", fast <= 30.0),
+        ("mink / fast", ratio, ">= 4", ratio >= 4.0),
+        ("closed loop, camera + recording [x real time]", rtf, ">= 10", rtf >= 10.0),
+    ):
+        lines.append(f"  {label:<48}{value:8.2f}  target {target:<6} {'met' if ok else 'NOT met'}")
     return "\n".join(lines)
 
 

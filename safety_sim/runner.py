@@ -447,8 +447,7 @@ def run_scenario(
             c5 = clock()
             out = loop.controller.update(data, q, qd, bound, dt, hold=safety.reading is None)
             c6 = clock()
-            v_ee = loop.controller.task.jacobian[:3] @ qd
-            ee_speed = float(np.sqrt(v_ee @ v_ee))
+            ee_speed = out.ee_speed_m_s
             limited_before = sim.robot.rate_limited_commands
             sim.robot.apply(out.qd_cmd_rad_s)
             if out.fallback:
@@ -474,7 +473,7 @@ def run_scenario(
                     "t_col_s": safety.t_col_s,
                     "t_stop_available_s": safety.t_stop_available_s,
                     "frame_age_s": safety.frame_age_s,  # inf before the first usable frame
-                    "v_des_norm_m_s": float(np.sqrt(out.v_des[:3] @ out.v_des[:3])),
+                    "v_des_norm_m_s": out.v_des_norm_m_s,
                     "tracking_error_m": out.tracking_error_m,
                     "ee_pos_m": out.ee_pos_m,
                     "ee_des_m": out.ee_des_m,

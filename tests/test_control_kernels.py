@@ -100,7 +100,8 @@ def test_qp_setup_is_eqs_7_9_10_and_the_limit_objects():
         site = np.concatenate([rng.normal(size=3), mat_site[0]])
         ref = np.concatenate([rng.normal(size=3), quat_des[0], rng.normal(size=6)])
         last = rng.normal(size=7)
-        err_m = kn.qp_setup(JJ, site, ref, q, brake, last, K, P, W, True)
+        qd = rng.normal(size=7)
+        err_m = kn.qp_setup(JJ, site, ref, q, qd, brake, last, K, P, W, True)
         e = pose_error(ref[:3], SO3(wxyz=ref[3:7]), site[:3], quat_site[0])
         v_des = gains.kp_per_s * e + ref[7:]
         lo, hi = intersect(objects, LimitContext(q, np.zeros(7), brake, 1e-3), 7)
@@ -116,6 +117,9 @@ def test_qp_setup_is_eqs_7_9_10_and_the_limit_objects():
         np.testing.assert_allclose(W[kn.X], np.clip(last, lo, hi), atol=0)
         assert np.all(W[kn.HI_QP] > W[kn.LO])
         assert err_m == pytest.approx(np.linalg.norm(e[:3]), rel=1e-12)
+        norms = W[kn.NORMS, [kn.TRACKING_ERROR, kn.EE_SPEED, kn.V_DES_NORM]]
+        expected = [err_m, np.linalg.norm(J[:3] @ qd), np.linalg.norm(v_des[:3])]
+        np.testing.assert_allclose(norms, expected, rtol=1e-12)
 
 
 def test_clip_command_reports_nan_and_violations():

@@ -54,6 +54,8 @@ def test_fast_equals_reference_on_recorded_states(recorded):
         a = ref_ctrl.update(d, q, qd, bound, 0.001)
         b = fast.update(d, q, qd, bound, 0.001)
         assert a.alpha == pytest.approx(b.alpha, abs=1e-9)
+        assert a.ee_speed_m_s == pytest.approx(b.ee_speed_m_s, rel=1e-12, abs=1e-15)
+        assert a.v_des_norm_m_s == pytest.approx(b.v_des_norm_m_s, rel=1e-9, abs=1e-12)
         np.testing.assert_allclose(a.v_des, b.v_des, atol=1e-9)
         np.testing.assert_allclose(a.lower_rad_s, b.lower_rad_s, atol=1e-12)
         np.testing.assert_allclose(a.upper_rad_s, b.upper_rad_s, atol=1e-12)

@@ -37,6 +37,8 @@ class ControlOutput(NamedTuple):
     ee_pos_m: FloatArray  # (3,) measured
     ee_des_m: FloatArray  # (3,) reference
     tracking_error_m: float  # position error norm
+    ee_speed_m_s: float  # |J_p q̇| at the measured q̇: the end-effector speed this step
+    v_des_norm_m_s: float  # |v_des| (translation part)
     alpha: float  # reference time scaling in [0, 1]
     fallback: bool  # True when the QP answer was rejected
     solver_status: str
@@ -167,6 +169,8 @@ class VelocityQpController:
             ee_pos_m=pos,
             ee_des_m=ref.pos_m,
             tracking_error_m=float(np.linalg.norm(error[:3])),
+            ee_speed_m_s=float(np.linalg.norm(jac[:3] @ qd_rad_s)),
+            v_des_norm_m_s=float(np.linalg.norm(v_des[:3])),
             alpha=alpha,
             fallback=bool(fallback),
             solver_status=sol.status,

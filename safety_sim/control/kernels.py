@@ -18,8 +18,10 @@ import numpy as np
 from numba import njit
 
 # Rows of the per-step work array ``W`` [rad/s unless noted], shape (N_ROWS, max(n, 6)).
-LO, HI, HI_QP, X, C, CMD, ERR, V_DES, EE_POS = range(9)
-N_ROWS = 9
+LO, HI, HI_QP, X, C, CMD, ERR, V_DES, EE_POS, NORMS = range(10)
+N_ROWS = 10
+# Columns of the NORMS row [m, m/s, m/s].
+TRACKING_ERROR, EE_SPEED, V_DES_NORM = range(3)
 # Rows of the constant array ``K``, shape (N_CONST, n).
 # KP holds K_p (6,) of Eq. (7) in its first 6 columns; KP_REG and KP_REG_Q_REG are K_reg and
 # K_reg q_reg of Eq. (9).
@@ -149,6 +151,7 @@ def qp_setup(
     site: np.ndarray,
     ref: np.ndarray,
     q: np.ndarray,
+    qd: np.ndarray,
     qd_brake: np.ndarray,
     last_cmd: np.ndarray,
     K: np.ndarray,
@@ -160,13 +163,15 @@ def qp_setup(
     end-effector position error [m].
 
     ``site`` (12,): the site position [m] then its rotation matrix; ``ref`` (13,): the desired
-    position [m], orientation (wxyz) and twist ξ_d (6,) (already scaled by α). Writes into ``W``:
+    position [m], orientation (wxyz) and twist ξ_d (6,) (already scaled by α); ``q``, ``qd`` the
+    measured joint positions [rad] and velocities [rad/s] (7,). Writes into ``W``:
     the tracking error and v_des = K_p e + ξ_d (rows ERR, V_DES), the site position (EE_POS), the
     bounds (LO, HI; computed here when ``inline_bounds``: Table I velocity ∩ joint-position
     look-ahead ∩ |q̇_brake| of Eq. (6), as the three limit objects; given otherwise), the QP's
     upper bound widened for mju_boxQP (HI_QP), the warm start (X: the previous command clipped
     into the box) and the gradient c = −2 (Jᵀ v_des + ω_reg q̇_reg) (C), with
-    q̇_reg = K_reg (q_reg − q) of Eq. (9); and P = 2 (JᵀJ + ω_reg I) into ``P``.
+    q̇_reg = K_reg (q_reg − q) of Eq. (9), the norms of the tracking error, of J_p q̇ (the
+    end-effector speed) and of v_des (NORMS); and P = 2 (JᵀJ + ω_reg I) into ``P``.
     """
     n = q.shape[0]
     inv_la, w = K[SCALARS, INV_LOOKAHEAD], K[SCALARS, W_REG]
@@ -193,8 +198,16 @@ def qp_setup(
         W[C, i] = -2.0 * (s + w * (K[KP_REG_Q_REG, i] - K[KP_REG, i] * q[i]))
         for k in range(n):
             P[i, k] = 2.0 * (JJ[6 + i, k] + (w if i == k else 0.0))
-    e = W[ERR]
-    return math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+    v_ee = np.zeros(3)
+    for r in range(3):
+        for k in range(n):
+            v_ee[r] += JJ[r, k] * qd[k]
+    e, v = W[ERR], W[V_DES]
+    err_m = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+    W[NORMS, TRACKING_ERROR] = err_m
+    W[NORMS, EE_SPEED] = math.sqrt(v_ee[0] ** 2 + v_ee[1] ** 2 + v_ee[2] ** 2)
+    W[NORMS, V_DES_NORM] = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    return err_m
 
 
 @njit(cache=True)
