@@ -186,6 +186,16 @@ def _summary_rows(summary: dict[str, Any]) -> list[tuple[str, str]]:
     return rows
 
 
+def _note_first_compile() -> None:
+    """Say why the first run on a machine sits still: numba compiles the kernels (about 30 s
+    here) and caches them in the package's ``__pycache__`` folders."""
+    package = Path(__file__).parent
+    if not any(package.rglob("__pycache__/*.nbi")):
+        sys.stderr.write(
+            "safety_sim: compiling the numba kernels for this machine (first run only, ~30 s)\n"
+        )
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from safety_sim.runner import run_scenario
     from safety_sim.scenario import CONTROLLER_MODES, load_scenario
@@ -215,6 +225,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                 human_stride=RECORD_HUMAN_STRIDE,
             )
         )
+    if not args.quiet:
+        _note_first_compile()
     summary = run_scenario(scenario, out_dir=out, progress=not args.quiet, observers=observers)
     print(summary_table(summary))
     print(f"  summary: {out / 'summary.json'}")
