@@ -6,10 +6,11 @@ collision meshes, and measured joint velocities.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from safety_sim.workspace import WorkspaceCircle
@@ -24,9 +25,14 @@ class Capsules:
     a_m: FloatArray
     b_m: FloatArray
     radius_m: FloatArray
+    # [a; b] (2k, 3) when a_m and b_m are its halves (human_capsules): saves a concatenate
+    ends_m: FloatArray | None = field(default=None, repr=False, compare=False)
 
     @property
     def endpoints_m(self) -> FloatArray:
+        """[a; b] [m], shape (2k, 3), a new array."""
+        if self.ends_m is not None:
+            return self.ends_m.copy()
         return np.concatenate([self.a_m, self.b_m])
 
 
@@ -39,13 +45,69 @@ def _as_slice(ids: NDArray[np.int_]) -> slice | NDArray[np.int_]:
 
 
 def human_capsules(model: mujoco.MjModel, data: mujoco.MjData, geoms: NDArray[np.int_]) -> Capsules:
-    """The human's capsules from ``MjData`` (after kinematics). Capsule axes are local z."""
+    """The human's capsules from ``MjData`` (after kinematics). Capsule axes are local z.
+
+    Equals :func:`human_capsules_reference` (one kernel instead of ~10 numpy calls)."""
+    ends, radius = _capsules_kernel(data.geom_xpos, data.geom_xmat, model.geom_size, geoms)
+    k = len(radius)
+    return Capsules(ends[:k], ends[k:], radius, ends)
+
+
+def human_capsules_reference(
+    model: mujoco.MjModel, data: mujoco.MjData, geoms: NDArray[np.int_]
+) -> Capsules:
+    """The straightforward formulation of :func:`human_capsules` (the tests compare them)."""
     sel = _as_slice(geoms)
     centre = data.geom_xpos[sel]
     axis = data.geom_xmat[sel][:, 2::3]  # the third column of each rotation matrix
     size = model.geom_size[sel]
     half = size[:, 1:2]
     return Capsules(centre - half * axis, centre + half * axis, size[:, 0].copy())
+
+
+@njit(cache=True)
+def _capsules_kernel(
+    xpos: FloatArray, xmat: FloatArray, size: FloatArray, geoms: NDArray[np.int_]
+) -> tuple[FloatArray, FloatArray]:
+    """Endpoints [a; b] [m] (2k, 3) and radii [m] (k,) of capsule ``geoms``: centre ∓ half-length
+    · local z (the third column of xmat (ngeom, 9)), the arithmetic of the reference."""
+    k = len(geoms)
+    ends = np.empty((2 * k, 3))
+    radius = np.empty(k)
+    for i in range(k):
+        g = geoms[i]
+        half = size[g, 1]
+        for c in range(3):
+            h_axis = half * xmat[g, 3 * c + 2]
+            ends[i, c] = xpos[g, c] - h_axis
+            ends[k + i, c] = xpos[g, c] + h_axis
+        radius[i] = size[g, 0]
+    return ends, radius
+
+
+@njit(cache=True)
+def _footprint_kernel(
+    a: FloatArray, b: FloatArray, radius: FloatArray, p: FloatArray, circle_radius_m: float
+) -> float:
+    """``footprint_distance`` [m] for segments a-b (k, >=2) of ``radius`` (k,) and the circle at
+    ``p`` (2,): numpy's operations of :func:`_point_segment_distance_xy` in numpy's order."""
+    best = np.inf
+    for i in range(len(radius)):
+        ab0, ab1 = b[i, 0] - a[i, 0], b[i, 1] - a[i, 1]
+        ap0, ap1 = p[0] - a[i, 0], p[1] - a[i, 1]
+        den = ab0 * ab0 + ab1 * ab1
+        if not den >= 1e-18:  # np.maximum(den, 1e-18), NaN kept
+            den = den if den != den else 1e-18
+        t = (ap0 * ab0 + ap1 * ab1) / den
+        if t < 0.0:  # np.minimum(np.maximum(t, 0), 1), NaN kept
+            t = 0.0
+        elif t > 1.0:
+            t = 1.0
+        r0, r1 = ap0 - t * ab0, ap1 - t * ab1
+        d = np.sqrt(r0 * r0 + r1 * r1) - radius[i]
+        if d < best or d != d:
+            best = d
+    return best - circle_radius_m
 
 
 def _point_segment_distance_xy(p: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
@@ -58,7 +120,18 @@ def _point_segment_distance_xy(p: FloatArray, a: FloatArray, b: FloatArray) -> F
 
 def footprint_distance(capsules: Capsules, circle: WorkspaceCircle) -> float:
     """Exact XY distance [m] from the human's footprint (the union of the capsules' projections,
-    each a 2D stadium) to the workspace circle; negative when the footprint is inside it."""
+    each a 2D stadium) to the workspace circle; negative when the footprint is inside it.
+
+    Equals :func:`footprint_distance_reference` (one kernel instead of ~15 numpy calls)."""
+    return float(
+        _footprint_kernel(
+            capsules.a_m, capsules.b_m, capsules.radius_m, circle.center_xy_m, circle.radius_m
+        )
+    )
+
+
+def footprint_distance_reference(capsules: Capsules, circle: WorkspaceCircle) -> float:
+    """The straightforward formulation of :func:`footprint_distance`."""
     d = _point_segment_distance_xy(circle.center_xy_m, capsules.a_m[:, :2], capsules.b_m[:, :2])
     return float(np.min(d - capsules.radius_m) - circle.radius_m)
 
@@ -81,8 +154,15 @@ class ContactMonitor:
     """Human-robot distance [m] with ``mj_geomDistance``, culled by bounding spheres.
 
     Exact distances are computed only for pairs whose bounding spheres come closer than
-    ``near_m``, so a far human costs a few microseconds per step.
+    ``near_m``, so a far human costs a few microseconds per step. Pairs are visited nearest bound
+    first, and a pair whose bound is not below the best distance so far is skipped: it cannot
+    lower the minimum (``mj_geomDistance``'s result does not depend on its ``distmax`` when the
+    distance is below it, so the order does not change the floats either; the tests check both).
     """
+
+    # Skip a pair only when its sphere bound exceeds the best distance by this much [m]: covers
+    # mj_geomDistance's own error (GJK tolerance ~1e-6 m) so skipping never changes the minimum.
+    SKIP_SLACK_M = 1e-4
 
     def __init__(
         self,
@@ -99,11 +179,22 @@ class ContactMonitor:
         self._rh = model.geom_rbound[human_geoms][:, None]
         self._rr = model.geom_rbound[robot_geoms][None, :]
         self._rhr = self._rh + self._rr
+        self._hg = np.ascontiguousarray(human_geoms, dtype=np.int64)
+        self._rg = np.ascontiguousarray(robot_geoms, dtype=np.int64)
+        # geom ids of the pairs in lower_bounds' flattened (h, r) order, as Python ints
+        self._pair_h = [int(h) for h in human_geoms for _ in robot_geoms]
+        self._pair_r = [int(r) for _ in human_geoms for r in robot_geoms]
         self._fromto = np.zeros(6)
         self._skip = 0
 
     def lower_bounds(self, data: mujoco.MjData) -> FloatArray:
-        """Sphere lower bounds of every pair's distance [m], shape (h, r)."""
+        """Sphere lower bounds of every pair's distance [m], shape (h, r).
+
+        Equals :meth:`lower_bounds_reference` (one kernel instead of ~8 numpy calls)."""
+        return _sphere_bounds_kernel(data.geom_xpos, self._hg, self._rg, self._rhr)[0]
+
+    def lower_bounds_reference(self, data: mujoco.MjData) -> FloatArray:
+        """The straightforward formulation of :meth:`lower_bounds`."""
         ph = data.geom_xpos[self._sel_h][:, None, :]
         pr = data.geom_xpos[self._sel_r][None, :, :]
         diff = ph - pr
@@ -113,7 +204,10 @@ class ContactMonitor:
         """min(true distance, cap_m) [m]: exact for pairs whose bound is below ``cap_m``."""
         return self._exact(data, self.lower_bounds(data), cap_m)
 
-    def _exact(self, data: mujoco.MjData, lb: FloatArray, cap_m: float) -> float:
+    def distance_reference(self, data: mujoco.MjData, cap_m: float) -> float:
+        """The straightforward formulation of :meth:`distance`: every pair below ``cap_m``, in
+        index order, without skipping."""
+        lb = self.lower_bounds_reference(data)
         best = cap_m
         for i, j in zip(*np.nonzero(lb < cap_m), strict=True):
             d = mujoco.mj_geomDistance(
@@ -124,6 +218,21 @@ class ContactMonitor:
                 best,
                 self._fromto,
             )
+            best = min(best, d)
+        return float(best)
+
+    def _exact(self, data: mujoco.MjData, lb: FloatArray, cap_m: float) -> float:
+        flat = lb.ravel()
+        cand = np.flatnonzero(flat < cap_m)
+        if len(cand) > 1:
+            cand = cand[np.argsort(flat[cand], kind="stable")]
+        best = cap_m
+        model, fromto, slack = self.model, self._fromto, self.SKIP_SLACK_M
+        pair_h, pair_r = self._pair_h, self._pair_r
+        for p, bound in zip(cand.tolist(), flat[cand].tolist(), strict=True):
+            if bound >= best + slack:  # sorted: no later pair can lower the minimum either
+                break
+            d = mujoco.mj_geomDistance(model, data, pair_h[p], pair_r[p], best, fromto)
             best = min(best, d)
         return float(best)
 
@@ -140,8 +249,7 @@ class ContactMonitor:
         if self._skip > 0:
             self._skip -= 1
             return cap_m
-        lb = self.lower_bounds(data)
-        lb_min = float(lb.min())
+        lb, lb_min = _sphere_bounds_kernel(data.geom_xpos, self._hg, self._rg, self._rhr)
         if lb_min >= cap_m:
             self._skip = int((lb_min - cap_m) / closing_m_per_call)
             return cap_m
@@ -155,3 +263,26 @@ class ContactMonitor:
 
     def in_contact(self, data: mujoco.MjData) -> bool:
         return self.distance(data, self.near_m) <= 0.0
+
+
+@njit(cache=True)
+def _sphere_bounds_kernel(
+    xpos: FloatArray, hg: NDArray[np.int64], rg: NDArray[np.int64], rhr: FloatArray
+) -> tuple[FloatArray, float]:
+    """Bounds |c_h − c_r| − (ρ_h + ρ_r) [m] (h, r) of geoms ``hg`` × ``rg`` with centres ``xpos``
+    and summed bounding radii ``rhr`` (h, r), and their minimum: numpy's operations in numpy's
+    order (the squares summed left to right)."""
+    lb = np.empty((len(hg), len(rg)))
+    lb_min = np.inf
+    for i in range(len(hg)):
+        h = hg[i]
+        for j in range(len(rg)):
+            r = rg[j]
+            d0 = xpos[h, 0] - xpos[r, 0]
+            d1 = xpos[h, 1] - xpos[r, 1]
+            d2 = xpos[h, 2] - xpos[r, 2]
+            v = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - rhr[i, j]
+            lb[i, j] = v
+            if v < lb_min or v != v:
+                lb_min = v
+    return lb, lb_min

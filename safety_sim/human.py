@@ -65,16 +65,25 @@ def _yaw_quat(yaw: float) -> FloatArray:
 
 def _quat_from_to(a: FloatArray, b: FloatArray) -> FloatArray:
     """Shortest-arc rotation (w, x, y, z) taking unit vector a to unit vector b."""
-    ax, ay, az = float(a[0]), float(a[1]), float(a[2])
-    bx, by, bz = float(b[0]), float(b[1]), float(b[2])
+    return np.array(
+        _quat_from_to_floats(
+            float(a[0]), float(a[1]), float(a[2]), float(b[0]), float(b[1]), float(b[2])
+        )
+    )
+
+
+def _quat_from_to_floats(
+    ax: float, ay: float, az: float, bx: float, by: float, bz: float
+) -> tuple[float, float, float, float]:
+    """:func:`_quat_from_to` on the vectors' components; returns (w, x, y, z)."""
     c = ax * bx + ay * by + az * bz
     if c < -1.0 + 1e-9:  # opposite: rotate by pi about an axis perpendicular to a
         px, py, pz = (0.0, az, -ay) if abs(ax) < 0.9 else (-az, 0.0, ax)
         n = math.sqrt(px * px + py * py + pz * pz)
-        return np.array([0.0, px / n, py / n, pz / n])
+        return 0.0, px / n, py / n, pz / n
     w, x, y, z = 1.0 + c, ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
     n = math.sqrt(w * w + x * x + y * y + z * z)
-    return np.array([w / n, x / n, y / n, z / n])
+    return w / n, x / n, y / n, z / n
 
 
 def _slerp_dir(a: FloatArray, b: FloatArray, s: float) -> FloatArray:
@@ -85,6 +94,25 @@ def _slerp_dir(a: FloatArray, b: FloatArray, s: float) -> FloatArray:
 
 
 _HANG_QUAT = np.array([1.0, 0.0, 0.0, 0.0])
+# The mocap bodies in the order body_poses lists them (left arm, then right).
+_BODY_NAMES = (
+    "human_root",
+    "human_upper_arm_l",
+    "human_lower_arm_l",
+    "human_upper_arm_r",
+    "human_lower_arm_r",
+)
+_NAMES: dict[str, tuple[str, ...]] = {}  # prefix -> _BODY_NAMES with "human_" replaced
+_SHOULDER_OFFSETS = tuple(tuple(map(float, SHOULDER_OFFSET_M[arm])) for arm in ARMS)
+
+
+class BodyPoses(dict[str, BodyPose]):
+    """Poses by body name whose arrays are views of ``block`` [m, -] (k, 7): rows
+    (x, y, z, qw, qx, qy, qz) in the order of ``names``."""
+
+    __slots__ = ("block", "names")
+    block: FloatArray
+    names: tuple[str, ...]
 
 
 def _smooth(s: float) -> float:
@@ -112,6 +140,25 @@ class HumanMotion:
             t += duration
         self._end_state = state
         self.duration_s = t
+        # Per phase, what _advance derives from the start state alone (same numpy arithmetic).
+        self._start_xy = [
+            (float(st.root_xy_m[0]), float(st.root_xy_m[1])) for _, _, st in self._starts
+        ]
+        self._walk_delta: list[tuple[float, float]] = []
+        self._turn_delta: list[float] = []
+        self._targets: list[tuple[FloatArray | None, ...]] = []  # (left, right) during phase
+        for phase, (_, _, st) in zip(script.phases, self._starts, strict=True):
+            if phase.kind == "walk":
+                d = np.asarray(phase.to_m) - st.root_xy_m
+                self._walk_delta.append((float(d[0]), float(d[1])))
+            else:
+                self._walk_delta.append((0.0, 0.0))
+            target = np.deg2rad(phase.heading_deg)
+            self._turn_delta.append((target - st.heading_rad + np.pi) % (2 * np.pi) - np.pi)
+            targets = dict(st.targets)
+            if phase.kind == "reach":
+                targets[phase.arm] = np.asarray(phase.target_m, dtype=float)
+            self._targets.append(tuple(targets[arm] for arm in ARMS))
         # Poses do not change during a pause or after the script: cache them per phase.
         self._static_cache: dict[tuple[int, str], dict[str, BodyPose]] = {}
 
@@ -165,15 +212,105 @@ class HumanMotion:
 
     def body_poses(self, t_s: float, prefix: str = "human_") -> dict[str, BodyPose]:
         """Poses of the mocap bodies named in ``assets/human.xml`` at time ``t_s``, with the
-        names' "human_" replaced by ``prefix`` (see ``safety_sim.scene.human_prefix``)."""
+        names' "human_" replaced by ``prefix`` (see ``safety_sim.scene.human_prefix``).
+
+        The result is a :class:`BodyPoses` (a dict whose arrays are views of one block, so that
+        ``Simulation.set_human`` writes it in two assignments). It equals
+        ``_poses(state(t_s), prefix)`` (the straightforward formulation, kept as the reference
+        of the tests), computed with plain floats: a 1 kHz loop pays ~1 µs per numpy call.
+        """
         k = self._phase_index(t_s)
         static = k == len(self._starts) or self.script.phases[k].kind == "pause"
         if static and (k, prefix) in self._static_cache:
             return self._static_cache[(k, prefix)]
-        poses = self._poses(self.state(t_s), prefix)
+        if k == len(self._starts):
+            poses = self._poses(self._end_state, prefix)
+        else:
+            poses = self._fast_poses(k, t_s, prefix)
         if static:
             self._static_cache[(k, prefix)] = poses
         return poses
+
+    def _fast_poses(self, k: int, t_s: float, prefix: str) -> BodyPoses:
+        """``_poses(state(t_s), prefix)`` for phase ``k`` (running at ``t_s``), in plain floats.
+
+        Every operation is the one numpy performs in ``_advance``/``_poses``, in the same order,
+        so the floats are the same; the one numpy computes differently from plain Python (the BLAS
+        dot inside ``np.linalg.norm``, which may use FMA) stays a numpy call.
+        """
+        t0, duration, st = self._starts[k]
+        phase = self.script.phases[k]
+        elapsed = max(0.0, t_s - t0)
+        s = 1.0 if duration <= 0 else min(1.0, elapsed / duration)
+        x, y = self._start_xy[k]
+        heading = st.heading_rad
+        reach_l, reach_r = st.reach["left"], st.reach["right"]
+        kind = phase.kind
+        if kind == "walk":
+            dx, dy = self._walk_delta[k]
+            x, y = x + s * dx, y + s * dy
+        elif kind == "turn":
+            heading = heading + s * self._turn_delta[k]
+        elif kind in ("reach", "retract"):
+            r0 = st.reach[phase.arm]
+            e = 0.5 - 0.5 * math.cos(math.pi * min(max(s, 0.0), 1.0))  # _smooth(s)
+            r = r0 + e * (1.0 - r0) if kind == "reach" else r0 * (1.0 - e)
+            if phase.arm == "left":
+                reach_l = r
+            else:
+                reach_r = r
+        targets = self._targets[k]
+        half = heading / 2
+        cy, sy = math.cos(half), math.sin(half)
+        c, sn = math.cos(heading), math.sin(heading)
+        # root, then per arm shoulder (upper arm) and elbow (lower arm): (x y z qw qx qy qz)
+        flat = [x, y, 0.0, cy, 0.0, 0.0, sy]
+        for i, reach in ((0, reach_l), (1, reach_r)):
+            ox, oy, oz = _SHOULDER_OFFSETS[i]
+            # root + rot @ offset: rot's zeros make the sums exact in any order
+            px = x + (c * ox + -sn * oy + 0.0 * oz)
+            py = y + (sn * ox + c * oy + 0.0 * oz)
+            pz = 0.0 + (0.0 * ox + 0.0 * oy + 1.0 * oz)
+            target = targets[i]
+            hang = True
+            if target is not None and reach > 0.0:
+                v = np.array([target[0] - px, target[1] - py, target[2] - pz])
+                norm = math.sqrt(v.dot(v))  # np.linalg.norm's own formula
+                if norm > 1e-6:
+                    hang = False
+                    bx, by, bz = v[0] / norm, v[1] / norm, v[2] / norm
+                    # _slerp_dir(HANG_DIR, b, reach); HANG_DIR @ b is exactly -bz
+                    cosw = 0.0 * bx + 0.0 * by + -1.0 * bz
+                    omega = math.acos(max(-1.0, min(1.0, cosw)))
+                    if omega < 1e-9:
+                        dirx, diry, dirz = bx, by, bz
+                    else:
+                        wa, wb = math.sin((1 - reach) * omega), math.sin(reach * omega)
+                        so = math.sin(omega)
+                        dirx = (wa * 0.0 + wb * bx) / so
+                        diry = (wa * 0.0 + wb * by) / so
+                        dirz = (wa * -1.0 + wb * bz) / so
+                    qw, qx, qy, qz = _quat_from_to_floats(0.0, 0.0, -1.0, dirx, diry, dirz)
+            if hang:
+                dirx, diry, dirz = 0.0, 0.0, -1.0
+                qw, qx, qy, qz = 1.0, 0.0, 0.0, 0.0
+            lx = px + UPPER_ARM_LENGTH_M * dirx
+            ly = py + UPPER_ARM_LENGTH_M * diry
+            lz = pz + UPPER_ARM_LENGTH_M * dirz
+            flat += (px, py, pz, qw, qx, qy, qz, lx, ly, lz, qw, qx, qy, qz)
+        block = np.array(flat).reshape(5, 7)
+        names = self._names(prefix)
+        poses = BodyPoses(
+            (name, BodyPose(block[i, :3], block[i, 3:])) for i, name in enumerate(names)
+        )
+        poses.block, poses.names = block, names
+        return poses
+
+    @staticmethod
+    def _names(prefix: str) -> tuple[str, ...]:
+        return _NAMES.get(prefix) or _NAMES.setdefault(
+            prefix, tuple(n.replace("human_", prefix, 1) for n in _BODY_NAMES)
+        )
 
     def _poses(self, st: HumanState, prefix: str) -> dict[str, BodyPose]:
         yaw_q = _yaw_quat(st.heading_rad)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from safety_sim.braking import JointLimits
@@ -41,12 +42,47 @@ class RateLimiter:
         self.qd_rad_s = np.zeros(n)
         self.qdd_rad_s2 = np.zeros(n)
         self.limited_count = 0
+        lim = self.limits  # (q⃛_max, q̈_max, q̇_max) rows (3, n) for the kernel
+        self._lim3 = np.stack([lim.qddd_max_rad_s3, lim.qdd_max_rad_s2, lim.qd_max_rad_s])
 
     def reset(self, qd_rad_s: FloatArray) -> None:
         self.qd_rad_s = np.array(qd_rad_s, dtype=float)
         self.qdd_rad_s2 = np.zeros_like(self.qd_rad_s)
 
     def __call__(self, qd_cmd_rad_s: FloatArray) -> FloatArray:
+        """The next velocity [rad/s] (n,) toward ``qd_cmd_rad_s``; equals :meth:`reference_call`
+        (one kernel instead of ~20 numpy calls)."""
+        return self.step(qd_cmd_rad_s, 0.0, _NO_F, _NO_I, _NO_F)
+
+    def step(
+        self,
+        qd_cmd_rad_s: FloatArray,
+        kv_per_s: float,
+        qvel_rad_s: FloatArray,
+        dof_adr: NDArray[np.int64],
+        qdd_nv_rad_s2: FloatArray,
+    ) -> FloatArray:
+        """``__call__`` that also writes the torque loop's acceleration a + kv·(v − qvel[dof])
+        [rad/s²] into ``qdd_nv_rad_s2`` (nv,) at ``dof_adr`` (n,), zero elsewhere (empty
+        ``dof_adr``: nothing written)."""
+        v, a, limited = _rate_limit_kernel(
+            np.asarray(qd_cmd_rad_s, dtype=float),
+            self.qd_rad_s,
+            self.qdd_rad_s2,
+            self._lim3,
+            self.dt_s,
+            kv_per_s,
+            qvel_rad_s,
+            dof_adr,
+            qdd_nv_rad_s2,
+        )
+        if limited:
+            self.limited_count += 1
+        self.qd_rad_s, self.qdd_rad_s2 = v, a
+        return v
+
+    def reference_call(self, qd_cmd_rad_s: FloatArray) -> FloatArray:
+        """The straightforward formulation of :meth:`__call__` (the tests compare them)."""
         # np.minimum/np.maximum pairs instead of np.clip: the same result, a third of the cost.
         lim, dt = self.limits, self.dt_s
         dv = qd_cmd_rad_s - self.qd_rad_s
@@ -64,6 +100,88 @@ class RateLimiter:
             self.limited_count += 1
         self.qd_rad_s, self.qdd_rad_s2 = v, a
         return v
+
+
+_NO_F = np.zeros(0)  # "no torque loop" arguments of _rate_limit_kernel
+_NO_I = np.zeros(0, dtype=np.int64)
+
+
+@njit(cache=True)
+def _rate_limit_kernel(
+    cmd: FloatArray,
+    qd: FloatArray,
+    qdd: FloatArray,
+    lim3: FloatArray,
+    dt: float,
+    kv: float,
+    qvel: FloatArray,
+    dof: NDArray[np.int64],
+    qdd_nv: FloatArray,
+) -> tuple[FloatArray, FloatArray, bool]:
+    """RateLimiter's step: (v [rad/s], a [rad/s²], limited) from the command ``cmd``, the state
+    (``qd``, ``qdd``) and the limits ``lim3`` (q⃛_max, q̈_max, q̇_max) (3, n): numpy's operations
+    of ``RateLimiter.reference_call`` in the same order (np.maximum/np.minimum keep NaN).
+
+    With ``dof`` (n,) it also writes the torque loop's joint acceleration a + kv·(v − qvel[dof])
+    into ``qdd_nv`` (nv,) at ``dof`` (zero elsewhere); with empty ``dof`` it does not.
+    """
+    n = len(cmd)
+    v = np.empty(n)
+    a = np.empty(n)
+    h = 1.5 * dt
+    h2 = h**2
+    err = 0.0
+    for i in range(n):
+        j, a_max, v_max = lim3[0, i], lim3[1, i], lim3[2, i]
+        dv = cmd[i] - qd[i]
+        a_nov = j * (np.sqrt(h2 + 2.0 * abs(dv) / j) - h)
+        x = dv / dt
+        x = x if (x >= -a_nov or x != x) else -a_nov
+        x = x if (x <= a_nov or x != x) else a_nov
+        j_step = j * dt
+        lo, hi = qdd[i] - j_step, qdd[i] + j_step
+        x = x if (x >= lo or x != x) else lo
+        x = x if (x <= hi or x != x) else hi
+        x = x if (x >= -a_max or x != x) else -a_max
+        x = x if (x <= a_max or x != x) else a_max
+        y = qd[i] + x * dt
+        y = y if (y >= -v_max or y != y) else -v_max
+        y = y if (y <= v_max or y != y) else v_max
+        v[i] = y
+        a[i] = (y - qd[i]) / dt
+        e = abs(y - cmd[i])
+        if e > err or e != e:  # np.max keeps NaN
+            err = e
+    if len(dof):
+        qdd_nv[:] = 0.0
+        for i in range(n):
+            qdd_nv[dof[i]] = a[i] + kv * (v[i] - qvel[dof[i]])
+    return v, a, err > 1e-9
+
+
+@njit(cache=True)
+def _torque_kernel(
+    m_qdd: FloatArray,
+    bias: FloatArray,
+    dof: NDArray[np.int64],
+    tau_max: FloatArray,
+    actuators: NDArray[np.int64],
+    ctrl: FloatArray,
+) -> tuple[FloatArray, bool]:
+    """τ = (M·q̈)[dof] + bias[dof] clipped to ±tau_max [N·m] (n,), written to ``ctrl`` at
+    ``actuators``; returns (clipped τ, whether any was clipped), numpy's arithmetic."""
+    n = len(dof)
+    out = np.empty(n)
+    saturated = False
+    for i in range(n):
+        tau = m_qdd[dof[i]] + bias[dof[i]]
+        c = tau if (tau >= -tau_max[i] or tau != tau) else -tau_max[i]
+        c = c if (c <= tau_max[i] or c != c) else tau_max[i]
+        if c != tau:  # NaN != NaN: counted, like (clipped != tau).any()
+            saturated = True
+        out[i] = c
+        ctrl[actuators[i]] = c
+    return out, saturated
 
 
 class FrankaVelocityInterface:
@@ -97,7 +215,8 @@ class FrankaVelocityInterface:
             raise ValueError(f"robot mode {mode!r}: allowed {', '.join(ROBOT_MODES)}")
         self.model, self.data, self.mode = model, data, mode
         self.qpos_adr, self.dof_adr, self.actuators = qpos_adr, dof_adr, actuators
-        self.limits, self.tau_max_nm, self.kv_per_s = limits, tau_max_nm, kv_per_s
+        self.limits, self.kv_per_s = limits, kv_per_s
+        self.tau_max_nm = np.ascontiguousarray(tau_max_nm, dtype=float)
         self.dt_s = float(model.opt.timestep)
         self.rate_limiter = RateLimiter(limits, self.dt_s)
         self.qd_cmd_rad_s = np.zeros(limits.n)  # last command received
@@ -106,6 +225,9 @@ class FrankaVelocityInterface:
         self.torque_saturated_count = 0
         self._nv_vec = np.zeros(model.nv)
         self._nv_res = np.zeros(model.nv)
+        # the kernels' typed copies of the addresses and limits
+        self._dof = np.ascontiguousarray(dof_adr, dtype=np.int64)
+        self._act = np.ascontiguousarray(actuators, dtype=np.int64)
 
     @property
     def q_rad(self) -> FloatArray:
@@ -134,7 +256,27 @@ class FrankaVelocityInterface:
         if self.mode == "ideal":
             self.qd_ref_rad_s = self.qd_cmd_rad_s
             return
-        self.qd_ref_rad_s = self.rate_limiter(self.qd_cmd_rad_s)
+        # Two kernels around mj_mulM instead of ~30 numpy calls; apply_reference is the
+        # straightforward formulation (the tests compare them).
+        data = self.data
+        self.qd_ref_rad_s = self.rate_limiter.step(
+            self.qd_cmd_rad_s, self.kv_per_s, data.qvel, self._dof, self._nv_vec
+        )
+        mujoco.mj_mulM(self.model, data, self._nv_res, self._nv_vec)
+        clipped, saturated = _torque_kernel(
+            self._nv_res, data.qfrc_bias, self._dof, self.tau_max_nm, self._act, data.ctrl
+        )
+        if saturated:
+            self.torque_saturated_count += 1
+        self.tau_nm = clipped
+
+    def apply_reference(self, qd_cmd_rad_s: FloatArray) -> None:
+        """The straightforward formulation of :meth:`apply`."""
+        self.qd_cmd_rad_s = np.array(qd_cmd_rad_s, dtype=float)
+        if self.mode == "ideal":
+            self.qd_ref_rad_s = self.qd_cmd_rad_s
+            return
+        self.qd_ref_rad_s = self.rate_limiter.reference_call(self.qd_cmd_rad_s)
         qdd = self.rate_limiter.qdd_rad_s2 + self.kv_per_s * (self.qd_ref_rad_s - self.qd_rad_s)
         self._nv_vec[:] = 0.0
         self._nv_vec[self.dof_adr] = qdd

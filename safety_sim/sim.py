@@ -17,7 +17,7 @@ import mujoco
 import numpy as np
 
 from safety_sim.braking import PANDA_LIMITS, JointLimits
-from safety_sim.human import BodyPose
+from safety_sim.human import BodyPose, BodyPoses
 from safety_sim.robot import FrankaVelocityInterface
 from safety_sim.scene import Scene
 
@@ -43,6 +43,8 @@ class Simulation:
         self.dt_s = float(self.model.opt.timestep)
         self._mocap_ids = ix.human_mocap
         self._last_poses: dict[str, BodyPose] | None = None
+        # mocap rows of a BodyPoses block, by its names: a slice when contiguous
+        self._block_rows: dict[tuple[str, ...], slice | np.ndarray] = {}
 
     @property
     def time_s(self) -> float:
@@ -59,6 +61,16 @@ class Simulation:
         if poses is self._last_poses:  # unchanged (a pause): nothing to write
             return
         self._last_poses = poses
+        if type(poses) is BodyPoses:  # one block: two assignments instead of two per body
+            rows = self._block_rows.get(poses.names)
+            if rows is None:
+                ids = np.array([self._mocap_ids[n] for n in poses.names])
+                contiguous = np.array_equal(ids, np.arange(ids[0], ids[0] + len(ids)))
+                rows = slice(int(ids[0]), int(ids[0]) + len(ids)) if contiguous else ids
+                self._block_rows[poses.names] = rows
+            self.data.mocap_pos[rows] = poses.block[:, :3]
+            self.data.mocap_quat[rows] = poses.block[:, 3:]
+            return
         for name, pose in poses.items():
             mid = self._mocap_ids[name]
             self.data.mocap_pos[mid] = pose.pos_m

@@ -26,8 +26,31 @@ class BrakingQpPolicy:
     model: BrakingModel = field(default_factory=ConstantBrakingModel)
     lag_compensation: bool = True
     name: str = "braking_qp"
+    # [t'_stop, bound] of the last call with the constant model: t'_stop stays the same between
+    # frames (the held and paper rules), and the bound is a function of it alone.
+    _last: list = field(default_factory=list, init=False, repr=False, compare=False)
 
     def velocity_bound(self, inp: PolicyInput) -> np.ndarray:
+        """|q̇_bound| [rad/s] (n,), a new array; equals :meth:`velocity_bound_reference`."""
+        t = inp.safety.t_stop_available_s
+        if type(self.model) is not ConstantBrakingModel:  # another model may have state
+            return self.velocity_bound_reference(inp)
+        last = self._last
+        if last and last[0] == t:
+            return last[1].copy()
+        lim = self.model.limits
+        if not last or last[2] is not lim:  # the limits' constants, once per limits object
+            last[:] = [None, None, lim, 2.0 * lim.t_slope_s, 2.5 * lim.t_slope_s]
+        if self.lag_compensation:
+            t = np.maximum(t - last[3], 0.0)
+        # braking.brake_velocity with its constant 2.5·t_slope precomputed: the same floats
+        v = (t - last[4]) * lim.qdd_max_rad_s2
+        bound = np.minimum(np.maximum(v, 0.0), lim.qd_max_rad_s)
+        last[0], last[1] = inp.safety.t_stop_available_s, bound
+        return bound.copy()
+
+    def velocity_bound_reference(self, inp: PolicyInput) -> np.ndarray:
+        """The straightforward formulation of :meth:`velocity_bound`."""
         t = inp.safety.t_stop_available_s
         if self.lag_compensation:
             lim = self.model.limits
