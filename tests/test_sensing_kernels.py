@@ -1,19 +1,27 @@
 """The compiled kernels of safety_sim.sensing.kernels against their numpy / Python formulations."""
 
+import functools
+
 import mujoco
 import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
 
 from safety_sim.sensing import ellipse as ell
+from safety_sim.sensing.analytic_rays import PrimitiveRayScene, pixel_grid
 from safety_sim.sensing.depth_camera import (
     CameraIntrinsics,
     RayCastDepthCamera,
     SensorFaults,
+    camera_pose,
+    max_ray_length_m,
     pixel_rays_camera,
+    sphere_pixel_bounds,
+    world_rays,
 )
 from safety_sim.sensing.kernels import mvee_weights, select_human_points
 from safety_sim.sensing.point_cloud import deproject, human_label_mask
+from tests.test_analytic_rays import _SCENE, _look_at
 
 ROBOT_REACHING = [0.5, 0.6, 0.0, -1.4, 0.0, 2.0, 0.8]
 
@@ -111,3 +119,89 @@ def test_mvee_kernel_reports_no_convergence():
     u, steps, ok = mvee_weights(verts, 1e-7, 1)
     assert (steps, ok) == (steps_ref, ok_ref) == (1, False)
     np.testing.assert_allclose(u, u_ref, rtol=0.0, atol=1e-12)
+
+
+def _same_primitive_hits(a, b) -> None:
+    np.testing.assert_array_equal(a.dist, b.dist)  # bit for bit (inf where no hit)
+    np.testing.assert_array_equal(a.geom_id, b.geom_id)
+    np.testing.assert_array_equal(a.cast_mask, b.cast_mask)
+    np.testing.assert_array_equal(a.fallback_geoms, b.fallback_geoms)
+
+
+def test_compiled_scene_hits_equal_numpy_on_every_primitive_kind():
+    # Planes, boxes, capsules and spheres interleaved in geom order: the compiled capsule runs
+    # must merge in the numpy order. One pose puts a capsule's axis along a pixel ray (the
+    # cross-product branch of |d x e|^2) and one puts a capsule behind the camera.
+    quat = _look_at(np.array([-1.2, -0.4, 1.6]), (0.8, 0.0, 0.7))
+    model = mujoco.MjModel.from_xml_string(_SCENE.format(quat=quat))
+    data = mujoco.MjData(model)
+    intr = CameraIntrinsics().scaled(120, 100)
+    geomgroup, body = (1, 1, 0, 1, 0, 0), int(model.cam_bodyid[0])
+    fast = PrimitiveRayScene(model, geomgroup, body)
+    slow = PrimitiveRayScene(model, geomgroup, body, compiled=False)
+    grid = pixel_grid(intr.width_px, intr.height_px, intr.fx_px, intr.fy_px, intr.cx_px, intr.cy_px)
+    project = functools.partial(sphere_pixel_bounds, intrinsics=intr, inflate_px=1)
+    rect = (0, intr.height_px, 0, intr.width_px)
+    rng = np.random.default_rng(5)
+    axis_rays = 0
+    for trial in range(10):
+        mujoco.mj_kinematics(model, data)
+        pos, rot = camera_pose(model, data, 0)
+        if trial == 1:  # capsule a along the ray of pixel (60, 40)
+            ray = world_rays(pixel_rays_camera(intr)[[40 * 120 + 60]], rot)[0]
+            data.mocap_pos[0] = pos + 1.5 * ray
+            z = ray / np.linalg.norm(ray)
+            x = np.cross(z, [0.0, 0.0, 1.0])
+            x /= np.linalg.norm(x)
+            q = np.zeros(4)
+            mujoco.mju_mat2Quat(q, np.column_stack([x, np.cross(z, x), z]).ravel())
+            data.mocap_quat[0] = q / np.linalg.norm(q)
+        elif trial == 2:  # capsule a through the image plane beside the camera, b behind it
+            data.mocap_pos[0] = pos + 0.15 * rot[:, 0]
+            q = np.zeros(4)
+            mujoco.mju_mat2Quat(q, rot.ravel())
+            data.mocap_quat[0] = q
+            data.mocap_pos[1] = pos + 0.6 * rot[:, 2]
+        elif trial:
+            for b in (0, 1):
+                data.mocap_pos[b] = rng.uniform([0.0, -0.8, 0.3], [1.5, 0.8, 1.3])
+                q = rng.normal(size=4)
+                data.mocap_quat[b] = q / np.linalg.norm(q)
+        mujoco.mj_kinematics(model, data)
+        cutoff = max_ray_length_m(intr)
+        a = fast.nearest_hits(data, pos, rot, grid, rect, project, cutoff)
+        b = slow.nearest_hits(data, pos, rot, grid, rect, project, cutoff)
+        _same_primitive_hits(a, b)
+        if trial == 1:
+            e = data.geom_xmat[model.geom("cap_a").id].reshape(3, 3)[:, 2] @ rot
+            d = pixel_rays_camera(intr)
+            cross = np.cross(d, e)
+            axis_rays = int(np.sum(np.einsum("ij,ij->i", cross, cross) < 1e-6 * np.sum(d * d, 1)))
+    assert axis_rays >= 1
+
+
+@pytest.mark.parametrize(
+    ("human_xy", "qpos", "occluded"),
+    [
+        ((0.9, 0.2), [0.0] * 7, False),
+        ((0.75, 0.45), [0.6, 0.3, 0.0, -1.2, 0.0, 1.5, 0.0], True),  # the arm's meshes in front
+        ((1.1, -0.1), ROBOT_REACHING, False),
+    ],
+)
+def test_compiled_human_hits_equal_numpy_in_the_cell(cell, human_xy, qpos, occluded):
+    data = _posed(cell, human_xy, qpos)
+    humans = cell.index.human_geoms
+    with RayCastDepthCamera(cell.model, cell.index.camera, CameraIntrinsics()) as cam:
+        scene = cam._primitives
+        seen = []
+        nearest_hits = scene.nearest_hits
+        scene.nearest_hits = lambda *a, **k: seen.append(nearest_hits(*a, **k)) or seen[-1]
+        fast = cam.human_hits(data, humans)
+        scene.compiled = False
+        slow = cam.human_hits(data, humans)
+    _same_primitive_hits(*seen)  # the cast mask too, not only the hits it leads to
+    assert seen[0].cast_mask.any() == occluded  # rays that may meet a link are cast
+    np.testing.assert_array_equal(fast.pixel_index, slow.pixel_index)
+    np.testing.assert_array_equal(fast.dist_m, slow.dist_m)
+    np.testing.assert_array_equal(fast.geom_id, slow.geom_id)
+    assert fast.n_cast == slow.n_cast

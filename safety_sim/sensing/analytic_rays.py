@@ -43,6 +43,8 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from safety_sim.sensing import kernels
+
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 #: Inclusive pixel bounds (u0, u1, v0, v1) per sphere from camera-frame centres (K, 3) and radii
@@ -316,6 +318,22 @@ def _sub(rect: Rect, within: Rect) -> tuple[slice, slice]:
     )
 
 
+def _merge_into(
+    dist: FloatArray,
+    geom: npt.NDArray[np.int32],
+    rect: Rect,
+    sub: Rect,
+    t: FloatArray,
+    geom_id: int,
+) -> None:
+    """Keep the hits ``t`` over ``sub`` that are strictly nearer than ``dist`` (over ``rect``)."""
+    v, u = _sub(sub, rect)
+    view_t, view_g = dist[v, u], geom[v, u]
+    nearer = t < view_t
+    np.copyto(view_t, t, where=nearer)
+    np.copyto(view_g, np.int32(geom_id), where=nearer)
+
+
 def box_on_grid(
     grid: PixelGrid, rect: Rect, center: FloatArray, axes: FloatArray, half: FloatArray
 ) -> FloatArray:
@@ -478,6 +496,9 @@ class PrimitiveRayScene:
         body_exclude: Body whose geoms are not seen (the camera's).
         geoms: Only these geoms (e.g. the moving ones, when the static ones' hits are cached and
             passed as ``base`` to :meth:`nearest_hits`); default every visible geom.
+        compiled: Capsule, sphere and fallback-box tests by the compiled kernels
+            (:mod:`safety_sim.sensing.kernels`, the same operations pixel by pixel: identical
+            hits); False runs the numpy formulation, the reference the tests compare with.
     """
 
     def __init__(
@@ -486,8 +507,10 @@ class PrimitiveRayScene:
         geomgroup: Sequence[int],
         body_exclude: int,
         geoms: npt.ArrayLike | None = None,
+        compiled: bool = True,
     ) -> None:
         self.model = model
+        self.compiled = compiled
         visible = ray_visible_geoms(model, geomgroup, body_exclude)
         if geoms is not None:
             chosen = np.zeros(model.ngeom, dtype=bool)
@@ -566,21 +589,18 @@ class PrimitiveRayScene:
             if sub is not None:
                 todo.append((k, sub))
         with np.errstate(invalid="ignore", divide="ignore"):
-            round_hits = self._round_on_grid(
-                [(k, r) for k, r in todo if self._is_round[k]], grid, centers, axes[:, :, 2]
-            )
-            for k, sub in todo:  # ascending ids; only a strictly nearer hit replaces one
-                if self._is_round[k]:
-                    t = round_hits[k]
-                elif self._is_box[k]:
-                    t = box_on_grid(grid, sub, centers[k], axes[k], self._size[k])
-                else:
-                    t = plane_on_grid(grid, sub, centers[k], axes[k], self._size[k])
-                v, u = _sub(sub, rect)
-                view_t, view_g = dist[v, u], geom[v, u]
-                nearer = t < view_t
-                np.copyto(view_t, t, where=nearer)
-                np.copyto(view_g, np.int32(ids[k]), where=nearer)
+            if self.compiled:
+                self._merge_compiled(todo, grid, rect, centers, axes, dist, geom)
+            else:
+                round_hits = self._round_on_grid(
+                    [(k, r) for k, r in todo if self._is_round[k]], grid, centers, axes[:, :, 2]
+                )
+                for k, sub in todo:  # ascending ids; only a strictly nearer hit replaces one
+                    if self._is_round[k]:
+                        t = round_hits[k]
+                    else:
+                        t = self._box_or_plane(k, sub, grid, centers, axes)
+                    _merge_into(dist, geom, rect, sub, t, ids[k])
             cast = self._may_be_nearer(
                 data, camera_pos_m, camera_rot, grid, rect, dist, fallback, fb_rects
             )
@@ -641,6 +661,69 @@ class PrimitiveRayScene:
         for i, b in zip(np.flatnonzero(fb_todo), bounds[3 * k :], strict=True):
             fb[i] = half_open(b)
         return prim, fb
+
+    def _box_or_plane(
+        self, k: int, sub: Rect, grid: PixelGrid, centers: FloatArray, axes: FloatArray
+    ) -> FloatArray:
+        """Hits of box or plane k over ``sub``."""
+        if self._is_box[k]:
+            return box_on_grid(grid, sub, centers[k], axes[k], self._size[k])
+        return plane_on_grid(grid, sub, centers[k], axes[k], self._size[k])
+
+    def _merge_compiled(
+        self,
+        todo: list[tuple[int, Rect]],
+        grid: PixelGrid,
+        rect: Rect,
+        centers: FloatArray,
+        axes: FloatArray,
+        dist: FloatArray,
+        geom: npt.NDArray[np.int32],
+    ) -> None:
+        """The merge loop of :meth:`nearest_hits` with :meth:`_round_on_grid` compiled.
+
+        Consecutive capsules and spheres go to :func:`kernels.capsule_hits_into` in one call,
+        boxes and planes to numpy in between, so the merge order (ascending geom ids, only a
+        strictly nearer hit replaces one) is that of the numpy path.
+        """
+        rounds = [k for k, _ in todo if self._is_round[k]]
+        if rounds:
+            ks = np.array(rounds)
+            e, w = axes[ks, :, 2], -centers[ks]
+            h, r = self._half_len[ks], self._radius[ks]
+            wa = np.einsum("ij,ij->i", w, e)
+            wxe = _cross(w, e)
+            w_top, w_bottom = w - h[:, None] * e, w + h[:, None] * e
+            params = np.empty((ks.size, len(kernels.CAPSULE_PARAMS)))
+            params[:, 0:3], params[:, 3:6], params[:, 6] = e, w, wa
+            params[:, 7] = np.einsum("ij,ij->i", wxe, wxe) - r * r
+            params[:, 8] = np.einsum("ij,ij->i", w_top, w_top) - r * r
+            params[:, 9] = np.einsum("ij,ij->i", w_bottom, w_bottom) - r * r
+            params[:, 10] = h
+            ahead = centers[ks, 2] + np.abs(e[:, 2]) * h + r < 0.0
+            check_behind = not bool(np.all(ahead & (np.abs(wa) > h)))
+            row = {k: i for i, k in enumerate(rounds)}
+        origin = np.array(rect, dtype=np.int64)
+        run: list[tuple[int, Rect]] = []
+        for k, sub in [*todo, (-1, rect)]:  # -1: the end, flushes the last run
+            if k >= 0 and self._is_round[k]:
+                run.append((k, sub))
+                continue
+            if run:
+                kernels.capsule_hits_into(
+                    dist,
+                    geom,
+                    origin,
+                    (grid.x_n, grid.y_n),
+                    np.array([r for _, r in run], dtype=np.int64),
+                    params[[row[i] for i, _ in run]],
+                    self.primitive_geoms[[i for i, _ in run]],
+                    check_behind,
+                )
+                run = []
+            if k >= 0:
+                t = self._box_or_plane(k, sub, grid, centers, axes)
+                _merge_into(dist, geom, rect, sub, t, self.primitive_geoms[k])
 
     def _round_on_grid(
         self,
@@ -704,13 +787,27 @@ class PrimitiveRayScene:
         if not picked:
             return cast
         sel = geoms[[i for i, _ in picked]]
-        batch = _RectBatch(grid, [sub for _, sub in picked])
         aabb = self.model.geom_aabb[sel]
         xmat = data.geom_xmat[sel].reshape(-1, 3, 3)
         box_axes = np.einsum("ji,kjl->kil", camera_rot, xmat)  # camera frame, columns
         box_pos = data.geom_xpos[sel] + np.einsum("kij,kj->ki", xmat, aabb[:, :3])
         lp = -np.einsum("kj,kji->ki", (box_pos - camera_pos_m) @ camera_rot, box_axes)
         half = aabb[:, 3:] + _INSIDE_MARGIN_M
+        if self.compiled:
+            params = np.empty((sel.size, 15))
+            params[:, 0:9] = np.moveaxis(box_axes, 2, 1).reshape(-1, 9)  # axis j at 3j..3j+2
+            params[:, 9:12] = -half - lp
+            params[:, 12:15] = half - lp
+            kernels.boxes_may_be_nearer(
+                cast,
+                dist,
+                np.array(rect, dtype=np.int64),
+                (grid.x_n, grid.y_n),
+                np.array([sub for _, sub in picked], dtype=np.int64),
+                params,
+            )
+            return cast
+        batch = _RectBatch(grid, [sub for _, sub in picked])
         lv = batch.dots(np.moveaxis(box_axes, 2, 0))  # d . box axis j, (3, size)
         near, far = _slab(
             lv,

@@ -354,3 +354,142 @@ def mvee_weights(verts: FloatArray, tol: float, max_iter: int) -> tuple[FloatArr
         full[idx[r]] = u[r]
     return full, steps, g_j <= threshold
 
+
+# ------------------------------------------------------------------------ capsule rays on a grid
+# The pixel-grid formulation of ``analytic_rays`` (``_RectBatch.dots`` + ``capsule_hit`` and the
+# nearest-hit merge of ``PrimitiveRayScene.nearest_hits``), one pixel at a time: the dot products
+# with the ray d = (x_n[u], y_n[v], -1) are formed exactly as the numpy outer sums form them.
+
+#: Columns of the per-capsule parameter rows of :func:`capsule_hits_into`.
+CAPSULE_PARAMS = ("e_x", "e_y", "e_z", "w_x", "w_y", "w_z", "wa", "cp", "c_top", "c_bottom", "h")
+
+
+@numba.njit(cache=True, error_model="numpy")
+def capsule_hits_into(
+    dist: FloatArray,
+    geom: npt.NDArray[np.int32],
+    origin: IntArray,
+    grid_xy: tuple[FloatArray, FloatArray],
+    rects: IntArray,
+    params: FloatArray,
+    geom_ids: IntArray,
+    check_behind: bool,
+) -> None:
+    """Intersect capsules (spheres: h = 0) with the pixel rays of their rectangles, in place.
+
+    Args:
+        dist: Nearest hit so far per pixel of the rectangle ``origin`` (ray units; +inf: none),
+            shape (v1 - v0, u1 - u0); a capsule's hit replaces it only when strictly nearer.
+        geom: Geom id of that hit (same shape), set with ``dist``.
+        origin: The rectangle the images cover, (v0, v1, u0, u1) half-open.
+        grid_xy: ``(x_n, y_n)``: normalised ray coordinates of the columns (W,) and rows (H,).
+        rects: Each capsule's pixels, (K, 4) half-open (v0, v1, u0, u1) inside ``origin``;
+            capsules are merged in row order (ascending geom id, as the numpy path does).
+        params: (K, 11) camera-frame constants, columns :data:`CAPSULE_PARAMS`: unit axis e,
+            ``w`` = -centre (camera at the origin), ``w . e``, ``|w x e|^2 - r^2``,
+            ``|w - h e|^2 - r^2``, ``|w + h e|^2 - r^2`` and the half length h (see
+            ``analytic_rays.capsule_hit``).
+        geom_ids: Geom id per capsule (K,).
+        check_behind: Reject hits behind the camera (``capsule_hit``'s flag).
+    """
+    x_n, y_n = grid_xy
+    for k in range(rects.shape[0]):
+        e0, e1, e2 = params[k, 0], params[k, 1], params[k, 2]
+        w0, w1, w2 = params[k, 3], params[k, 4], params[k, 5]
+        wa, cp, c_top, c_bottom, h = (
+            params[k, 6],
+            params[k, 7],
+            params[k, 8],
+            params[k, 9],
+            params[k, 10],
+        )
+        g_id = np.int32(geom_ids[k])
+        for v in range(rects[k, 0], rects[k, 1]):
+            y = y_n[v]
+            col_e = y * e1 - e2
+            col_w = y * w1 - w2
+            col_d = y * y + 1.0
+            row = v - origin[0]
+            for u in range(rects[k, 2], rects[k, 3]):
+                x = x_n[u]
+                da = col_e + x * e0
+                dw = col_w + x * w0
+                dd = col_d + x * x
+                a = dd - da * da  # |d x e|^2; where it cancels, the cross product (as numpy)
+                if a < 1e-6 * dd:
+                    c0 = y * e2 - -1.0 * e1
+                    c1 = -1.0 * e0 - x * e2
+                    c2 = x * e1 - y * e0
+                    a = c0 * c0 + c1 * c1 + c2 * c2
+                b = dw - wa * da
+                x0n = (np.sqrt(b * b - a * cp) + b) / a
+                zs = wa - (0.0 if not x0n < 0.0 else x0n) * da  # fmin(x0n, 0): NaN -> 0
+                bc = dw - np.copysign(h, zs) * da
+                xcn = (np.sqrt(bc * bc - (c_top if zs > 0.0 else c_bottom) * dd) + bc) / dd
+                t = -(x0n if abs(zs) <= h else xcn)
+                if check_behind and t < 0.0:
+                    continue
+                col = u - origin[2]
+                if t < dist[row, col]:
+                    dist[row, col] = t
+                    geom[row, col] = g_id
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _nan_min(a: float, b: float) -> float:
+    """``np.minimum``: NaN if either is NaN."""
+    if a != a or b != b:
+        return a + b
+    return a if a < b else b
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _nan_max(a: float, b: float) -> float:
+    """``np.maximum``: NaN if either is NaN."""
+    if a != a or b != b:
+        return a + b
+    return a if a > b else b
+
+
+@numba.njit(cache=True, error_model="numpy")
+def boxes_may_be_nearer(
+    cast: npt.NDArray[np.bool_],
+    dist: FloatArray,
+    origin: IntArray,
+    grid_xy: tuple[FloatArray, FloatArray],
+    rects: IntArray,
+    params: FloatArray,
+) -> None:
+    """Mark the pixels whose ray enters a box no later than ``dist`` (``_may_be_nearer``).
+
+    Args:
+        cast: Set to True where a box may be hit first, shape as ``dist`` (in place).
+        dist: Nearest hit per pixel of ``origin`` (ray units, +inf: none).
+        origin: Rectangle (v0, v1, u0, u1) of the images.
+        grid_xy: ``(x_n, y_n)`` of the columns and rows.
+        rects: Each box's pixels, (K, 4) half-open, inside ``origin``.
+        params: (K, 15): the box axes in the camera frame (q_j, j = 0..2, as 9 values
+            ``q_0x q_0y q_0z q_1x ...``), then the slab bounds ``lo_j`` and ``hi_j`` (the box
+            extent along axis j minus the camera's coordinate on it).
+    """
+    x_n, y_n = grid_xy
+    for k in range(rects.shape[0]):
+        for v in range(rects[k, 0], rects[k, 1]):
+            y = y_n[v]
+            row = v - origin[0]
+            for u in range(rects[k, 2], rects[k, 3]):
+                x = x_n[u]
+                near = -np.inf
+                far = np.inf
+                for j in range(3):
+                    lv = (y * params[k, 3 * j + 1] - params[k, 3 * j + 2]) + x * params[k, 3 * j]
+                    inv = 1.0 / lv
+                    t1 = params[k, 9 + j] * inv
+                    t2 = params[k, 12 + j] * inv
+                    lo, hi = _nan_min(t1, t2), _nan_max(t1, t2)
+                    near = lo if j == 0 else _nan_max(near, lo)
+                    far = hi if j == 0 else _nan_min(far, hi)
+                col = u - origin[2]
+                if not (near > far or far < 0.0 or near > dist[row, col]):
+                    cast[row, col] = True
+
