@@ -59,6 +59,20 @@ class BodyPose:
     quat_wxyz: FloatArray  # (4,)
 
 
+def _pose(pos_m: FloatArray, quat_wxyz: FloatArray) -> BodyPose:
+    """``BodyPose(pos_m, quat_wxyz)`` at 1 kHz: a frozen dataclass's ``__init__`` sets each field
+    with ``object.__setattr__``; filling the instance dict directly is the same object, faster
+    (BodyPose has no ``__post_init__``)."""
+    pose = _new(BodyPose)
+    fields = pose.__dict__
+    fields["pos_m"] = pos_m
+    fields["quat_wxyz"] = quat_wxyz
+    return pose
+
+
+_new = object.__new__
+
+
 def _yaw_quat(yaw: float) -> FloatArray:
     return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
 
@@ -86,6 +100,47 @@ def _quat_from_to_floats(
     return w / n, x / n, y / n, z / n
 
 
+def _arm_floats(
+    x: float,
+    y: float,
+    c: float,
+    sn: float,
+    offset: tuple[float, float, float],
+    target: tuple[float, float, float] | None,
+    reach: float,
+) -> list[float]:
+    """Rows (x y z qw qx qy qz) of an arm's upper and lower part, 14 floats, for the root at
+    (x, y) with heading cosine/sine (c, sn): ``HumanMotion._poses``'s arithmetic in floats."""
+    ox, oy, oz = offset
+    # root + rot @ offset: rot's zeros make numpy's sums exact in any order
+    px = x + (c * ox + -sn * oy + 0.0 * oz)
+    py = y + (sn * ox + c * oy + 0.0 * oz)
+    pz = 0.0 + (0.0 * ox + 0.0 * oy + 1.0 * oz)
+    dirx, diry, dirz = 0.0, 0.0, -1.0
+    qw, qx, qy, qz = 1.0, 0.0, 0.0, 0.0
+    if target is not None and reach > 0.0:
+        v = np.array([target[0] - px, target[1] - py, target[2] - pz])
+        norm = math.sqrt(float(v.dot(v)))  # np.linalg.norm's own formula
+        if norm > 1e-6:
+            vx, vy, vz = v.tolist()
+            bx, by, bz = vx / norm, vy / norm, vz / norm
+            # _slerp_dir(HANG_DIR, b, reach); HANG_DIR @ b is exactly -bz
+            omega = math.acos(max(-1.0, min(1.0, 0.0 * bx + 0.0 * by + -1.0 * bz)))
+            if omega < 1e-9:
+                dirx, diry, dirz = bx, by, bz
+            else:
+                wa, wb = math.sin((1 - reach) * omega), math.sin(reach * omega)
+                so = math.sin(omega)
+                dirx = (wa * 0.0 + wb * bx) / so
+                diry = (wa * 0.0 + wb * by) / so
+                dirz = (wa * -1.0 + wb * bz) / so
+            qw, qx, qy, qz = _quat_from_to_floats(0.0, 0.0, -1.0, dirx, diry, dirz)
+    lx = px + UPPER_ARM_LENGTH_M * dirx
+    ly = py + UPPER_ARM_LENGTH_M * diry
+    lz = pz + UPPER_ARM_LENGTH_M * dirz
+    return [px, py, pz, qw, qx, qy, qz, lx, ly, lz, qw, qx, qy, qz]
+
+
 def _slerp_dir(a: FloatArray, b: FloatArray, s: float) -> FloatArray:
     omega = math.acos(max(-1.0, min(1.0, float(a @ b))))
     if omega < 1e-9:
@@ -107,8 +162,9 @@ _SHOULDER_OFFSETS = tuple(tuple(map(float, SHOULDER_OFFSET_M[arm])) for arm in A
 
 
 class BodyPoses(dict[str, BodyPose]):
-    """Poses by body name whose arrays are views of ``block`` [m, -] (k, 7): rows
-    (x, y, z, qw, qx, qy, qz) in the order of ``names``."""
+    """Poses by body name, also as one ``block`` [m, -] (k, 7) of rows (x, y, z, qw, qx, qy, qz)
+    in the order of ``names`` (a new block per call; the poses' arrays are views of it or, for
+    bodies that did not move since, equal to its rows)."""
 
     __slots__ = ("block", "names")
     block: FloatArray
@@ -140,25 +196,30 @@ class HumanMotion:
             t += duration
         self._end_state = state
         self.duration_s = t
-        # Per phase, what _advance derives from the start state alone (same numpy arithmetic).
-        self._start_xy = [
-            (float(st.root_xy_m[0]), float(st.root_xy_m[1])) for _, _, st in self._starts
-        ]
-        self._walk_delta: list[tuple[float, float]] = []
-        self._turn_delta: list[float] = []
-        self._targets: list[tuple[FloatArray | None, ...]] = []  # (left, right) during phase
-        for phase, (_, _, st) in zip(script.phases, self._starts, strict=True):
+        # Per phase, as Python floats (np.float64 arithmetic is slower, with the same results),
+        # what _advance derives from the start state alone (with _advance's numpy arithmetic):
+        # (t0, duration, kind, x0, y0, dx, dy, heading0, d_heading, reach (l, r), targets (l, r))
+        self._fast: list[tuple] = []
+        for phase, (t0, duration, st) in zip(script.phases, self._starts, strict=True):
+            dx = dy = 0.0
             if phase.kind == "walk":
                 d = np.asarray(phase.to_m) - st.root_xy_m
-                self._walk_delta.append((float(d[0]), float(d[1])))
-            else:
-                self._walk_delta.append((0.0, 0.0))
+                dx, dy = float(d[0]), float(d[1])
             target = np.deg2rad(phase.heading_deg)
-            self._turn_delta.append((target - st.heading_rad + np.pi) % (2 * np.pi) - np.pi)
+            d_heading = float((target - st.heading_rad + np.pi) % (2 * np.pi) - np.pi)
             targets = dict(st.targets)
             if phase.kind == "reach":
                 targets[phase.arm] = np.asarray(phase.target_m, dtype=float)
-            self._targets.append(tuple(targets[arm] for arm in ARMS))
+            self._fast.append((
+                t0, duration, phase.kind,
+                float(st.root_xy_m[0]), float(st.root_xy_m[1]), dx, dy,
+                float(st.heading_rad), d_heading,
+                tuple(float(st.reach[arm]) for arm in ARMS),
+                tuple(None if targets[arm] is None else tuple(map(float, targets[arm]))
+                      for arm in ARMS),
+            ))  # fmt: skip
+        # In a reach or retract only the moving arm changes: the other bodies' poses, per phase.
+        self._still: dict[tuple[int, str], tuple[list[float], dict[int, BodyPose]]] = {}
         # Poses do not change during a pause or after the script: cache them per phase.
         self._static_cache: dict[tuple[int, str], dict[str, BodyPose]] = {}
 
@@ -214,8 +275,8 @@ class HumanMotion:
         """Poses of the mocap bodies named in ``assets/human.xml`` at time ``t_s``, with the
         names' "human_" replaced by ``prefix`` (see ``safety_sim.scene.human_prefix``).
 
-        The result is a :class:`BodyPoses` (a dict whose arrays are views of one block, so that
-        ``Simulation.set_human`` writes it in two assignments). It equals
+        The result is a :class:`BodyPoses` (a dict that also holds the poses as one block, so
+        that ``Simulation.set_human`` writes it in two assignments). It equals
         ``_poses(state(t_s), prefix)`` (the straightforward formulation, kept as the reference
         of the tests), computed with plain floats: a 1 kHz loop pays ~1 µs per numpy call.
         """
@@ -238,72 +299,44 @@ class HumanMotion:
         so the floats are the same; the one numpy computes differently from plain Python (the BLAS
         dot inside ``np.linalg.norm``, which may use FMA) stays a numpy call.
         """
-        t0, duration, st = self._starts[k]
-        phase = self.script.phases[k]
-        elapsed = max(0.0, t_s - t0)
-        s = 1.0 if duration <= 0 else min(1.0, elapsed / duration)
-        x, y = self._start_xy[k]
-        heading = st.heading_rad
-        reach_l, reach_r = st.reach["left"], st.reach["right"]
-        kind = phase.kind
+        t0, duration, kind, x, y, dx, dy, heading, d_heading, reach, targets = self._fast[k]
+        s = 1.0 if duration <= 0 else min(1.0, max(0.0, t_s - t0) / duration)
+        moving = (0, 1)  # the arms whose poses change
         if kind == "walk":
-            dx, dy = self._walk_delta[k]
             x, y = x + s * dx, y + s * dy
         elif kind == "turn":
-            heading = heading + s * self._turn_delta[k]
+            heading = heading + s * d_heading
         elif kind in ("reach", "retract"):
-            r0 = st.reach[phase.arm]
+            i = 0 if self.script.phases[k].arm == "left" else 1
             e = 0.5 - 0.5 * math.cos(math.pi * min(max(s, 0.0), 1.0))  # _smooth(s)
-            r = r0 + e * (1.0 - r0) if kind == "reach" else r0 * (1.0 - e)
-            if phase.arm == "left":
-                reach_l = r
-            else:
-                reach_r = r
-        targets = self._targets[k]
-        half = heading / 2
-        cy, sy = math.cos(half), math.sin(half)
+            r = reach[i] + e * (1.0 - reach[i]) if kind == "reach" else reach[i] * (1.0 - e)
+            reach = (r, reach[1]) if i == 0 else (reach[0], r)
+            moving = (i,)
         c, sn = math.cos(heading), math.sin(heading)
-        # root, then per arm shoulder (upper arm) and elbow (lower arm): (x y z qw qx qy qz)
-        flat = [x, y, 0.0, cy, 0.0, 0.0, sy]
-        for i, reach in ((0, reach_l), (1, reach_r)):
-            ox, oy, oz = _SHOULDER_OFFSETS[i]
-            # root + rot @ offset: rot's zeros make the sums exact in any order
-            px = x + (c * ox + -sn * oy + 0.0 * oz)
-            py = y + (sn * ox + c * oy + 0.0 * oz)
-            pz = 0.0 + (0.0 * ox + 0.0 * oy + 1.0 * oz)
-            target = targets[i]
-            hang = True
-            if target is not None and reach > 0.0:
-                v = np.array([target[0] - px, target[1] - py, target[2] - pz])
-                norm = math.sqrt(v.dot(v))  # np.linalg.norm's own formula
-                if norm > 1e-6:
-                    hang = False
-                    bx, by, bz = v[0] / norm, v[1] / norm, v[2] / norm
-                    # _slerp_dir(HANG_DIR, b, reach); HANG_DIR @ b is exactly -bz
-                    cosw = 0.0 * bx + 0.0 * by + -1.0 * bz
-                    omega = math.acos(max(-1.0, min(1.0, cosw)))
-                    if omega < 1e-9:
-                        dirx, diry, dirz = bx, by, bz
-                    else:
-                        wa, wb = math.sin((1 - reach) * omega), math.sin(reach * omega)
-                        so = math.sin(omega)
-                        dirx = (wa * 0.0 + wb * bx) / so
-                        diry = (wa * 0.0 + wb * by) / so
-                        dirz = (wa * -1.0 + wb * bz) / so
-                    qw, qx, qy, qz = _quat_from_to_floats(0.0, 0.0, -1.0, dirx, diry, dirz)
-            if hang:
-                dirx, diry, dirz = 0.0, 0.0, -1.0
-                qw, qx, qy, qz = 1.0, 0.0, 0.0, 0.0
-            lx = px + UPPER_ARM_LENGTH_M * dirx
-            ly = py + UPPER_ARM_LENGTH_M * diry
-            lz = pz + UPPER_ARM_LENGTH_M * dirz
-            flat += (px, py, pz, qw, qx, qy, qz, lx, ly, lz, qw, qx, qy, qz)
-        block = np.array(flat).reshape(5, 7)
         names = self._names(prefix)
-        poses = BodyPoses(
-            (name, BodyPose(block[i, :3], block[i, 3:])) for i, name in enumerate(names)
-        )
+        still = self._still.get((k, prefix)) if len(moving) == 1 else None
+        if still is None:
+            half = heading / 2
+            rows = [[x, y, 0.0, math.cos(half), 0.0, 0.0, math.sin(half)], [], []]
+            for i in (0, 1):
+                rows[1 + i] = _arm_floats(x, y, c, sn, _SHOULDER_OFFSETS[i], targets[i], reach[i])
+            flat = rows[0] + rows[1] + rows[2]
+        else:
+            flat = list(still[0])
+            i = moving[0]
+            arm = _arm_floats(x, y, c, sn, _SHOULDER_OFFSETS[i], targets[i], reach[i])
+            flat[7 + 14 * i : 21 + 14 * i] = arm
+        block = np.array(flat).reshape(5, 7)
+        poses = BodyPoses()
+        for row, name in enumerate(names):
+            pose = None if still is None else still[1].get(row)
+            if pose is None:
+                pose = _pose(block[row, :3], block[row, 3:])
+            poses[name] = pose
         poses.block, poses.names = block, names
+        if still is None and len(moving) == 1:
+            keep = {0} | {1 + 2 * j + m for j in (0, 1) if j not in moving for m in (0, 1)}
+            self._still[(k, prefix)] = (flat, {row: poses[names[row]] for row in keep})
         return poses
 
     @staticmethod

@@ -286,3 +286,14 @@ def test_braking_bound_cache_equals_the_reference(lag):
         a = fast.velocity_bound(inp)
         assert np.array_equal(a, ref.velocity_bound_reference(inp))
         a[:] = -1.0  # the caller owns the array: the cache is not affected
+
+
+def test_fast_pose_constructor_builds_the_dataclass():
+    from safety_sim.human import _pose
+
+    pos, quat = np.array([1.0, 2.0, 3.0]), np.array([1.0, 0.0, 0.0, 0.0])
+    fast, ref = _pose(pos, quat), BodyPose(pos, quat)
+    assert type(fast) is BodyPose and vars(fast) == vars(ref)
+    assert fast.pos_m is pos and fast.quat_wxyz is quat
+    with pytest.raises(AttributeError):  # still frozen
+        fast.pos_m = quat
