@@ -8,6 +8,7 @@ import pytest
 from scipy.spatial import ConvexHull
 
 from safety_sim.sensing import ellipse as ell
+from safety_sim.sensing import kernels
 from safety_sim.sensing.analytic_rays import PrimitiveRayScene, pixel_grid
 from safety_sim.sensing.depth_camera import (
     CameraIntrinsics,
@@ -205,3 +206,50 @@ def test_compiled_human_hits_equal_numpy_in_the_cell(cell, human_xy, qpos, occlu
     np.testing.assert_array_equal(fast.dist_m, slow.dist_m)
     np.testing.assert_array_equal(fast.geom_id, slow.geom_id)
     assert fast.n_cast == slow.n_cast
+
+
+def test_prefilter_kernel_keeps_what_numpy_keeps():
+    rng = np.random.default_rng(3)
+    for trial in range(60):
+        n = int(rng.integers(65, 3000))
+        pts = rng.normal(size=(2, n)) if trial % 2 else rng.uniform(-1.0, 1.0, (2, n))
+        pts /= np.abs(pts).max()
+        np.testing.assert_array_equal(kernels.octagon_prefilter(pts), ell._octagon_prefilter(pts))
+
+
+def test_enclose_kernel_equals_numpy_rescaling():
+    # The exact containment step: same semi-axes to the bit, for ellipses too small, too large
+    # and touching (points on the boundary, where rounding decides).
+    rng = np.random.default_rng(4)
+    for trial in range(80):
+        pts = rng.normal(size=(int(rng.integers(3, 2000)), 2)) * rng.uniform(0.1, 2.0, 2)
+        center = rng.normal(size=2) * 0.1
+        a = rng.uniform(0.5, 3.0)
+        b = a * rng.uniform(0.1, 1.0)
+        angle = rng.uniform(-3.0, 3.0)
+        if trial % 4 == 0:  # points exactly on the ellipse
+            t = rng.uniform(0.0, 2.0 * np.pi, pts.shape[0])
+            c, s = np.cos(angle), np.sin(angle)
+            u, v = a * np.cos(t), b * np.sin(t)
+            pts = center + np.stack([c * u - s * v, s * u + c * v], axis=1)
+        fast = ell._enclose_all(pts, center, a, b, angle)
+        assert fast == ell._enclose_all_py(pts, center, a, b, angle)
+        assert np.all(fast.contains(pts, tol=0.0))
+
+
+def test_principal_frame_kernel_matches_numpy():
+    rng = np.random.default_rng(5)
+    for _ in range(30):
+        pts = rng.normal(size=(int(rng.integers(3, 5000)), 2)) @ rng.normal(size=(2, 2)) + 3.0
+        frame, y = kernels.principal_frame(pts)
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        origin, scale = 0.5 * lo + 0.5 * hi, np.max(0.5 * hi - 0.5 * lo)
+        x = (pts - origin).T / scale
+        cov = np.cov(x, bias=True)
+        theta = 0.5 * np.arctan2(2.0 * cov[0, 1], cov[0, 0] - cov[1, 1])
+        c, s = np.cos(theta), np.sin(theta)
+        loc = np.array([[c, s], [-s, c]]) @ x
+        mid, ext = 0.5 * (loc.min(1) + loc.max(1)), 0.5 * (loc.max(1) - loc.min(1))
+        np.testing.assert_array_equal(frame[:3], [*origin, scale])
+        np.testing.assert_allclose(frame[4:], [c, s, *mid, *ext, theta], rtol=0.0, atol=1e-12)
+        np.testing.assert_allclose(y, (loc - mid[:, None]) / ext[:, None], rtol=0, atol=1e-11)

@@ -25,6 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import ConvexHull, QhullError
 
 from safety_sim.errors import SafetySimError
+from safety_sim.sensing import kernels
 from safety_sim.sensing.kernels import mvee_weights
 
 __all__ = [
@@ -581,9 +582,9 @@ def _enclose_all(
     ``b = h / sqrt(1 - (1 + d)^-2)`` and ``d = (h / a0)^(2/3)``, which lengthens it negligibly.
     """
     ell = Ellipse2D(center, np.array([a, b]), angle)
-    angle = ell.angle_rad  # normalised; centre and angle stay fixed, so u, v are reused
-    u, v = ell._local(pts)
+    angle = ell.angle_rad  # normalised; centre and angle stay fixed
     if b == 0.0:
+        u, v = ell._local(pts)
         h = float(np.max(np.abs(v)))
         a0 = max(a, float(np.max(np.abs(u))))
         if a0 == 0.0:
@@ -595,6 +596,21 @@ def _enclose_all(
                 a = b = math.hypot(a0, h)
         else:
             a = a0
+    a, b = kernels.enclose_scale(
+        np.ascontiguousarray(pts), np.array([*center[:2], ell._cos, ell._sin, a, b])
+    )
+    if a < 0.0:
+        raise RuntimeError("could not make the enclosing ellipse contain every point")
+    return Ellipse2D(center, np.array([a, b]), angle)
+
+
+def _enclose_all_py(
+    pts: FloatArray, center: FloatArray, a: float, b: float, angle: float
+) -> Ellipse2D:
+    """:func:`_enclose_all` in numpy: the reference of ``kernels.enclose_scale`` (tests)."""
+    ell = Ellipse2D(center, np.array([a, b]), angle)
+    angle = ell.angle_rad
+    u, v = ell._local(pts)
     q = _normalised_radius_sq(u, v, a, b)
     q_max = float(q.max())
     if q_max == 0.0:
@@ -671,26 +687,16 @@ def min_area_enclosing_ellipse(
     pts, _ = _as_points(points_xy)
     if pts.shape[0] == 0:
         raise GeometryError("points_xy must contain at least one point")
-    x = np.array(pts.T, order="C")  # (2, N) copy: row reductions are much faster
-    lo, hi = x.min(axis=1), x.max(axis=1)
-    origin = 0.5 * lo + 0.5 * hi
-    scale = float(np.max(0.5 * hi - 0.5 * lo))
-    if not max(float(np.max(np.abs(lo))), float(np.max(np.abs(hi)))) <= _MAX_COORD:
+    frame, y = kernels.principal_frame(np.ascontiguousarray(pts))  # one pass per step
+    origin, scale, max_abs = frame[0:2], float(frame[2]), float(frame[3])
+    if not max_abs <= _MAX_COORD:
         raise GeometryError(f"points_xy coordinates must be at most {_MAX_COORD:g} in magnitude")
     if scale == 0.0:
         return _enclose_all(pts, origin, 0.0, 0.0, 0.0)
-
-    x -= origin[:, None]
-    x /= scale  # in [-1, 1]^2
-    mean = x.mean(axis=1)
-    cov = x @ x.T - pts.shape[0] * np.outer(mean, mean)  # only its principal angle is used
-    theta = 0.5 * math.atan2(2.0 * cov[0, 1], cov[0, 0] - cov[1, 1])
-    cos_t, sin_t = math.cos(theta), math.sin(theta)
+    cos_t, sin_t = float(frame[4]), float(frame[5])
+    theta = float(frame[10])
     rot = np.array([[cos_t, -sin_t], [sin_t, cos_t]])
-    loc = rot.T @ x  # principal-frame coordinates (u, v) in rows
-    loc_lo, loc_hi = loc.min(axis=1), loc.max(axis=1)
-    mid = 0.5 * (loc_lo + loc_hi)
-    ext = 0.5 * (loc_hi - loc_lo)
+    mid, ext = frame[6:8], frame[8:10]
 
     if pts.shape[0] < 3 or min(ext) <= _COLLINEAR_REL * max(ext):
         major = 0 if ext[0] >= ext[1] else 1
@@ -698,11 +704,8 @@ def min_area_enclosing_ellipse(
         center = origin + scale * (rot @ mid)
         return _enclose_all(pts, center, scale * float(ext[major]), 0.0, angle)
 
-    del x
-    y = loc
-    y -= mid[:, None]
-    y /= ext[:, None]  # principal frame scaled to [-1, 1]^2
-    cand = _octagon_prefilter(y) if y.shape[1] > _PREFILTER_MIN_POINTS else y
+    # y: the principal frame scaled to [-1, 1]^2
+    cand = kernels.octagon_prefilter(y) if y.shape[1] > _PREFILTER_MIN_POINTS else y
     verts = cand
     if cand.shape[1] <= _HULL_MAX_POINTS:
         try:

@@ -493,3 +493,176 @@ def boxes_may_be_nearer(
                 if not (near > far or far < 0.0 or near > dist[row, col]):
                     cast[row, col] = True
 
+
+# ------------------------------------------------------------- minimum-area ellipse: the O(N) part
+# The passes of ``ellipse.min_area_enclosing_ellipse`` over every point (normalisation, principal
+# frame, octagon pre-filter, final containment), one loop each instead of ~40 numpy calls. The
+# sums (mean, covariance) run in plain order where numpy sums pairwise and BLAS with FMA, so the
+# principal angle may differ in the last bits: it only conditions the problem (the ellipse is
+# affinely equivariant), and containment is then enforced with the exact test of ``Ellipse2D``.
+
+
+@numba.njit(cache=True, error_model="numpy")
+def principal_frame(pts: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Bounding-box normalisation and principal axes of points (N, 2) [m], N >= 1.
+
+    Returns:
+        ``frame``: (origin_x, origin_y, scale, max |coordinate|, cos theta, sin theta,
+        mid_u, mid_v, ext_u, ext_v, theta): the points ``x = (p - origin) / scale`` lie in
+        [-1, 1]^2, theta is the principal angle of their covariance, ``mid``/``ext`` the centre
+        and half extent of their principal-frame coordinates (u, v) = R(theta)^T x. When
+        scale is 0 only the first four are set.
+        ``y``: ``((u - mid_u) / ext_u, (v - mid_v) / ext_v)`` in rows, shape (2, N).
+    """
+    n = pts.shape[0]
+    frame = np.zeros(11)
+    lo0, lo1 = pts[0, 0], pts[0, 1]
+    hi0, hi1 = lo0, lo1
+    for i in range(1, n):
+        lo0, hi0 = min(lo0, pts[i, 0]), max(hi0, pts[i, 0])
+        lo1, hi1 = min(lo1, pts[i, 1]), max(hi1, pts[i, 1])
+    o0, o1 = 0.5 * lo0 + 0.5 * hi0, 0.5 * lo1 + 0.5 * hi1
+    scale = max(0.5 * hi0 - 0.5 * lo0, 0.5 * hi1 - 0.5 * lo1)
+    frame[0], frame[1], frame[2] = o0, o1, scale
+    frame[3] = max(max(abs(lo0), abs(lo1)), max(abs(hi0), abs(hi1)))
+    y = np.empty((2, n))
+    if scale == 0.0:
+        return frame, y
+    s0 = s1 = s00 = s01 = s11 = 0.0
+    for i in range(n):
+        x0, x1 = (pts[i, 0] - o0) / scale, (pts[i, 1] - o1) / scale
+        y[0, i], y[1, i] = x0, x1
+        s0 += x0
+        s1 += x1
+        s00 += x0 * x0
+        s01 += x0 * x1
+        s11 += x1 * x1
+    m0, m1 = s0 / n, s1 / n
+    c00, c01, c11 = s00 - n * (m0 * m0), s01 - n * (m0 * m1), s11 - n * (m1 * m1)
+    theta = 0.5 * np.arctan2(2.0 * c01, c00 - c11)
+    c, s = np.cos(theta), np.sin(theta)
+    u_lo = v_lo = np.inf
+    u_hi = v_hi = -np.inf
+    for i in range(n):
+        x0, x1 = y[0, i], y[1, i]
+        u, v = c * x0 + s * x1, -s * x0 + c * x1
+        y[0, i], y[1, i] = u, v
+        u_lo, u_hi = min(u_lo, u), max(u_hi, u)
+        v_lo, v_hi = min(v_lo, v), max(v_hi, v)
+    mid_u, mid_v = 0.5 * (u_lo + u_hi), 0.5 * (v_lo + v_hi)
+    ext_u, ext_v = 0.5 * (u_hi - u_lo), 0.5 * (v_hi - v_lo)
+    frame[4:] = (c, s, mid_u, mid_v, ext_u, ext_v, theta)
+    for i in range(n):
+        y[0, i] = (y[0, i] - mid_u) / ext_u
+        y[1, i] = (y[1, i] - mid_v) / ext_v
+    return frame, y
+
+
+@numba.njit(cache=True, error_model="numpy")
+def octagon_prefilter(pts: FloatArray) -> FloatArray:
+    """``ellipse._octagon_prefilter``: drop the points (2, N) strictly inside the octagon of
+    extreme points (1e-9 margin); returns the kept columns, in order."""
+    n = pts.shape[1]
+    r = np.sqrt(0.5)
+    dx = np.array([1.0, r, 0.0, -r, -1.0, -r, 0.0, r])
+    dy = np.array([0.0, r, 1.0, r, 0.0, -r, -1.0, -r])
+    idx = np.empty(8, dtype=np.int64)
+    k = 0
+    for d in range(8):
+        best, arg = -np.inf, 0
+        for i in range(n):
+            p = dx[d] * pts[0, i] + dy[d] * pts[1, i]
+            if p > best:
+                best, arg = p, i
+        if k == 0 or arg != idx[k - 1]:
+            idx[k] = arg
+            k += 1
+    if k > 1 and idx[k - 1] == idx[0]:
+        k -= 1
+    if k < 3:
+        return pts
+    nx = np.empty(k)
+    ny = np.empty(k)
+    off = np.empty(k)
+    for j in range(k):
+        a, b = idx[j], idx[(j + 1) % k]
+        ex, ey = pts[0, b] - pts[0, a], pts[1, b] - pts[1, a]
+        length = np.hypot(ex, ey)
+        if not length > 0.0:
+            return pts
+        nx[j], ny[j] = -ey / length, ex / length  # inward unit normal (counter-clockwise)
+        off[j] = nx[j] * pts[0, a] + ny[j] * pts[1, a] + 1e-9
+    keep = np.empty(n, dtype=np.int64)
+    m = 0
+    for i in range(n):
+        inside = True
+        for j in range(k):
+            if not nx[j] * pts[0, i] + ny[j] * pts[1, i] - off[j] > 0.0:
+                inside = False
+                break
+        if not inside:
+            keep[m] = i
+            m += 1
+    out = np.empty((2, m))
+    for q in range(m):
+        out[0, q], out[1, q] = pts[0, keep[q]], pts[1, keep[q]]
+    return out
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _radius_sq(u: float, v: float, a: float, b: float) -> float:
+    """``ellipse._normalised_radius_sq`` of one point (0/0 = 0, x/0 = inf)."""
+    ru, rv = u / a, v / b  # squared as products, like np.square
+    if a > 0.0 and b > 0.0:
+        return ru * ru + rv * rv
+    tu = 0.0 if u == 0.0 else ru * ru
+    tv = 0.0 if v == 0.0 else rv * rv
+    return tu + tv
+
+
+@numba.njit(cache=True, error_model="numpy")
+def enclose_scale(pts: FloatArray, ellipse: FloatArray) -> tuple[float, float]:
+    """Semi-axes (a, b) [m] of ``ellipse._enclose_all`` after its segment case: the ellipse
+    rescaled about its centre by the least factor for which every point (N, 2) passes the exact
+    test of ``Ellipse2D.contains(tol=0)``.
+
+    Args:
+        pts: Points [m], shape (N, 2).
+        ellipse: (centre x, centre y, cos angle, sin angle, a, b), the angle's cosine and sine
+            as ``Ellipse2D`` computes them.
+
+    Returns:
+        (a, b); (-1, -1) if 200 enlargements did not suffice (not expected).
+    """
+    cx, cy, c, s, a, b = ellipse[0], ellipse[1], ellipse[2], ellipse[3], ellipse[4], ellipse[5]
+    n = pts.shape[0]
+    u = np.empty(n)
+    v = np.empty(n)
+    q = np.empty(n)
+    q_max = -np.inf
+    for i in range(n):
+        dx, dy = pts[i, 0] - cx, pts[i, 1] - cy
+        u[i], v[i] = dx * c + dy * s, dy * c - dx * s  # Ellipse2D._local
+        q[i] = _radius_sq(u[i], v[i], a, b)
+        if q[i] > q_max or q[i] != q[i]:
+            q_max = q[i]
+    if q_max == 0.0:
+        return a, b
+    f = np.sqrt(q_max)
+    a, b = a * f, b * f
+    limit = q_max * (1.0 - 1e-9)  # only points this near the boundary can round outside
+    near = np.flatnonzero(q >= limit)
+    eps = np.finfo(np.float64).eps
+    for attempt in range(1, 200):
+        q_near = -np.inf
+        for i in near:
+            qi = _radius_sq(u[i], v[i], a, b)
+            if qi > q_near or qi != qi:
+                q_near = qi
+        if q_near <= 1.0:
+            return a, b
+        f = np.sqrt(q_near) * (1.0 + attempt * eps)
+        a_up, b_up = np.nextafter(a, np.inf), np.nextafter(b, np.inf)
+        a = a * f if not a_up > a * f else a_up  # Python's max(a * f, a_up)
+        b = (b * f if not b_up > b * f else b_up) if b > 0.0 else 0.0
+    return -1.0, -1.0
