@@ -154,13 +154,15 @@ class ContactMonitor:
     """Human-robot distance [m] with ``mj_geomDistance``, culled by bounding spheres.
 
     Exact distances are computed only for pairs whose bounding spheres come closer than
-    ``near_m``, so a far human costs a few microseconds per step. Pairs are visited nearest bound
-    first, and a pair whose bound is not below the best distance so far is skipped: it cannot
-    lower the minimum (``mj_geomDistance``'s result does not depend on its ``distmax`` when the
-    distance is below it, so the order does not change the floats either; the tests check both).
+    ``near_m``, so a far human costs a few microseconds per step. Among those, pairs are visited
+    nearest first by a tighter bound (the human capsule's segment against the robot geom's
+    bounding sphere), and once that bound is not below the best distance so far the rest are
+    skipped: they cannot lower the minimum. ``mj_geomDistance``'s result does not depend on its
+    ``distmax`` when the distance is below it, so the order does not change the floats either
+    (the tests check both against every pair in index order).
     """
 
-    # Skip a pair only when its sphere bound exceeds the best distance by this much [m]: covers
+    # Skip a pair only when its bound exceeds the best distance by this much [m]: covers
     # mj_geomDistance's own error (GJK tolerance ~1e-6 m) so skipping never changes the minimum.
     SKIP_SLACK_M = 1e-4
 
@@ -184,6 +186,17 @@ class ContactMonitor:
         # geom ids of the pairs in lower_bounds' flattened (h, r) order, as Python ints
         self._pair_h = [int(h) for h in human_geoms for _ in robot_geoms]
         self._pair_r = [int(r) for _ in human_geoms for r in robot_geoms]
+        # The tighter bound's shapes: per human geom (half-length, radius) of its segment (a
+        # capsule's own; a point of radius rbound for any other type), per robot geom rbound.
+        capsule = model.geom_type[human_geoms] == mujoco.mjtGeom.mjGEOM_CAPSULE
+        self._hseg = np.stack(
+            [
+                np.where(capsule, model.geom_size[human_geoms, 1], 0.0),
+                np.where(capsule, model.geom_size[human_geoms, 0], self._rh[:, 0]),
+            ],
+            axis=1,
+        )
+        self._rrad = np.ascontiguousarray(self._rr[0])
         self._fromto = np.zeros(6)
         self._skip = 0
 
@@ -204,6 +217,24 @@ class ContactMonitor:
         """min(true distance, cap_m) [m]: exact for pairs whose bound is below ``cap_m``."""
         return self._exact(data, self.lower_bounds(data), cap_m)
 
+    def segment_bounds(self, data: mujoco.MjData) -> FloatArray:
+        """Lower bounds of every pair's distance [m], shape (h, r), at least the sphere bounds:
+        |c_r − segment_h| − radius_h − rbound_r."""
+        everyone = np.full((len(self._hg), len(self._rg)), -np.inf)
+        idx, bound = self._candidates(data, everyone, np.inf)
+        out = np.empty(everyone.size)
+        out[idx] = bound
+        return out.reshape(everyone.shape)
+
+    def _candidates(
+        self, data: mujoco.MjData, lb: FloatArray, cap_m: float
+    ) -> tuple[NDArray[np.int64], FloatArray]:
+        """Flat indices of the pairs with ``lb`` < cap_m, ordered by their segment bound, and
+        those bounds [m]."""
+        return _candidates_kernel(
+            data.geom_xpos, data.geom_xmat, self._hg, self._rg, self._hseg, self._rrad, lb, cap_m
+        )
+
     def distance_reference(self, data: mujoco.MjData, cap_m: float) -> float:
         """The straightforward formulation of :meth:`distance`: every pair below ``cap_m``, in
         index order, without skipping."""
@@ -222,14 +253,12 @@ class ContactMonitor:
         return float(best)
 
     def _exact(self, data: mujoco.MjData, lb: FloatArray, cap_m: float) -> float:
-        flat = lb.ravel()
-        cand = np.flatnonzero(flat < cap_m)
-        if len(cand) > 1:
-            cand = cand[np.argsort(flat[cand], kind="stable")]
+        """min(cap_m, distance of every pair whose sphere bound ``lb`` is below cap_m)."""
+        cand, tight = self._candidates(data, lb, cap_m)  # the reference's pairs, nearest first
         best = cap_m
         model, fromto, slack = self.model, self._fromto, self.SKIP_SLACK_M
         pair_h, pair_r = self._pair_h, self._pair_r
-        for p, bound in zip(cand.tolist(), flat[cand].tolist(), strict=True):
+        for p, bound in zip(cand.tolist(), tight.tolist(), strict=True):
             if bound >= best + slack:  # sorted: no later pair can lower the minimum either
                 break
             d = mujoco.mj_geomDistance(model, data, pair_h[p], pair_r[p], best, fromto)
@@ -286,3 +315,42 @@ def _sphere_bounds_kernel(
             if v < lb_min or v != v:
                 lb_min = v
     return lb, lb_min
+
+
+@njit(cache=True)
+def _candidates_kernel(
+    xpos: FloatArray,
+    xmat: FloatArray,
+    hg: NDArray[np.int64],
+    rg: NDArray[np.int64],
+    hseg: FloatArray,
+    rrad: FloatArray,
+    lb: FloatArray,
+    cap_m: float,
+) -> tuple[NDArray[np.int64], FloatArray]:
+    """The flat indices (h·r) of the pairs with ``lb`` (h, r) < cap_m, sorted by the bound
+    |c_r − seg_h| − radius_h − rrad_r [m], and those bounds: seg_h the segment centre ±
+    half-length · local z (xmat (ngeom, 9)'s third column), (half-length, radius) = hseg (h, 2)."""
+    nr = len(rg)
+    idx = np.empty(lb.size, dtype=np.int64)
+    bound = np.empty(lb.size)
+    n = 0
+    for i in range(len(hg)):
+        h = hg[i]
+        half, radius = hseg[i, 0], hseg[i, 1]
+        z0, z1, z2 = xmat[h, 2], xmat[h, 5], xmat[h, 8]
+        for j in range(nr):
+            if not lb[i, j] < cap_m:
+                continue
+            r = rg[j]
+            p0 = xpos[r, 0] - xpos[h, 0]
+            p1 = xpos[r, 1] - xpos[h, 1]
+            p2 = xpos[r, 2] - xpos[h, 2]
+            t = p0 * z0 + p1 * z1 + p2 * z2
+            t = min(max(t, -half), half)
+            q0, q1, q2 = p0 - t * z0, p1 - t * z1, p2 - t * z2
+            idx[n] = i * nr + j
+            bound[n] = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2) - radius - rrad[j]
+            n += 1
+    order = np.argsort(bound[:n], kind="mergesort")
+    return idx[:n][order], bound[:n][order]

@@ -228,6 +228,7 @@ class FrankaVelocityInterface:
         # the kernels' typed copies of the addresses and limits
         self._dof = np.ascontiguousarray(dof_adr, dtype=np.int64)
         self._act = np.ascontiguousarray(actuators, dtype=np.int64)
+        self._views: tuple = (None,)  # (data, data.qvel, data.qfrc_bias, data.ctrl)
 
     @property
     def q_rad(self) -> FloatArray:
@@ -258,13 +259,17 @@ class FrankaVelocityInterface:
             return
         # Two kernels around mj_mulM instead of ~30 numpy calls; apply_reference is the
         # straightforward formulation (the tests compare them).
-        data = self.data
+        views = self._views
+        if views[0] is not self.data:  # MjData's arrays cost ~0.2 µs per attribute access
+            d = self.data
+            views = self._views = (d, d.qvel, d.qfrc_bias, d.ctrl)
+        data, qvel, bias, ctrl = views
         self.qd_ref_rad_s = self.rate_limiter.step(
-            self.qd_cmd_rad_s, self.kv_per_s, data.qvel, self._dof, self._nv_vec
+            self.qd_cmd_rad_s, self.kv_per_s, qvel, self._dof, self._nv_vec
         )
         mujoco.mj_mulM(self.model, data, self._nv_res, self._nv_vec)
         clipped, saturated = _torque_kernel(
-            self._nv_res, data.qfrc_bias, self._dof, self.tau_max_nm, self._act, data.ctrl
+            self._nv_res, bias, self._dof, self.tau_max_nm, self._act, ctrl
         )
         if saturated:
             self.torque_saturated_count += 1

@@ -165,6 +165,27 @@ def test_contact_distance_equals_every_pair_in_index_order(scene):
     assert near > 50  # the exact path was exercised, contacts included
 
 
+def test_segment_bounds_are_lower_bounds_tighter_than_spheres(scene):
+    m, ix = scene.model, scene.index
+    d = mujoco.MjData(m)
+    mon = ContactMonitor(m, ix.human_geoms, ix.robot_collision_geoms)
+    rng = np.random.default_rng(7)
+    gain = 0.0
+    for _ in range(60):
+        _random_state(m, d, rng)
+        seg, sphere = mon.segment_bounds(d), mon.lower_bounds(d)
+        assert np.all(seg >= sphere - 1e-12)
+        true = np.array(
+            [
+                [mujoco.mj_geomDistance(m, d, int(h), int(r), 10.0, None) for r in mon.robot_geoms]
+                for h in mon.human_geoms
+            ]
+        )
+        assert np.all(true >= seg - 1e-6)
+        gain += float(np.mean(seg - sphere))
+    assert gain / 60 > 0.05  # tighter on average by centimetres, or it is not worth a kernel
+
+
 def test_capped_distance_skips_only_provably_far_steps(scene):
     """Along a walk (≤ 8 mm per call), capped_distance equals min(true distance, cap)."""
     m, ix = scene.model, scene.index
