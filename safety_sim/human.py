@@ -167,8 +167,43 @@ class BodyPoses(dict[str, BodyPose]):
     bodies that did not move since, equal to its rows)."""
 
     __slots__ = ("block", "names")
-    block: FloatArray
+    block: FloatArray | None  # None once the dict was changed: no longer the poses
     names: tuple[str, ...]
+
+    def _changed(self) -> None:
+        self.block = None
+
+    def __setitem__(self, key: str, value: BodyPose) -> None:
+        self._changed()
+        super().__setitem__(key, value)
+
+    def __delitem__(self, key: str) -> None:
+        self._changed()
+        super().__delitem__(key)
+
+    def __ior__(self, other):  # type: ignore[no-untyped-def, override]
+        self._changed()
+        return super().__ior__(other)
+
+    def update(self, *args, **kwargs):  # type: ignore[no-untyped-def, override]
+        self._changed()
+        super().update(*args, **kwargs)
+
+    def pop(self, *args):  # type: ignore[no-untyped-def, override]
+        self._changed()
+        return super().pop(*args)
+
+    def popitem(self):  # type: ignore[no-untyped-def, override]
+        self._changed()
+        return super().popitem()
+
+    def setdefault(self, *args):  # type: ignore[no-untyped-def, override]
+        self._changed()
+        return super().setdefault(*args)
+
+    def clear(self) -> None:
+        self._changed()
+        super().clear()
 
 
 def _smooth(s: float) -> float:
@@ -327,12 +362,13 @@ class HumanMotion:
             arm = _arm_floats(x, y, c, sn, _SHOULDER_OFFSETS[i], targets[i], reach[i])
             flat[7 + 14 * i : 21 + 14 * i] = arm
         block = np.array(flat).reshape(5, 7)
-        poses = BodyPoses()
+        items = []
         for row, name in enumerate(names):
             pose = None if still is None else still[1].get(row)
             if pose is None:
                 pose = _pose(block[row, :3], block[row, 3:])
-            poses[name] = pose
+            items.append((name, pose))
+        poses = BodyPoses(items)  # dict's own insertion: not the overridden __setitem__
         poses.block, poses.names = block, names
         if still is None and len(moving) == 1:
             keep = {0} | {1 + 2 * j + m for j in (0, 1) if j not in moving for m in (0, 1)}

@@ -61,7 +61,7 @@ class Simulation:
         if poses is self._last_poses:  # unchanged (a pause): nothing to write
             return
         self._last_poses = poses
-        if type(poses) is BodyPoses:  # one block: two assignments instead of two per body
+        if type(poses) is BodyPoses and poses.block is not None:  # two assignments in all
             rows = self._block_rows.get(poses.names)
             if rows is None:
                 ids = np.array([self._mocap_ids[n] for n in poses.names])

@@ -100,6 +100,26 @@ def test_body_poses_block_is_their_storage():
     assert m.body_poses(0.3, "human_").block is not poses.block  # never shared between calls
 
 
+def test_set_human_writes_a_changed_body_poses_body_by_body(scene):
+    m = HumanMotion(HumanScript((3.0, 0.0), 180.0, (Phase("walk", to_m=(1.0, 0.0)),)))
+    moved = BodyPose(np.array([0.5, 0.5, 0.0]), np.array([0.0, 0.0, 0.0, 1.0]))
+    changes = [
+        lambda p: p.__setitem__("human_root", moved),
+        lambda p: p.update(human_root=moved),
+        lambda p: p.__ior__({"human_root": moved}),
+        lambda p: (p.pop("human_root"), p.setdefault("human_root", moved)),
+    ]
+    for change in changes:
+        poses = m.body_poses(0.3)
+        change(poses)
+        assert poses.block is None
+        sim = Simulation(scene)
+        sim.set_human(poses)
+        mid = scene.index.human_mocap["human_root"]
+        assert np.array_equal(sim.data.mocap_pos[mid], moved.pos_m)
+        assert np.array_equal(sim.data.mocap_quat[mid], moved.quat_wxyz)
+
+
 def test_set_human_block_path_writes_what_the_per_body_path_writes(scene):
     fast, slow = Simulation(scene), Simulation(scene)
     m = HumanMotion(_scenario_scripts()[0])
