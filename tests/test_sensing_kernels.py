@@ -208,13 +208,27 @@ def test_compiled_human_hits_equal_numpy_in_the_cell(cell, human_xy, qpos, occlu
     assert fast.n_cast == slow.n_cast
 
 
-def test_prefilter_kernel_keeps_what_numpy_keeps():
+def test_hull_kernel_finds_the_qhull_vertices():
     rng = np.random.default_rng(3)
-    for trial in range(60):
-        n = int(rng.integers(65, 3000))
-        pts = rng.normal(size=(2, n)) if trial % 2 else rng.uniform(-1.0, 1.0, (2, n))
-        pts /= np.abs(pts).max()
-        np.testing.assert_array_equal(kernels.octagon_prefilter(pts), ell._octagon_prefilter(pts))
+    for trial in range(90):
+        n = int(rng.integers(3, 3000))
+        if trial % 3 == 0:  # every point a vertex
+            t = rng.uniform(0.0, 2.0 * np.pi, n)
+            pts = np.stack([np.cos(t), 0.3 * np.sin(t)], axis=1) + 1.5
+        elif trial % 3 == 1:  # pixel-like: coordinates on a grid, with ties and collinear runs
+            pts = rng.integers(0, 40, size=(n, 2)) * 0.01
+        else:
+            pts = rng.normal(size=(n, 2))
+        hull = kernels.convex_hull(pts)
+        qhull = ConvexHull(pts)
+        assert set(map(tuple, pts[qhull.vertices])) <= set(map(tuple, hull))
+        # Any other point kept lies on an edge (to rounding: collinear grid points).
+        gap = (hull @ qhull.equations[:, :2].T + qhull.equations[:, 2]).max(axis=1)
+        assert np.all(np.abs(gap) <= 1e-12)
+        x, y = hull.T
+        assert np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) > 0.0  # counter-clockwise
+    collinear = np.outer(np.linspace(0.0, 1.0, 7), [1.0, 2.0])
+    np.testing.assert_array_equal(kernels.convex_hull(collinear), collinear)
 
 
 def test_enclose_kernel_equals_numpy_rescaling():
@@ -253,3 +267,29 @@ def test_principal_frame_kernel_matches_numpy():
         np.testing.assert_array_equal(frame[:3], [*origin, scale])
         np.testing.assert_allclose(frame[4:], [c, s, *mid, *ext, theta], rtol=0.0, atol=1e-12)
         np.testing.assert_allclose(y, (loc - mid[:, None]) / ext[:, None], rtol=0, atol=1e-11)
+
+
+def test_gather_and_scatter_kernels_equal_numpy_indexing():
+    rng = np.random.default_rng(6)
+    h, w, box = 40, 60, np.array([100, 140, 200, 260])
+    in_box = rng.random((h, w)) < 0.6
+    dist = np.where(rng.random((h, w)) < 0.3, np.inf, rng.uniform(0.5, 5.0, (h, w)))
+    geom = rng.integers(-1, 30, (h, w)).astype(np.int32)
+    cast_box = rng.random((h, w)) < 0.1
+    pixels, d, g, cast = kernels.gather_mask(in_box, (dist, geom, cast_box), box, 512)
+    rows = np.arange(box[0], box[1]) * 512
+    np.testing.assert_array_equal(pixels, (rows[:, None] + np.arange(box[2], box[3]))[in_box])
+    np.testing.assert_array_equal(d, dist[in_box])
+    np.testing.assert_array_equal(g, geom[in_box])
+    np.testing.assert_array_equal(cast, np.flatnonzero(cast_box[in_box]))
+
+    depth_c = np.where(np.isinf(d), np.nan, d + 1e-9 * rng.random(d.size))  # float32 rounding
+    g_ref = g.copy()
+    g_ref[~np.isfinite(depth_c)] = -1
+    depth_ref = np.full(512 * 424, np.nan, dtype=np.float32)
+    geom_ref = np.full(512 * 424, -1, dtype=np.int32)
+    depth_ref[pixels], geom_ref[pixels] = depth_c, g_ref
+    depth, geom_full = kernels.scatter_frame(512 * 424, pixels, depth_c, g)
+    np.testing.assert_array_equal(depth, depth_ref)
+    np.testing.assert_array_equal(geom_full, geom_ref)
+    np.testing.assert_array_equal(g, g_ref)

@@ -700,6 +700,8 @@ class PrimitiveRayScene:
             params[:, 8] = np.einsum("ij,ij->i", w_top, w_top) - r * r
             params[:, 9] = np.einsum("ij,ij->i", w_bottom, w_bottom) - r * r
             params[:, 10] = h
+            bound = (h + r) * (1.0 + kernels.MISS_PAD_REL) + kernels.MISS_PAD_M
+            params[:, 11] = np.einsum("ij,ij->i", w, w) - bound * bound
             ahead = centers[ks, 2] + np.abs(e[:, 2]) * h + r < 0.0
             check_behind = not bool(np.all(ahead & (np.abs(wa) > h)))
             row = {k: i for i, k in enumerate(rounds)}

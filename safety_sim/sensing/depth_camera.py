@@ -54,6 +54,7 @@ import numpy as np
 import numpy.typing as npt
 
 from safety_sim.errors import ResourceError, ScenarioError
+from safety_sim.sensing import kernels
 from safety_sim.sensing.analytic_rays import PrimitiveRayScene, half_open, pixel_grid
 
 FloatArray = npt.NDArray[np.float64]
@@ -1060,11 +1061,12 @@ class RayCastDepthCamera:
         hits = self._primitives.nearest_hits(
             data, pos, rot, self._grid, box, self._project, self._caster.cutoff_m, base, known
         )
-        rows = np.arange(box[0], box[1]) * intr.width_px
-        pixels = (rows[:, None] + np.arange(box[2], box[3])[None, :])[in_box]  # ascending
-        dist = hits.dist[in_box]
-        geom = hits.geom_id[in_box]
-        cast = np.flatnonzero(hits.cast_mask[in_box])
+        pixels, dist, geom, cast = kernels.gather_mask(  # ascending pixels
+            in_box,
+            (hits.dist, hits.geom_id, hits.cast_mask),
+            np.array(box, dtype=np.int64),
+            intr.width_px,
+        )
         if cast.size:
             self._cast_fallback(data, pos, hits.fallback_geoms, pixels[cast], cast, dist, geom)
         np.putmask(dist, np.isinf(dist), np.nan)
@@ -1153,12 +1155,7 @@ def _frame_from_hits(
     """
     depth_c = _apply_faults(hits.dist_m.copy(), intrinsics, rng, faults)
     geom_c = hits.geom_id.copy()
-    geom_c[~np.isfinite(depth_c)] = -1
-    n_px = intrinsics.n_pixels
-    depth = np.full(n_px, np.nan, dtype=np.float32)
-    geom = np.full(n_px, -1, dtype=np.int32)
-    depth[hits.pixel_index] = depth_c
-    geom[hits.pixel_index] = geom_c
+    depth, geom = kernels.scatter_frame(intrinsics.n_pixels, hits.pixel_index, depth_c, geom_c)
     frame = _assemble_frame(intrinsics, t_s, pos, rot, depth, geom, latency_s, True)
     return frame, PixelHits(hits.pixel_index, depth_c, geom_c, hits.n_cast)
 

@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import ConvexHull, QhullError
 
 from safety_sim.errors import SafetySimError
 from safety_sim.sensing import kernels
@@ -44,10 +43,6 @@ FloatArray = NDArray[np.float64]
 _COLLINEAR_REL = 1e-10
 # Coordinates beyond this magnitude (metres!) are rejected: squares of them would overflow.
 _MAX_COORD = 1e100
-# Point sets larger than this are pre-filtered (Akl-Toussaint octagon) before Qhull.
-_PREFILTER_MIN_POINTS = 64
-# Above this many candidates Qhull costs more than it saves.
-_HULL_MAX_POINTS = 1000
 # Bisection on a bracket of doubles halves it until two neighbouring doubles remain; 1100 steps
 # cover the full exponent range (53 mantissa bits + 1074 binades) even for roots near 0.
 _MAX_BISECTIONS = 1100
@@ -324,36 +319,6 @@ class SeparationGeometry:
 # --------------------------------------------------------------------------------------------
 # Minimum-area enclosing ellipse
 # --------------------------------------------------------------------------------------------
-
-
-def _octagon_prefilter(pts: FloatArray) -> FloatArray:
-    """Drop points strictly inside the octagon of extreme points (Akl-Toussaint heuristic).
-
-    ``pts`` has shape ``(2, N)`` (coordinates in rows, for fast reductions) and must be
-    O(1)-scaled. Points strictly inside a polygon spanned by input points are not hull
-    vertices; the 1e-9 margin keeps rounding from discarding a hull vertex (and the final
-    containment pass checks every input point anyway). Returns the kept columns.
-    """
-    r = math.sqrt(0.5)
-    dirs = np.array([[1.0, r, 0.0, -r, -1.0, -r, 0.0, r], [0.0, r, 1.0, r, 0.0, -r, -1.0, -r]])
-    buf = dirs.T @ pts  # (8, N), reused below: large temporaries are slow to allocate
-    idx: list[int] = []
-    for i in np.argmax(buf, axis=1).tolist():  # extreme points, counter-clockwise
-        if not idx or i != idx[-1]:
-            idx.append(i)
-    if len(idx) > 1 and idx[-1] == idx[0]:
-        idx.pop()
-    if len(idx) < 3:
-        return pts
-    poly = pts[:, idx]  # (2, k)
-    edges = np.roll(poly, -1, axis=1) - poly
-    lengths = np.hypot(edges[0], edges[1])
-    if not np.all(lengths > 0.0):
-        return pts
-    normals_t = (np.stack([-edges[1], edges[0]]) / lengths).T  # inward unit normals, (k, 2)
-    depth = np.matmul(normals_t, pts, out=buf[: len(idx)])
-    depth -= np.einsum("ji,ij->j", normals_t, poly)[:, None] + 1e-9
-    return np.compress(~(depth.min(axis=0) > 0.0), pts, axis=1)
 
 
 # The weight optimisation works on a handful of support points, where numpy's per-call overhead
@@ -637,13 +602,13 @@ def min_area_enclosing_ellipse(
     """Minimum-area enclosing (Löwner-John) ellipse of a planar point set.
 
     Algorithm:
-        1. Normalise: translate to the bounding-box centre, rotate to the principal axes
-           (covariance) and scale each axis by its extent. The Löwner-John ellipse is affinely
-           equivariant, so this only improves conditioning (thin sets stay well conditioned).
-        2. Convex hull: Akl-Toussaint octagon pre-filter (N > 64), then Qhull on the remaining
-           candidates (skipped when more than 1000 remain, e.g. points sampled on a convex
-           curve, where Qhull would dominate the run time; the result is the same because the
-           maximum of the convex ``g`` below is always attained at hull vertices).
+        1. Convex hull (quickhull, ``kernels.convex_hull``): the maximum of the convex ``g``
+           below is always attained at hull vertices, so the fit needs no other points (a
+           camera frame's ~15 k footprint points have ~1 k hull vertices).
+        2. Normalise the vertices: translate to the bounding-box centre, rotate to their
+           principal axes (covariance) and scale each axis by its extent. The Löwner-John
+           ellipse is affinely equivariant, so this only improves conditioning (thin sets stay
+           well conditioned).
         3. Khachiyan's algorithm in the Todd-Yildirim form with away/drop steps, accelerated by
            Newton re-optimisation of the weights on the core set (see ``_mvee_weights_py``):
            weights ``u`` on the unit simplex, lifted points ``q_i = (x_i, 1)``,
@@ -657,7 +622,7 @@ def min_area_enclosing_ellipse(
            ``tol=0`` holds for *every input point* (not only the hull vertices), plus a few ulp
            if rounding requires it.
 
-    Typical run time is about 1-2 ms for 5000 points (dominated by numpy call overhead).
+    Typical run time is about 0.3 ms for 5000 points (compiled kernels, ``kernels``).
 
     Degenerate inputs (documented behaviour):
         * N = 1, or all points identical: the point ellipse ``a = b = 0`` at that point.
@@ -687,10 +652,12 @@ def min_area_enclosing_ellipse(
     pts, _ = _as_points(points_xy)
     if pts.shape[0] == 0:
         raise GeometryError("points_xy must contain at least one point")
-    frame, y = kernels.principal_frame(np.ascontiguousarray(pts))  # one pass per step
-    origin, scale, max_abs = frame[0:2], float(frame[2]), float(frame[3])
-    if not max_abs <= _MAX_COORD:
+    if not float(np.max(np.abs(pts))) <= _MAX_COORD:
         raise GeometryError(f"points_xy coordinates must be at most {_MAX_COORD:g} in magnitude")
+    pts = np.ascontiguousarray(pts)
+    # Only hull vertices matter (the fit's g is convex); all points for the containment pass.
+    frame, y = kernels.principal_frame(kernels.convex_hull(pts))
+    origin, scale = frame[0:2], float(frame[2])
     if scale == 0.0:
         return _enclose_all(pts, origin, 0.0, 0.0, 0.0)
     cos_t, sin_t = float(frame[4]), float(frame[5])
@@ -704,14 +671,7 @@ def min_area_enclosing_ellipse(
         center = origin + scale * (rot @ mid)
         return _enclose_all(pts, center, scale * float(ext[major]), 0.0, angle)
 
-    # y: the principal frame scaled to [-1, 1]^2
-    cand = kernels.octagon_prefilter(y) if y.shape[1] > _PREFILTER_MIN_POINTS else y
-    verts = cand
-    if cand.shape[1] <= _HULL_MAX_POINTS:
-        try:
-            verts = cand[:, ConvexHull(cand.T).vertices]
-        except QhullError:
-            verts = cand
+    verts = y  # the hull vertices in the principal frame, scaled to [-1, 1]^2
     u, steps, converged = mvee_weights(np.ascontiguousarray(verts), float(tol), int(max_iter))
     if not converged:
         warnings.warn(

@@ -361,7 +361,14 @@ def mvee_weights(verts: FloatArray, tol: float, max_iter: int) -> tuple[FloatArr
 # with the ray d = (x_n[u], y_n[v], -1) are formed exactly as the numpy outer sums form them.
 
 #: Columns of the per-capsule parameter rows of :func:`capsule_hits_into`.
-CAPSULE_PARAMS = ("e_x", "e_y", "e_z", "w_x", "w_y", "w_z", "wa", "cp", "c_top", "c_bottom", "h")
+CAPSULE_PARAMS = (
+    *("e_x", "e_y", "e_z", "w_x", "w_y", "w_z", "wa", "cp", "c_top", "c_bottom", "h"),
+    "miss_sq",
+)
+#: Relative and absolute padding [m] of the bounding sphere of the early miss test: far above
+#: the rounding of the test (~1e-15 relative), so no ray that the full test could count as a
+#: hit is skipped.
+MISS_PAD_REL, MISS_PAD_M = 1e-6, 1e-9
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -387,8 +394,11 @@ def capsule_hits_into(
             capsules are merged in row order (ascending geom id, as the numpy path does).
         params: (K, 11) camera-frame constants, columns :data:`CAPSULE_PARAMS`: unit axis e,
             ``w`` = -centre (camera at the origin), ``w . e``, ``|w x e|^2 - r^2``,
-            ``|w - h e|^2 - r^2``, ``|w + h e|^2 - r^2`` and the half length h (see
-            ``analytic_rays.capsule_hit``).
+            ``|w - h e|^2 - r^2``, ``|w + h e|^2 - r^2``, the half length h (see
+            ``analytic_rays.capsule_hit``) and ``|w|^2 - R^2`` for the bounding sphere of
+            radius R = (h + r)(1 + MISS_PAD_REL) + MISS_PAD_M: a ray whose line passes farther
+            from the centre (``(d . w)^2 < |d|^2 (|w|^2 - R^2)``) misses and is skipped, which
+            saves the square roots and divisions of most rays of a limb's rectangle.
         geom_ids: Geom id per capsule (K,).
         check_behind: Reject hits behind the camera (``capsule_hit``'s flag).
     """
@@ -403,6 +413,7 @@ def capsule_hits_into(
             params[k, 9],
             params[k, 10],
         )
+        miss_sq = params[k, 11]
         g_id = np.int32(geom_ids[k])
         for v in range(rects[k, 0], rects[k, 1]):
             y = y_n[v]
@@ -415,6 +426,8 @@ def capsule_hits_into(
                 da = col_e + x * e0
                 dw = col_w + x * w0
                 dd = col_d + x * x
+                if dw * dw < dd * miss_sq:  # misses the (padded) bounding sphere
+                    continue
                 a = dd - da * da  # |d x e|^2; where it cancels, the cross product (as numpy)
                 if a < 1e-6 * dd:
                     c0 = y * e2 - -1.0 * e1
@@ -495,11 +508,10 @@ def boxes_may_be_nearer(
 
 
 # ------------------------------------------------------------- minimum-area ellipse: the O(N) part
-# The passes of ``ellipse.min_area_enclosing_ellipse`` over every point (normalisation, principal
-# frame, octagon pre-filter, final containment), one loop each instead of ~40 numpy calls. The
-# sums (mean, covariance) run in plain order where numpy sums pairwise and BLAS with FMA, so the
-# principal angle may differ in the last bits: it only conditions the problem (the ellipse is
-# affinely equivariant), and containment is then enforced with the exact test of ``Ellipse2D``.
+# The passes of ``ellipse.min_area_enclosing_ellipse`` over many points (convex hull,
+# normalisation and principal frame of its vertices, final containment), one loop each instead
+# of ~40 numpy calls. The principal frame only conditions the problem (the ellipse is affinely
+# equivariant); containment is enforced with the exact test of ``Ellipse2D`` on every point.
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -559,57 +571,6 @@ def principal_frame(pts: FloatArray) -> tuple[FloatArray, FloatArray]:
 
 
 @numba.njit(cache=True, error_model="numpy")
-def octagon_prefilter(pts: FloatArray) -> FloatArray:
-    """``ellipse._octagon_prefilter``: drop the points (2, N) strictly inside the octagon of
-    extreme points (1e-9 margin); returns the kept columns, in order."""
-    n = pts.shape[1]
-    r = np.sqrt(0.5)
-    dx = np.array([1.0, r, 0.0, -r, -1.0, -r, 0.0, r])
-    dy = np.array([0.0, r, 1.0, r, 0.0, -r, -1.0, -r])
-    idx = np.empty(8, dtype=np.int64)
-    k = 0
-    for d in range(8):
-        best, arg = -np.inf, 0
-        for i in range(n):
-            p = dx[d] * pts[0, i] + dy[d] * pts[1, i]
-            if p > best:
-                best, arg = p, i
-        if k == 0 or arg != idx[k - 1]:
-            idx[k] = arg
-            k += 1
-    if k > 1 and idx[k - 1] == idx[0]:
-        k -= 1
-    if k < 3:
-        return pts
-    nx = np.empty(k)
-    ny = np.empty(k)
-    off = np.empty(k)
-    for j in range(k):
-        a, b = idx[j], idx[(j + 1) % k]
-        ex, ey = pts[0, b] - pts[0, a], pts[1, b] - pts[1, a]
-        length = np.hypot(ex, ey)
-        if not length > 0.0:
-            return pts
-        nx[j], ny[j] = -ey / length, ex / length  # inward unit normal (counter-clockwise)
-        off[j] = nx[j] * pts[0, a] + ny[j] * pts[1, a] + 1e-9
-    keep = np.empty(n, dtype=np.int64)
-    m = 0
-    for i in range(n):
-        inside = True
-        for j in range(k):
-            if not nx[j] * pts[0, i] + ny[j] * pts[1, i] - off[j] > 0.0:
-                inside = False
-                break
-        if not inside:
-            keep[m] = i
-            m += 1
-    out = np.empty((2, m))
-    for q in range(m):
-        out[0, q], out[1, q] = pts[0, keep[q]], pts[1, keep[q]]
-    return out
-
-
-@numba.njit(cache=True, error_model="numpy")
 def _radius_sq(u: float, v: float, a: float, b: float) -> float:
     """``ellipse._normalised_radius_sq`` of one point (0/0 = 0, x/0 = inf)."""
     ru, rv = u / a, v / b  # squared as products, like np.square
@@ -666,3 +627,156 @@ def enclose_scale(pts: FloatArray, ellipse: FloatArray) -> tuple[float, float]:
         a = a * f if not a_up > a * f else a_up  # Python's max(a * f, a_up)
         b = (b * f if not b_up > b * f else b_up) if b > 0.0 else 0.0
     return -1.0, -1.0
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _cross(pts: FloatArray, a: int, b: int, i: int) -> float:
+    """(b - a) x (i - a) of rows of pts (N, 2): > 0 when i is left of a -> b."""
+    return (pts[b, 0] - pts[a, 0]) * (pts[i, 1] - pts[a, 1]) - (pts[b, 1] - pts[a, 1]) * (
+        pts[i, 0] - pts[a, 0]
+    )
+
+
+@numba.njit(cache=True, error_model="numpy")
+def convex_hull(pts: FloatArray) -> FloatArray:
+    """Vertices of the convex hull of points (N, 2), counter-clockwise (quickhull), (K, 2).
+
+    Quickhull rather than a sorting hull: numba's argsort is several times slower than numpy's,
+    and the ~4000 candidates of a frame need only a few partition passes. Points on an edge are
+    left out (they cannot change an enclosing ellipse); so is, at worst, a vertex within
+    rounding of the line through its neighbours, which the exact containment pass after the
+    fit covers. Fewer than 3 vertices (all points on a line): the input.
+    """
+    n = pts.shape[0]
+    a = b = 0
+    for i in range(1, n):  # leftmost (lowest on ties) and rightmost (highest on ties)
+        if pts[i, 0] < pts[a, 0] or (pts[i, 0] == pts[a, 0] and pts[i, 1] < pts[a, 1]):
+            a = i
+        if pts[i, 0] > pts[b, 0] or (pts[i, 0] == pts[b, 0] and pts[i, 1] > pts[b, 1]):
+            b = i
+    buf = np.empty(n, dtype=np.int64)
+    scratch = np.empty(n, dtype=np.int64)
+    n_below = 0  # right of a -> b: buf[:n_below]; right of b -> a: from the end down
+    n_above = 0
+    for i in range(n):
+        c = _cross(pts, a, b, i)
+        if c < 0.0:
+            buf[n_below] = i
+            n_below += 1
+        elif c > 0.0:
+            n_above += 1
+            buf[n - n_above] = i
+    # Tasks (kind, p, q, start, stop): kind 0 = find the hull between p and q among the points
+    # buf[start:stop] (all right of p -> q), kind 1 = emit p. Popped in counter-clockwise order.
+    tasks = np.empty((2 * n + 8, 5), dtype=np.int64)
+    n_tasks = 0
+    tasks[n_tasks] = (0, b, a, n - n_above, n)
+    tasks[n_tasks + 1] = (1, b, 0, 0, 0)
+    tasks[n_tasks + 2] = (0, a, b, 0, n_below)
+    tasks[n_tasks + 3] = (1, a, 0, 0, 0)
+    n_tasks = 4
+    hull = np.empty(n, dtype=np.int64)
+    k = 0
+    while n_tasks > 0:
+        n_tasks -= 1
+        kind, p, q, start, stop = tasks[n_tasks]
+        if kind == 1:
+            hull[k] = p
+            k += 1
+            continue
+        if stop <= start:
+            continue
+        far, best = buf[start], 0.0
+        for r in range(start, stop):
+            c = -_cross(pts, p, q, buf[r])
+            if c > best:
+                far, best = buf[r], c
+        n1 = n2 = 0  # right of p -> far, then right of far -> q, compacted into the range
+        for r in range(start, stop):
+            i = buf[r]
+            if _cross(pts, p, far, i) < 0.0:
+                buf[start + n1] = i
+                n1 += 1
+            elif _cross(pts, far, q, i) < 0.0:
+                scratch[n2] = i
+                n2 += 1
+        buf[start + n1 : start + n1 + n2] = scratch[:n2]
+        tasks[n_tasks] = (0, far, q, start + n1, start + n1 + n2)
+        tasks[n_tasks + 1] = (1, far, 0, 0, 0)
+        tasks[n_tasks + 2] = (0, p, far, start, start + n1)
+        n_tasks += 3
+    if k < 3:
+        return pts
+    out = np.empty((k, 2))
+    for r in range(k):
+        out[r, 0], out[r, 1] = pts[hull[r], 0], pts[hull[r], 1]
+    return out
+
+
+# ------------------------------------------------------------------------ human-only frame assembly
+
+
+@numba.njit(cache=True)
+def gather_mask(
+    in_box: npt.NDArray[np.bool_],
+    hits: tuple[FloatArray, npt.NDArray[np.int32], npt.NDArray[np.bool_]],
+    box: IntArray,
+    width_px: int,
+) -> tuple[IntArray, FloatArray, npt.NDArray[np.int32], IntArray]:
+    """The mask pixels of a box, in ascending pixel order, with their hits.
+
+    Args:
+        in_box: Mask over the box (v1 - v0, u1 - u0).
+        hits: Distance, geom id and cast flag per box pixel (each the box's shape).
+        box: (v0, v1, u0, u1) of the box in the image.
+        width_px: Image width W.
+
+    Returns:
+        Flat pixel indices ``v * W + u`` (N,), their distances and geom ids, and the positions
+        (into these N) of the pixels to cast.
+    """
+    dist_box, geom_box, cast_box = hits
+    n = 0
+    n_cast = 0
+    for r in range(in_box.shape[0]):
+        for c in range(in_box.shape[1]):
+            if in_box[r, c]:
+                n += 1
+                n_cast += cast_box[r, c]
+    pixels = np.empty(n, dtype=np.int64)
+    dist = np.empty(n)
+    geom = np.empty(n, dtype=np.int32)
+    cast = np.empty(n_cast, dtype=np.int64)
+    i = k = 0
+    for r in range(in_box.shape[0]):
+        row = (box[0] + r) * width_px + box[2]
+        for c in range(in_box.shape[1]):
+            if in_box[r, c]:
+                pixels[i] = row + c
+                dist[i] = dist_box[r, c]
+                geom[i] = geom_box[r, c]
+                if cast_box[r, c]:
+                    cast[k] = i
+                    k += 1
+                i += 1
+    return pixels, dist, geom, cast
+
+
+@numba.njit(cache=True)
+def scatter_frame(
+    n_px: int,
+    pixel_index: IntArray,
+    depth_m: FloatArray,
+    geom_id: npt.NDArray[np.int32],
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int32]]:
+    """Full-size frame arrays (H * W,) from some pixels' depth [m] (NaN: no return) and geom ids,
+    NaN / -1 elsewhere; sets ``geom_id`` to -1 (in place) where the depth is NaN."""
+    depth = np.full(n_px, np.nan, dtype=np.float32)
+    geom = np.full(n_px, -1, dtype=np.int32)
+    for i in range(pixel_index.shape[0]):
+        if not np.isfinite(depth_m[i]):
+            geom_id[i] = -1
+        p = pixel_index[i]
+        depth[p] = np.float32(depth_m[i])
+        geom[p] = geom_id[i]
+    return depth, geom
