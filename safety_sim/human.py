@@ -53,24 +53,17 @@ class HumanState:
     targets: dict[str, FloatArray | None]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class BodyPose:
     pos_m: FloatArray  # (3,)
     quat_wxyz: FloatArray  # (4,)
 
-
-def _pose(pos_m: FloatArray, quat_wxyz: FloatArray) -> BodyPose:
-    """``BodyPose(pos_m, quat_wxyz)`` at 1 kHz: a frozen dataclass's ``__init__`` sets each field
-    with ``object.__setattr__``; filling the instance dict directly is the same object, faster
-    (BodyPose has no ``__post_init__``)."""
-    pose = _new(BodyPose)
-    fields = pose.__dict__
-    fields["pos_m"] = pos_m
-    fields["quat_wxyz"] = quat_wxyz
-    return pose
-
-
-_new = object.__new__
+    def __init__(self, pos_m: FloatArray, quat_wxyz: FloatArray) -> None:
+        # The generated frozen __init__ pays an object.__setattr__ per field; five poses per
+        # step (1 kHz) are worth filling the instance dict directly.
+        d = self.__dict__
+        d["pos_m"] = pos_m
+        d["quat_wxyz"] = quat_wxyz
 
 
 def _yaw_quat(yaw: float) -> FloatArray:
@@ -366,7 +359,7 @@ class HumanMotion:
         for row, name in enumerate(names):
             pose = None if still is None else still[1].get(row)
             if pose is None:
-                pose = _pose(block[row, :3], block[row, 3:])
+                pose = BodyPose(block[row, :3], block[row, 3:])
             items.append((name, pose))
         poses = BodyPoses(items)  # dict's own insertion: not the overridden __setitem__
         poses.block, poses.names = block, names

@@ -121,7 +121,7 @@ class GroundTruthSource:
         )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class SafetyState:
     """What the braking layer knows at time t."""
 
@@ -131,6 +131,25 @@ class SafetyState:
     frame_age_s: float  # t − t_capture of the reading in use [s]
     stale: bool  # no usable reading younger than the stale timeout
     reading: SeparationReading | None
+
+    def __init__(
+        self,
+        distance_m: float,
+        t_col_s: float,
+        t_stop_available_s: float,
+        frame_age_s: float,
+        stale: bool,
+        reading: SeparationReading | None,
+    ) -> None:
+        # The generated frozen __init__ pays an object.__setattr__ per field; one per step
+        # (1 kHz) is worth filling the instance dict directly.
+        d = self.__dict__
+        d["distance_m"] = distance_m
+        d["t_col_s"] = t_col_s
+        d["t_stop_available_s"] = t_stop_available_s
+        d["frame_age_s"] = frame_age_s
+        d["stale"] = stale
+        d["reading"] = reading
 
 
 class SeparationMonitor:

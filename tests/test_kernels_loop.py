@@ -329,12 +329,28 @@ def test_braking_bound_cache_equals_the_reference(lag):
         a[:] = -1.0  # the caller owns the array: the cache is not affected
 
 
-def test_fast_pose_constructor_builds_the_dataclass():
-    from safety_sim.human import _pose
+@pytest.mark.parametrize(
+    ("cls", "args"),
+    [
+        (BodyPose, (np.zeros(3), np.ones(4))),
+        (SafetyState, (1.0, 2.0, 3.0, 4.0, False, None)),
+        (PolicyInput, (None, np.zeros(7), 0.5)),
+        (Capsules, (np.zeros((2, 3)), np.ones((2, 3)), np.ones(2))),
+    ],
+)
+def test_hand_written_inits_build_the_frozen_dataclass(cls, args):
+    """The 1 kHz dataclasses fill their instance dict in __init__: the same fields, in the same
+    order, the same object as the generated __init__ gives (replace, frozenness, repr)."""
+    import dataclasses
+    import inspect
 
-    pos, quat = np.array([1.0, 2.0, 3.0]), np.array([1.0, 0.0, 0.0, 0.0])
-    fast, ref = _pose(pos, quat), BodyPose(pos, quat)
-    assert type(fast) is BodyPose and vars(fast) == vars(ref)
-    assert fast.pos_m is pos and fast.quat_wxyz is quat
-    with pytest.raises(AttributeError):  # still frozen
-        fast.pos_m = quat
+    names = [f.name for f in dataclasses.fields(cls)]
+    assert list(inspect.signature(cls).parameters) == names
+    obj = cls(*args)
+    assert [getattr(obj, n) for n in names[: len(args)]] == list(args)
+    assert list(vars(obj)) == names
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        setattr(obj, names[0], None)
+    other = dataclasses.replace(obj, **{names[0]: "x"})
+    assert getattr(other, names[0]) == "x" and type(other) is cls
+    assert repr(obj).startswith(cls.__name__ + "(")
