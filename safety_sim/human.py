@@ -151,6 +151,8 @@ _BODY_NAMES = (
     "human_lower_arm_r",
 )
 _NAMES: dict[str, tuple[str, ...]] = {}  # prefix -> _BODY_NAMES with "human_" replaced
+_POS_SLICES = tuple(slice(7 * row, 7 * row + 3) for row in range(len(_BODY_NAMES)))
+_QUAT_SLICES = tuple(slice(7 * row + 3, 7 * row + 7) for row in range(len(_BODY_NAMES)))
 _SHOULDER_OFFSETS = tuple(tuple(map(float, SHOULDER_OFFSET_M[arm])) for arm in ARMS)
 
 
@@ -354,12 +356,13 @@ class HumanMotion:
             i = moving[0]
             arm = _arm_floats(x, y, c, sn, _SHOULDER_OFFSETS[i], targets[i], reach[i])
             flat[7 + 14 * i : 21 + 14 * i] = arm
-        block = np.array(flat).reshape(5, 7)
+        values = np.array(flat)
+        block = values.reshape(5, 7)
         items = []
         for row, name in enumerate(names):
             pose = None if still is None else still[1].get(row)
-            if pose is None:
-                pose = BodyPose(block[row, :3], block[row, 3:])
+            if pose is None:  # 1-D slices of the same memory: cheaper than block[row, :3]
+                pose = BodyPose(values[_POS_SLICES[row]], values[_QUAT_SLICES[row]])
             items.append((name, pose))
         poses = BodyPoses(items)  # dict's own insertion: not the overridden __setitem__
         poses.block, poses.names = block, names

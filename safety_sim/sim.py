@@ -45,6 +45,7 @@ class Simulation:
         self._last_poses: dict[str, BodyPose] | None = None
         # mocap rows of a BodyPoses block, by its names: a slice when contiguous
         self._block_rows: dict[tuple[str, ...], slice | np.ndarray] = {}
+        self._mocap_views: tuple = (None,)  # (data, data.mocap_pos, data.mocap_quat)
 
     @property
     def time_s(self) -> float:
@@ -68,8 +69,12 @@ class Simulation:
                 contiguous = np.array_equal(ids, np.arange(ids[0], ids[0] + len(ids)))
                 rows = slice(int(ids[0]), int(ids[0]) + len(ids)) if contiguous else ids
                 self._block_rows[poses.names] = rows
-            self.data.mocap_pos[rows] = poses.block[:, :3]
-            self.data.mocap_quat[rows] = poses.block[:, 3:]
+            views = self._mocap_views
+            if views[0] is not self.data:  # MjData's arrays cost ~0.2 µs per attribute access
+                views = self._mocap_views = (self.data, self.data.mocap_pos, self.data.mocap_quat)
+            block = poses.block
+            views[1][rows] = block[:, :3]
+            views[2][rows] = block[:, 3:]
             return
         for name, pose in poses.items():
             mid = self._mocap_ids[name]
