@@ -93,41 +93,55 @@ def _quat_from_to_floats(
     return w / n, x / n, y / n, z / n
 
 
-def _arm_floats(
+ArmGeometry = tuple[float, float, float, tuple[float, float, float, float] | None]
+
+
+def _arm_geometry(
     x: float,
     y: float,
     c: float,
     sn: float,
     offset: tuple[float, float, float],
     target: tuple[float, float, float] | None,
-    reach: float,
-) -> list[float]:
-    """Rows (x y z qw qx qy qz) of an arm's upper and lower part, 14 floats, for the root at
-    (x, y) with heading cosine/sine (c, sn): ``HumanMotion._poses``'s arithmetic in floats."""
+) -> ArmGeometry:
+    """Shoulder (px, py, pz) [m] for the root at (x, y) with heading cosine/sine (c, sn), and the
+    unit direction to ``target`` with its angle from hanging (bx, by, bz, ω [rad]), None without
+    a target or on the shoulder: ``HumanMotion._poses``'s arithmetic in floats."""
     ox, oy, oz = offset
     # root + rot @ offset: rot's zeros make numpy's sums exact in any order
     px = x + (c * ox + -sn * oy + 0.0 * oz)
     py = y + (sn * ox + c * oy + 0.0 * oz)
     pz = 0.0 + (0.0 * ox + 0.0 * oy + 1.0 * oz)
+    if target is None:
+        return px, py, pz, None
+    v = np.array([target[0] - px, target[1] - py, target[2] - pz])
+    norm = math.sqrt(float(v.dot(v)))  # np.linalg.norm's own formula (a BLAS dot)
+    if not norm > 1e-6:
+        return px, py, pz, None
+    vx, vy, vz = v.tolist()
+    bx, by, bz = vx / norm, vy / norm, vz / norm
+    # _slerp_dir(HANG_DIR, b, reach)'s angle; HANG_DIR @ b is exactly -bz
+    omega = math.acos(max(-1.0, min(1.0, 0.0 * bx + 0.0 * by + -1.0 * bz)))
+    return px, py, pz, (bx, by, bz, omega)
+
+
+def _arm_rows(geometry: ArmGeometry, reach: float) -> list[float]:
+    """Rows (x y z qw qx qy qz) of an arm's upper and lower part, 14 floats, ``reach`` of the way
+    from hanging to pointing along ``geometry``'s direction."""
+    px, py, pz, unit = geometry
     dirx, diry, dirz = 0.0, 0.0, -1.0
     qw, qx, qy, qz = 1.0, 0.0, 0.0, 0.0
-    if target is not None and reach > 0.0:
-        v = np.array([target[0] - px, target[1] - py, target[2] - pz])
-        norm = math.sqrt(float(v.dot(v)))  # np.linalg.norm's own formula
-        if norm > 1e-6:
-            vx, vy, vz = v.tolist()
-            bx, by, bz = vx / norm, vy / norm, vz / norm
-            # _slerp_dir(HANG_DIR, b, reach); HANG_DIR @ b is exactly -bz
-            omega = math.acos(max(-1.0, min(1.0, 0.0 * bx + 0.0 * by + -1.0 * bz)))
-            if omega < 1e-9:
-                dirx, diry, dirz = bx, by, bz
-            else:
-                wa, wb = math.sin((1 - reach) * omega), math.sin(reach * omega)
-                so = math.sin(omega)
-                dirx = (wa * 0.0 + wb * bx) / so
-                diry = (wa * 0.0 + wb * by) / so
-                dirz = (wa * -1.0 + wb * bz) / so
-            qw, qx, qy, qz = _quat_from_to_floats(0.0, 0.0, -1.0, dirx, diry, dirz)
+    if unit is not None and reach > 0.0:
+        bx, by, bz, omega = unit
+        if omega < 1e-9:
+            dirx, diry, dirz = bx, by, bz
+        else:
+            wa, wb = math.sin((1 - reach) * omega), math.sin(reach * omega)
+            so = math.sin(omega)
+            dirx = (wa * 0.0 + wb * bx) / so
+            diry = (wa * 0.0 + wb * by) / so
+            dirz = (wa * -1.0 + wb * bz) / so
+        qw, qx, qy, qz = _quat_from_to_floats(0.0, 0.0, -1.0, dirx, diry, dirz)
     lx = px + UPPER_ARM_LENGTH_M * dirx
     ly = py + UPPER_ARM_LENGTH_M * diry
     lz = pz + UPPER_ARM_LENGTH_M * dirz
@@ -249,7 +263,10 @@ class HumanMotion:
                       for arm in ARMS),
             ))  # fmt: skip
         # In a reach or retract only the moving arm changes: the other bodies' poses, per phase.
-        self._still: dict[tuple[int, str], tuple[list[float], dict[int, BodyPose]]] = {}
+        # (rows, poses of the other bodies, the moving arm's geometry)
+        self._still: dict[
+            tuple[int, str], tuple[list[float], dict[int, BodyPose], ArmGeometry]
+        ] = {}
         # Poses do not change during a pause or after the script: cache them per phase.
         self._static_cache: dict[tuple[int, str], dict[str, BodyPose]] = {}
 
@@ -348,14 +365,18 @@ class HumanMotion:
         if still is None:
             half = heading / 2
             rows = [[x, y, 0.0, math.cos(half), 0.0, 0.0, math.sin(half)], [], []]
+            geometries = []
             for i in (0, 1):
-                rows[1 + i] = _arm_floats(x, y, c, sn, _SHOULDER_OFFSETS[i], targets[i], reach[i])
+                # a hanging arm needs no direction, unless it is the one a reach will move
+                aim = reach[i] > 0.0 or moving == (i,)
+                target = targets[i] if aim else None
+                geometries.append(_arm_geometry(x, y, c, sn, _SHOULDER_OFFSETS[i], target))
+                rows[1 + i] = _arm_rows(geometries[i], reach[i])
             flat = rows[0] + rows[1] + rows[2]
-        else:
+        else:  # the root and the heading are fixed during a reach: so is the arm's geometry
             flat = list(still[0])
             i = moving[0]
-            arm = _arm_floats(x, y, c, sn, _SHOULDER_OFFSETS[i], targets[i], reach[i])
-            flat[7 + 14 * i : 21 + 14 * i] = arm
+            flat[7 + 14 * i : 21 + 14 * i] = _arm_rows(still[2], reach[i])
         values = np.array(flat)
         block = values.reshape(5, 7)
         items = []
@@ -368,7 +389,11 @@ class HumanMotion:
         poses.block, poses.names = block, names
         if still is None and len(moving) == 1:
             keep = {0} | {1 + 2 * j + m for j in (0, 1) if j not in moving for m in (0, 1)}
-            self._still[(k, prefix)] = (flat, {row: poses[names[row]] for row in keep})
+            self._still[(k, prefix)] = (
+                flat,
+                {row: poses[names[row]] for row in keep},
+                geometries[moving[0]],
+            )
         return poses
 
     @staticmethod
