@@ -293,3 +293,14 @@ def test_gather_and_scatter_kernels_equal_numpy_indexing():
     np.testing.assert_array_equal(depth, depth_ref)
     np.testing.assert_array_equal(geom_full, geom_ref)
     np.testing.assert_array_equal(g, g_ref)
+
+
+def test_point_ellipse_bisection_kernel_equals_python():
+    rng = np.random.default_rng(7)
+    for _ in range(3000):
+        a = float(rng.uniform(0.01, 3.0))
+        b = a * float(rng.choice([0.0, 1e-9, rng.uniform(0.0, 1.0), 1.0]))
+        y0, y1 = (float(v) for v in np.abs(rng.normal(size=2)) * rng.choice([0.0, 1.0, 5.0], 2))
+        assert kernels.nearest_first_quadrant(a, b, y0, y1) == ell._nearest_first_quadrant_py(
+            a, b, y0, y1
+        )

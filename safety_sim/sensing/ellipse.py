@@ -696,6 +696,11 @@ def min_area_enclosing_ellipse(
 
 
 def _nearest_first_quadrant(a: float, b: float, y0: float, y1: float) -> tuple[float, float]:
+    """:func:`_nearest_first_quadrant_py`, compiled (``kernels.nearest_first_quadrant``)."""
+    return kernels.nearest_first_quadrant(a, b, y0, y1)
+
+
+def _nearest_first_quadrant_py(a: float, b: float, y0: float, y1: float) -> tuple[float, float]:
     """Nearest boundary point to ``(y0, y1) >= 0`` lying strictly outside the ellipse.
 
     Eberly's bisection ("Distance from a Point to an Ellipse, an Ellipsoid, or a

@@ -780,3 +780,42 @@ def scatter_frame(
         depth[p] = np.float32(depth_m[i])
         geom[p] = geom_id[i]
     return depth, geom
+
+
+# ------------------------------------------------------------------------ point-ellipse distance
+
+
+@numba.njit(cache=True)
+def nearest_first_quadrant(a: float, b: float, y0: float, y1: float) -> tuple[float, float]:
+    """``ellipse._nearest_first_quadrant_py`` (Eberly's bisection to adjacent doubles, ~60 steps
+    of scalar arithmetic: ~40 us in Python), the same operations."""
+    if b == 0.0:
+        return min(y0, a), 0.0
+    if y1 == 0.0:
+        return a, 0.0
+    if y0 == 0.0:
+        return 0.0, b
+    w0, beta = y0 / a, b / a
+    bw1, beta2 = beta * (y1 / a), beta * beta
+    lo = 0.0  # Python's max(0.0, w0 - 1.0, bw1 - beta2): the first largest
+    if w0 - 1.0 > lo:
+        lo = w0 - 1.0
+    if bw1 - beta2 > lo:
+        lo = bw1 - beta2
+    hi = np.sqrt(w0 * w0 + bw1 * bw1) - beta2
+    if lo > hi:
+        hi = lo
+    sig = 0.5 * (lo + hi)
+    for _ in range(1100):  # ellipse._MAX_BISECTIONS
+        sig = 0.5 * (lo + hi)
+        if sig == lo or sig == hi:  # noqa: SIM109 - a tuple is slower in numba
+            break
+        r0, r1 = w0 / (sig + 1.0), bw1 / (sig + beta2)
+        f = r0 * r0 + r1 * r1 - 1.0
+        if f > 0.0:
+            lo = sig
+        elif f < 0.0:
+            hi = sig
+        else:
+            break
+    return a * w0 / (sig + 1.0), a * beta * bw1 / (sig + beta2)
