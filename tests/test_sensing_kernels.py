@@ -219,7 +219,7 @@ def test_hull_kernel_finds_the_qhull_vertices():
             pts = rng.integers(0, 40, size=(n, 2)) * 0.01
         else:
             pts = rng.normal(size=(n, 2))
-        hull = kernels.convex_hull(pts)
+        hull = pts[kernels.convex_hull(pts)]
         qhull = ConvexHull(pts)
         assert set(map(tuple, pts[qhull.vertices])) <= set(map(tuple, hull))
         # Any other point kept lies on an edge (to rounding: collinear grid points).
@@ -228,7 +228,7 @@ def test_hull_kernel_finds_the_qhull_vertices():
         x, y = hull.T
         assert np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) > 0.0  # counter-clockwise
     collinear = np.outer(np.linspace(0.0, 1.0, 7), [1.0, 2.0])
-    np.testing.assert_array_equal(kernels.convex_hull(collinear), collinear)
+    np.testing.assert_array_equal(kernels.convex_hull(collinear), np.arange(7))
 
 
 def test_enclose_kernel_equals_numpy_rescaling():

@@ -602,13 +602,12 @@ def min_area_enclosing_ellipse(
     """Minimum-area enclosing (Löwner-John) ellipse of a planar point set.
 
     Algorithm:
-        1. Convex hull (quickhull, ``kernels.convex_hull``): the maximum of the convex ``g``
+        1. Normalise: translate to the bounding-box centre, rotate to the principal axes
+           (covariance) and scale each axis by its extent. The Löwner-John ellipse is affinely
+           equivariant, so this only improves conditioning (thin sets stay well conditioned).
+        2. Convex hull (quickhull, ``kernels.convex_hull``): the maximum of the convex ``g``
            below is always attained at hull vertices, so the fit needs no other points (a
            camera frame's ~15 k footprint points have ~1 k hull vertices).
-        2. Normalise the vertices: translate to the bounding-box centre, rotate to their
-           principal axes (covariance) and scale each axis by its extent. The Löwner-John
-           ellipse is affinely equivariant, so this only improves conditioning (thin sets stay
-           well conditioned).
         3. Khachiyan's algorithm in the Todd-Yildirim form with away/drop steps, accelerated by
            Newton re-optimisation of the weights on the core set (see ``_mvee_weights_py``):
            weights ``u`` on the unit simplex, lifted points ``q_i = (x_i, 1)``,
@@ -655,8 +654,7 @@ def min_area_enclosing_ellipse(
     if not float(np.max(np.abs(pts))) <= _MAX_COORD:
         raise GeometryError(f"points_xy coordinates must be at most {_MAX_COORD:g} in magnitude")
     pts = np.ascontiguousarray(pts)
-    # Only hull vertices matter (the fit's g is convex); all points for the containment pass.
-    frame, y = kernels.principal_frame(kernels.convex_hull(pts))
+    frame, y = kernels.principal_frame(pts)
     origin, scale = frame[0:2], float(frame[2])
     if scale == 0.0:
         return _enclose_all(pts, origin, 0.0, 0.0, 0.0)
@@ -671,7 +669,10 @@ def min_area_enclosing_ellipse(
         center = origin + scale * (rot @ mid)
         return _enclose_all(pts, center, scale * float(ext[major]), 0.0, angle)
 
-    verts = y  # the hull vertices in the principal frame, scaled to [-1, 1]^2
+    # Only hull vertices matter (the fit's g is convex): y's columns there, the principal frame
+    # scaled to [-1, 1]^2 (the frame of every point: the weights' iterates do not depend on
+    # which other points there are, up to rounding).
+    verts = y[:, kernels.convex_hull(pts)]
     u, steps, converged = mvee_weights(np.ascontiguousarray(verts), float(tol), int(max_iter))
     if not converged:
         warnings.warn(

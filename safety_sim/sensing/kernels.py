@@ -508,10 +508,12 @@ def boxes_may_be_nearer(
 
 
 # ------------------------------------------------------------- minimum-area ellipse: the O(N) part
-# The passes of ``ellipse.min_area_enclosing_ellipse`` over many points (convex hull,
-# normalisation and principal frame of its vertices, final containment), one loop each instead
-# of ~40 numpy calls. The principal frame only conditions the problem (the ellipse is affinely
-# equivariant); containment is enforced with the exact test of ``Ellipse2D`` on every point.
+# The passes of ``ellipse.min_area_enclosing_ellipse`` over every point (normalisation and
+# principal frame, convex hull, final containment), one loop each instead of ~40 numpy calls.
+# The sums (mean, covariance) run in plain order where numpy sums pairwise and BLAS with FMA,
+# so the principal angle may differ in the last bits: it only conditions the problem (the
+# ellipse is affinely equivariant); containment is enforced with the exact test of
+# ``Ellipse2D`` on every point.
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -639,13 +641,13 @@ def _cross(pts: FloatArray, a: int, b: int, i: int) -> float:
 
 @numba.njit(cache=True, error_model="numpy")
 def convex_hull(pts: FloatArray) -> FloatArray:
-    """Vertices of the convex hull of points (N, 2), counter-clockwise (quickhull), (K, 2).
+    """Indices of the convex hull's vertices of points (N, 2), counter-clockwise (quickhull).
 
     Quickhull rather than a sorting hull: numba's argsort is several times slower than numpy's,
     and the ~4000 candidates of a frame need only a few partition passes. Points on an edge are
     left out (they cannot change an enclosing ellipse); so is, at worst, a vertex within
     rounding of the line through its neighbours, which the exact containment pass after the
-    fit covers. Fewer than 3 vertices (all points on a line): the input.
+    fit covers. Fewer than 3 vertices (all points on a line): every index.
     """
     n = pts.shape[0]
     a = b = 0
@@ -706,11 +708,8 @@ def convex_hull(pts: FloatArray) -> FloatArray:
         tasks[n_tasks + 2] = (0, p, far, start, start + n1)
         n_tasks += 3
     if k < 3:
-        return pts
-    out = np.empty((k, 2))
-    for r in range(k):
-        out[r, 0], out[r, 1] = pts[hull[r], 0], pts[hull[r], 1]
-    return out
+        return np.arange(n)
+    return hull[:k].copy()
 
 
 # ------------------------------------------------------------------------ human-only frame assembly
