@@ -10,6 +10,7 @@ from scipy.spatial import ConvexHull
 from safety_sim.sensing import ellipse as ell
 from safety_sim.sensing import kernels
 from safety_sim.sensing.analytic_rays import PrimitiveRayScene, pixel_grid
+from safety_sim.sensing.camera_source import to_world
 from safety_sim.sensing.depth_camera import (
     CameraIntrinsics,
     RayCastDepthCamera,
@@ -64,10 +65,13 @@ def test_human_points_from_hits_equal_deprojected_frame(cell, human_xy, qpos, fa
         frame, hits = cam.capture_human_frame(data, humans, np.random.default_rng(3), faults)
     cloud = deproject(frame, pixel_mask=human_label_mask(frame, humans))
     assert len(cloud) > 1000
+    grid = pixel_grid(intr.width_px, intr.height_px, intr.fx_px, intr.fy_px, intr.cx_px, intr.cy_px)
+    rays = np.stack(np.broadcast_arrays(grid.x_n, grid.y_n[:, None], -1.0), axis=-1)
+    np.testing.assert_array_equal(rays.reshape(-1, 3), pixel_rays_camera(intr))  # same rays
     p_cam, owner = select_human_points(
-        hits.pixel_index, hits.dist_m, hits.geom_id, owner_of_geom, pixel_rays_camera(intr)
+        hits.pixel_index, hits.dist_m, hits.geom_id, owner_of_geom, (grid.x_n, grid.y_n)
     )
-    points = p_cam @ frame.camera_rot.T + frame.camera_pos_m
+    points = to_world(p_cam, frame.camera_rot, frame.camera_pos_m)
     np.testing.assert_array_equal(points, cloud.points_m)  # bit for bit, same order
     np.testing.assert_array_equal(owner, owner_of_geom[cloud.geom_id])
 

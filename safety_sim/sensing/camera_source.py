@@ -30,7 +30,6 @@ from safety_sim.sensing.depth_camera import (
     DepthFrame,
     RayCastDepthCamera,
     SensorFaults,
-    pixel_rays_camera,
 )
 from safety_sim.sensing.kernels import select_human_points
 from safety_sim.sensing.point_cloud import (
@@ -43,8 +42,26 @@ from safety_sim.sensing.point_cloud import (
 from safety_sim.separation import SeparationReading, grouped_separation, split_by_owner
 from safety_sim.workspace import WorkspaceCircle
 
+FloatArray = NDArray[np.float64]
+
 CLASSIFIERS = ("ideal", "realistic")
 CAPTURE_MODES = ("human_only", "full")
+
+
+# Rows per matrix product in to_world: above ~10 k rows OpenBLAS splits a product over threads,
+# which on 2 busy cores costs more (2-4x) than the product itself.
+_ROWS_PER_PRODUCT = 2048
+
+
+def to_world(p_cam: FloatArray, rot: FloatArray, pos_m: FloatArray) -> FloatArray:
+    """``p_cam @ rot.T + pos_m`` (as ``deproject``): camera-frame points (N, 3) [m] to the world,
+    in row blocks (each element is the same 3-term product whatever the block)."""
+    out = np.empty_like(p_cam)
+    rot_t = rot.T
+    for i in range(0, p_cam.shape[0], _ROWS_PER_PRODUCT):
+        np.matmul(p_cam[i : i + _ROWS_PER_PRODUCT], rot_t, out=out[i : i + _ROWS_PER_PRODUCT])
+    out += pos_m
+    return out
 
 
 @dataclass(frozen=True)
@@ -94,11 +111,12 @@ class CameraSource:
         self._owner_of_geom = np.full(model.ngeom, -1, dtype=np.int64)
         self._owner_of_geom[human_geoms] = self.owner
         self._one_person = np.unique(self.owner).size == 1
-        self._rays_cam = pixel_rays_camera(config.intrinsics)
         self.latency_s = latency_s
         self.camera = RayCastDepthCamera(
             model, camera_id, config.intrinsics, n_threads=config.n_threads
         )
+        grid = self.camera._grid  # pixel (u, v)'s ray: (x_n[u], y_n[v], -1)
+        self._grid_xy = (grid.x_n, grid.y_n)
         self.stats = CameraStats()
         self.last_frame: DepthFrame | None = None
         self._background: BackgroundSubtractor | None = None
@@ -152,9 +170,9 @@ class CameraSource:
             # The human points of the mask pixels alone: the same points, in the same order, as
             # deproject(frame, human_label_mask(frame)) over the whole image.
             p_cam, owner = select_human_points(
-                hits.pixel_index, hits.dist_m, hits.geom_id, self._owner_of_geom, self._rays_cam
+                hits.pixel_index, hits.dist_m, hits.geom_id, self._owner_of_geom, self._grid_xy
             )
-            points = p_cam @ frame.camera_rot.T + frame.camera_pos_m
+            points = to_world(p_cam, frame.camera_rot, frame.camera_pos_m)
         else:
             if cfg.classifier == "realistic":
                 assert self._background is not None

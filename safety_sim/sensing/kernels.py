@@ -26,22 +26,26 @@ def select_human_points(
     depth_m: FloatArray,
     geom_id: npt.NDArray[np.int32],
     owner_of_geom: IntArray,
-    rays_cam: FloatArray,
+    grid_xy: tuple[FloatArray, FloatArray],
 ) -> tuple[FloatArray, IntArray]:
     """Camera-frame points of the pixels whose return is a human geom, as ``deproject`` makes
     them from the float32 frame.
 
     Args:
-        pixel_index: Flat pixel indices, ascending, shape (N,).
+        pixel_index: Flat pixel indices ``v * W + u``, ascending, shape (N,).
         depth_m: Their depth [m] (float64; NaN: no return), shape (N,).
         geom_id: Their geom ids (-1: none), shape (N,).
         owner_of_geom: Person index per geom id, -1 for a geom that is not a human's, (ngeom,).
-        rays_cam: Pixel rays ``(x_n, y_n, -1)`` of every pixel, shape (H * W, 3).
+        grid_xy: ``(x_n, y_n)`` of the columns (W,) and rows (H,): pixel (u, v)'s ray is
+            ``(x_n[u], y_n[v], -1)``, the very values of ``pixel_rays_camera`` (whose 5 MB
+            table would be read at random).
 
     Returns:
         Points ``z * ray`` in the camera frame [m] with z the depth rounded to float32 (as the
         frame stores it), shape (M, 3), in ascending pixel order; and each point's person (M,).
     """
+    x_n, y_n = grid_xy
+    width = x_n.shape[0]
     n = pixel_index.shape[0]
     keep = np.empty(n, dtype=np.int64)
     m = 0
@@ -55,10 +59,10 @@ def select_human_points(
     for k in range(m):
         i = keep[k]
         z = np.float64(np.float32(depth_m[i]))
-        p = pixel_index[i]
-        points[k, 0] = rays_cam[p, 0] * z
-        points[k, 1] = rays_cam[p, 1] * z
-        points[k, 2] = rays_cam[p, 2] * z
+        v, u = divmod(pixel_index[i], width)
+        points[k, 0] = x_n[u] * z
+        points[k, 1] = y_n[v] * z
+        points[k, 2] = -1.0 * z
         owner[k] = owner_of_geom[geom_id[i]]
     return points, owner
 
