@@ -322,10 +322,12 @@ def test_braking_bound_cache_equals_the_reference(lag):
     t = 0.0
     for i in range(3000):
         if i % int(rng.integers(1, 40)) == 0:  # held between frames, new at frames
-            t = float(rng.choice([0.0, math.inf, rng.uniform(0, 0.02), rng.uniform(0, 1)]))
+            t = float(
+                rng.choice([0.0, -0.1, math.inf, math.nan, rng.uniform(0, 0.02), rng.uniform(0, 1)])
+            )
         inp = PolicyInput(SafetyState(1.0, 1.0, t, 0.0, False, None), np.zeros(7), 0.0)
         a = fast.velocity_bound(inp)
-        assert np.array_equal(a, ref.velocity_bound_reference(inp))
+        assert np.array_equal(a, ref.velocity_bound_reference(inp), equal_nan=True)
         a[:] = -1.0  # the caller owns the array: the cache is not affected
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from safety_sim.braking import BrakingModel, ConstantBrakingModel
 from safety_sim.policies.base import PolicyInput
@@ -40,13 +41,12 @@ class BrakingQpPolicy:
             return last[1].copy()
         lim = self.model.limits
         if not last or last[2] is not lim:  # the limits' constants, once per limits object
-            last[:] = [None, None, lim, 2.0 * lim.t_slope_s, 2.5 * lim.t_slope_s]
-        if self.lag_compensation:
-            t = np.maximum(t - last[3], 0.0)
-        # braking.brake_velocity with its constant 2.5·t_slope precomputed: the same floats
-        v = (t - last[4]) * lim.qdd_max_rad_s2
-        bound = np.minimum(np.maximum(v, 0.0), lim.qd_max_rad_s)
-        last[0], last[1] = inp.safety.t_stop_available_s, bound
+            consts = np.stack(
+                [2.0 * lim.t_slope_s, 2.5 * lim.t_slope_s, lim.qdd_max_rad_s2, lim.qd_max_rad_s]
+            )
+            last[:] = [None, None, lim, consts]
+        bound = _brake_bound_kernel(float(t), self.lag_compensation, last[3])
+        last[0], last[1] = t, bound
         return bound.copy()
 
     def velocity_bound_reference(self, inp: PolicyInput) -> np.ndarray:
@@ -56,3 +56,22 @@ class BrakingQpPolicy:
             lim = self.model.limits
             return self.model.brake_velocity(np.maximum(t - 2.0 * lim.t_slope_s, 0.0))
         return self.model.brake_velocity(t)
+
+
+@njit(cache=True)
+def _brake_bound_kernel(t_s: float, lag_compensation: bool, consts: np.ndarray) -> np.ndarray:
+    """|q̇_bound| [rad/s] (n,) at t'_stop = ``t_s``: Eq. (5) at max(t − 2·t_slope, 0) with lag
+    compensation, at t without; ``consts`` rows (2·t_slope, 2.5·t_slope, q̈_max, q̇_max) (4, n).
+    numpy's operations of the reference in its order (np.maximum/np.minimum keep NaN)."""
+    n = consts.shape[1]
+    out = np.empty(n)
+    for i in range(n):
+        x = t_s
+        if lag_compensation:
+            x = t_s - consts[0, i]
+            x = x if (x >= 0.0 or x != x) else 0.0
+        v = (x - consts[1, i]) * consts[2, i]
+        v = v if (v >= 0.0 or v != v) else 0.0
+        v = v if (v <= consts[3, i] or v != v) else consts[3, i]
+        out[i] = v
+    return out
