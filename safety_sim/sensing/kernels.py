@@ -664,52 +664,66 @@ def convex_hull(pts: FloatArray) -> FloatArray:
     scratch = np.empty(n, dtype=np.int64)
     n_below = 0  # right of a -> b: buf[:n_below]; right of b -> a: from the end down
     n_above = 0
+    far_below = far_above = -1  # the farthest point of each side (first of the farthest)
+    best_below = best_above = 0.0
     for i in range(n):
         c = _cross(pts, a, b, i)
         if c < 0.0:
             buf[n_below] = i
             n_below += 1
+            if -c > best_below:
+                far_below, best_below = i, -c
         elif c > 0.0:
             n_above += 1
             buf[n - n_above] = i
-    # Tasks (kind, p, q, start, stop): kind 0 = find the hull between p and q among the points
-    # buf[start:stop] (all right of p -> q), kind 1 = emit p. Popped in counter-clockwise order.
-    tasks = np.empty((2 * n + 8, 5), dtype=np.int64)
-    n_tasks = 0
-    tasks[n_tasks] = (0, b, a, n - n_above, n)
-    tasks[n_tasks + 1] = (1, b, 0, 0, 0)
-    tasks[n_tasks + 2] = (0, a, b, 0, n_below)
-    tasks[n_tasks + 3] = (1, a, 0, 0, 0)
+            if c > best_above:
+                far_above, best_above = i, c
+    # Tasks (kind, p, q, start, stop, far): kind 0 = the hull between p and q among the points
+    # buf[start:stop] (all right of p -> q; far the farthest of them, found while they were
+    # sorted out), kind 1 = emit p. Popped in counter-clockwise order.
+    tasks = np.empty((256, 6), dtype=np.int64)  # grown on demand (a stack of segments)
+    tasks[0] = (0, b, a, n - n_above, n, far_above)
+    tasks[1] = (1, b, 0, 0, 0, 0)
+    tasks[2] = (0, a, b, 0, n_below, far_below)
+    tasks[3] = (1, a, 0, 0, 0, 0)
     n_tasks = 4
     hull = np.empty(n, dtype=np.int64)
     k = 0
     while n_tasks > 0:
         n_tasks -= 1
-        kind, p, q, start, stop = tasks[n_tasks]
+        kind, p, q, start, stop, far = tasks[n_tasks]
         if kind == 1:
             hull[k] = p
             k += 1
             continue
         if stop <= start:
             continue
-        far, best = buf[start], 0.0
-        for r in range(start, stop):
-            c = -_cross(pts, p, q, buf[r])
-            if c > best:
-                far, best = buf[r], c
         n1 = n2 = 0  # right of p -> far, then right of far -> q, compacted into the range
+        far1 = far2 = -1
+        best1 = best2 = 0.0
         for r in range(start, stop):
             i = buf[r]
-            if _cross(pts, p, far, i) < 0.0:
+            c = _cross(pts, p, far, i)
+            if c < 0.0:
                 buf[start + n1] = i
                 n1 += 1
-            elif _cross(pts, far, q, i) < 0.0:
+                if -c > best1:
+                    far1, best1 = i, -c
+                continue
+            c = _cross(pts, far, q, i)
+            if c < 0.0:
                 scratch[n2] = i
                 n2 += 1
+                if -c > best2:
+                    far2, best2 = i, -c
         buf[start + n1 : start + n1 + n2] = scratch[:n2]
-        tasks[n_tasks] = (0, far, q, start + n1, start + n1 + n2)
-        tasks[n_tasks + 1] = (1, far, 0, 0, 0)
-        tasks[n_tasks + 2] = (0, p, far, start, start + n1)
+        if n_tasks + 3 > tasks.shape[0]:
+            grown = np.empty((2 * tasks.shape[0], 6), dtype=np.int64)
+            grown[:n_tasks] = tasks[:n_tasks]
+            tasks = grown
+        tasks[n_tasks] = (0, far, q, start + n1, start + n1 + n2, far2)
+        tasks[n_tasks + 1] = (1, far, 0, 0, 0, 0)
+        tasks[n_tasks + 2] = (0, p, far, start, start + n1, far1)
         n_tasks += 3
     if k < 3:
         return np.arange(n)
