@@ -65,12 +65,14 @@ class RateLimiter:
         """``__call__`` that also writes the torque loop's acceleration a + kv·(v − qvel[dof])
         [rad/s²] into ``qdd_nv_rad_s2`` (nv,) at ``dof_adr`` (n,), zero elsewhere (empty
         ``dof_adr``: nothing written)."""
+        dt = self.dt_s
         v, a, limited = _rate_limit_kernel(
             np.asarray(qd_cmd_rad_s, dtype=float),
             self.qd_rad_s,
             self.qdd_rad_s2,
             self._lim3,
-            self.dt_s,
+            dt,
+            (1.5 * dt) ** 2,  # Python's pow, as in the reference
             kv_per_s,
             qvel_rad_s,
             dof_adr,
@@ -113,14 +115,16 @@ def _rate_limit_kernel(
     qdd: FloatArray,
     lim3: FloatArray,
     dt: float,
+    h2: float,
     kv: float,
     qvel: FloatArray,
     dof: NDArray[np.int64],
     qdd_nv: FloatArray,
 ) -> tuple[FloatArray, FloatArray, bool]:
     """RateLimiter's step: (v [rad/s], a [rad/s²], limited) from the command ``cmd``, the state
-    (``qd``, ``qdd``) and the limits ``lim3`` (q⃛_max, q̈_max, q̇_max) (3, n): numpy's operations
-    of ``RateLimiter.reference_call`` in the same order (np.maximum/np.minimum keep NaN).
+    (``qd``, ``qdd``), the limits ``lim3`` (q⃛_max, q̈_max, q̇_max) (3, n), the period ``dt`` [s]
+    and h2 = (1.5·dt)² [s²]: numpy's operations of ``RateLimiter.reference_call`` in the same
+    order (np.maximum/np.minimum keep NaN).
 
     With ``dof`` (n,) it also writes the torque loop's joint acceleration a + kv·(v − qvel[dof])
     into ``qdd_nv`` (nv,) at ``dof`` (zero elsewhere); with empty ``dof`` it does not.
@@ -129,7 +133,6 @@ def _rate_limit_kernel(
     v = np.empty(n)
     a = np.empty(n)
     h = 1.5 * dt
-    h2 = h**2
     err = 0.0
     for i in range(n):
         j, a_max, v_max = lim3[0, i], lim3[1, i], lim3[2, i]
