@@ -8,6 +8,8 @@ bit-identical to it; ``tests/test_sensing_kernels.py`` checks each one against t
 
 ``cache=True`` keeps the compiled code next to this file (first import after a change: ~1 s per
 kernel). Few arrays are passed per call: numba's dispatch costs ~0.25 us per array argument.
+``nogil=True``: the runner captures frames on a worker thread, so the control loop runs on
+while a kernel does (the kernels touch only their arguments).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def select_human_points(
     pixel_index: IntArray,
     depth_m: FloatArray,
@@ -76,7 +78,7 @@ def select_human_points(
 _NEWTON_MAX_SUPPORT = 12  # ellipse._NEWTON_MAX_SUPPORT
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _fsum(values: FloatArray, n: int) -> float:
     """``math.fsum(values[:n])``: the correctly rounded sum (Shewchuk, as CPython)."""
     partials = np.empty(n + 1)
@@ -124,7 +126,7 @@ def _fsum(values: FloatArray, n: int) -> float:
     return hi
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _moments(xs: FloatArray, ys: FloatArray, idx: IntArray, u: FloatArray, m: int) -> FloatArray:
     """``(Sxx, Sxy, Syy, Sx, Sy, S1)`` of ``M(u) = sum_i u_i q_i q_i^T`` over ``idx[:m]``."""
     sxx = sxy = syy = sx = sy = s1 = 0.0
@@ -140,13 +142,13 @@ def _moments(xs: FloatArray, ys: FloatArray, idx: IntArray, u: FloatArray, m: in
     return np.array([sxx, sxy, syy, sx, sy, s1])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _det_moments(mo: FloatArray) -> float:
     a, b, d, c, e, f = mo[0], mo[1], mo[2], mo[3], mo[4], mo[5]
     return a * (d * f - e * e) + b * (c * e - b * f) + c * (b * e - c * d)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _inv_moments(mo: FloatArray) -> tuple[float, FloatArray]:
     a, b, d, c, e, f = mo[0], mo[1], mo[2], mo[3], mo[4], mo[5]
     c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
@@ -158,7 +160,7 @@ def _inv_moments(mo: FloatArray) -> tuple[float, FloatArray]:
     return det, np.array([c00 * r, c01 * r, c11 * r, c02 * r, c12 * r, c22 * r])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _newton_step(
     xs: FloatArray,
     ys: FloatArray,
@@ -282,7 +284,7 @@ def _newton_step(
     return 0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def mvee_weights(verts: FloatArray, tol: float, max_iter: int) -> tuple[FloatArray, int, bool]:
     """``ellipse._mvee_weights_py``: Khachiyan / Todd-Yildirim steps with Newton re-optimisation.
 
@@ -375,7 +377,7 @@ CAPSULE_PARAMS = (
 MISS_PAD_REL, MISS_PAD_M = 1e-6, 1e-9
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def capsule_hits_into(
     dist: FloatArray,
     geom: npt.NDArray[np.int32],
@@ -452,7 +454,7 @@ def capsule_hits_into(
                     geom[row, col] = g_id
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _nan_min(a: float, b: float) -> float:
     """``np.minimum``: NaN if either is NaN."""
     if a != a or b != b:
@@ -460,7 +462,7 @@ def _nan_min(a: float, b: float) -> float:
     return a if a < b else b
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _nan_max(a: float, b: float) -> float:
     """``np.maximum``: NaN if either is NaN."""
     if a != a or b != b:
@@ -468,7 +470,7 @@ def _nan_max(a: float, b: float) -> float:
     return a if a > b else b
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def boxes_may_be_nearer(
     cast: npt.NDArray[np.bool_],
     dist: FloatArray,
@@ -520,7 +522,7 @@ def boxes_may_be_nearer(
 # ``Ellipse2D`` on every point.
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def principal_frame(pts: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Bounding-box normalisation and principal axes of points (N, 2) [m], N >= 1.
 
@@ -576,7 +578,7 @@ def principal_frame(pts: FloatArray) -> tuple[FloatArray, FloatArray]:
     return frame, y
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _radius_sq(u: float, v: float, a: float, b: float) -> float:
     """``ellipse._normalised_radius_sq`` of one point (0/0 = 0, x/0 = inf)."""
     ru, rv = u / a, v / b  # squared as products, like np.square
@@ -587,7 +589,7 @@ def _radius_sq(u: float, v: float, a: float, b: float) -> float:
     return tu + tv
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def enclose_scale(pts: FloatArray, ellipse: FloatArray) -> tuple[float, float]:
     """Semi-axes (a, b) [m] of ``ellipse._enclose_all`` after its segment case: the ellipse
     rescaled about its centre by the least factor for which every point (N, 2) passes the exact
@@ -635,7 +637,7 @@ def enclose_scale(pts: FloatArray, ellipse: FloatArray) -> tuple[float, float]:
     return -1.0, -1.0
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _cross(pts: FloatArray, a: int, b: int, i: int) -> float:
     """(b - a) x (i - a) of rows of pts (N, 2): > 0 when i is left of a -> b."""
     return (pts[b, 0] - pts[a, 0]) * (pts[i, 1] - pts[a, 1]) - (pts[b, 1] - pts[a, 1]) * (
@@ -643,7 +645,7 @@ def _cross(pts: FloatArray, a: int, b: int, i: int) -> float:
     )
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def convex_hull(pts: FloatArray) -> FloatArray:
     """Indices of the convex hull's vertices of points (N, 2), counter-clockwise (quickhull).
 
@@ -733,7 +735,7 @@ def convex_hull(pts: FloatArray) -> FloatArray:
 # ------------------------------------------------------------------------ human-only frame assembly
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def gather_mask(
     in_box: npt.NDArray[np.bool_],
     hits: tuple[FloatArray, npt.NDArray[np.int32], npt.NDArray[np.bool_]],
@@ -779,7 +781,7 @@ def gather_mask(
     return pixels, dist, geom, cast
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def scatter_frame(
     n_px: int,
     pixel_index: IntArray,
@@ -802,7 +804,7 @@ def scatter_frame(
 # ------------------------------------------------------------------------ point-ellipse distance
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def nearest_first_quadrant(a: float, b: float, y0: float, y1: float) -> tuple[float, float]:
     """``ellipse._nearest_first_quadrant_py`` (Eberly's bisection to adjacent doubles, ~60 steps
     of scalar arithmetic: ~40 us in Python), the same operations."""
