@@ -167,7 +167,13 @@ _BODY_NAMES = (
 _NAMES: dict[str, tuple[str, ...]] = {}  # prefix -> _BODY_NAMES with "human_" replaced
 _POS_SLICES = tuple(slice(7 * row, 7 * row + 3) for row in range(len(_BODY_NAMES)))
 _QUAT_SLICES = tuple(slice(7 * row + 3, 7 * row + 7) for row in range(len(_BODY_NAMES)))
-_SHOULDER_OFFSETS = tuple(tuple(map(float, SHOULDER_OFFSET_M[arm])) for arm in ARMS)
+_SHOULDER_OFFSETS: tuple[tuple[float, float, float], ...] = tuple(
+    (float(o[0]), float(o[1]), float(o[2])) for o in (SHOULDER_OFFSET_M[arm] for arm in ARMS)
+)
+
+
+def _floats3(v: FloatArray | None) -> tuple[float, float, float] | None:
+    return None if v is None else (float(v[0]), float(v[1]), float(v[2]))
 
 
 class BodyPoses(dict[str, BodyPose]):
@@ -190,7 +196,7 @@ class BodyPoses(dict[str, BodyPose]):
         self._changed()
         super().__delitem__(key)
 
-    def __ior__(self, other):  # type: ignore[no-untyped-def, override]
+    def __ior__(self, other):  # type: ignore[no-untyped-def, override, misc]
         self._changed()
         return super().__ior__(other)
 
@@ -259,8 +265,7 @@ class HumanMotion:
                 float(st.root_xy_m[0]), float(st.root_xy_m[1]), dx, dy,
                 float(st.heading_rad), d_heading,
                 tuple(float(st.reach[arm]) for arm in ARMS),
-                tuple(None if targets[arm] is None else tuple(map(float, targets[arm]))
-                      for arm in ARMS),
+                tuple(_floats3(targets[arm]) for arm in ARMS),
             ))  # fmt: skip
         # In a reach or retract only the moving arm changes: the other bodies' poses, per phase.
         # (rows, poses of the other bodies, the moving arm's geometry)
@@ -348,7 +353,7 @@ class HumanMotion:
         """
         t0, duration, kind, x, y, dx, dy, heading, d_heading, reach, targets = self._fast[k]
         s = 1.0 if duration <= 0 else min(1.0, max(0.0, t_s - t0) / duration)
-        moving = (0, 1)  # the arms whose poses change
+        moving: tuple[int, ...] = (0, 1)  # the arms whose poses change
         if kind == "walk":
             x, y = x + s * dx, y + s * dy
         elif kind == "turn":
