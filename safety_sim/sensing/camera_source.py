@@ -142,6 +142,8 @@ class CameraSource:
     def _true_distance(self, data: mujoco.MjData) -> float:
         caps = human_capsules(self.model, data, self.human_geoms)
         outline = footprint_outline_xy(caps)
+        if self._one_person:  # split_by_owner would return the outline itself
+            return grouped_separation([outline], self.circle)[0]
         n_ring = len(outline) // (2 * len(self.human_geoms))
         owner = np.repeat(np.concatenate([self.owner, self.owner]), n_ring)
         return grouped_separation(split_by_owner(outline, owner), self.circle)[0]
@@ -190,7 +192,8 @@ class CameraSource:
             reading = SeparationReading(t, latency, False, cfg.unseen_distance_m)
         else:
             one = self._one_person or cfg.classifier != "ideal"
-            groups = [points[:, :2]] if one else split_by_owner(points[:, :2], owner)
+            xy = np.ascontiguousarray(points[:, :2])  # the fit's checks are faster on it
+            groups = [xy] if one else split_by_owner(xy, owner)
             d, ellipse, nearest = grouped_separation(groups, self.circle)
             reading = SeparationReading(
                 t, latency, True, d, ellipse=ellipse, nearest_xy_m=nearest, points_m=points
