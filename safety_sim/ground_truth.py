@@ -364,8 +364,12 @@ def _candidates_kernel(
             t = p0 * z0 + p1 * z1 + p2 * z2
             t = min(max(t, -half), half)
             q0, q1, q2 = p0 - t * z0, p1 - t * z1, p2 - t * z2
-            idx[n] = i * nr + j
-            bound[n] = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2) - radius - rrad[j]
+            b = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2) - radius - rrad[j]
+            # stable insertion sort (few candidates; np.argsort triples the compile time)
+            k = n
+            while k > 0 and bound[k - 1] > b:
+                bound[k], idx[k] = bound[k - 1], idx[k - 1]
+                k -= 1
+            bound[k], idx[k] = b, i * nr + j
             n += 1
-    order = np.argsort(bound[:n], kind="mergesort")
-    return idx[:n][order], bound[:n][order]
+    return idx[:n], bound[:n]
