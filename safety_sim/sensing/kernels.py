@@ -213,12 +213,12 @@ def _newton_step(
         singular = False
         sol = rhs
         try:
-            sol = np.linalg.solve(kkt, rhs)
+            sol = np.linalg.solve(kkt, rhs)  # type: ignore[assignment]
         except Exception:  # noqa: BLE001 - numba raises LinAlgError as a plain exception
             singular = True
         if singular:
             eps = np.finfo(np.float64).eps
-            sol = np.linalg.lstsq(kkt, rhs, rcond=eps * (size + 1))[0]
+            sol = np.linalg.lstsq(kkt, rhs, rcond=eps * (size + 1))[0]  # type: ignore[assignment]
         shift = _fsum(sol, size) / size
         d[:] = 0.0
         for a in range(size):
@@ -624,7 +624,7 @@ def enclose_scale(pts: FloatArray, ellipse: FloatArray) -> tuple[float, float]:
     eps = np.finfo(np.float64).eps
     for attempt in range(1, 200):
         q_near = -np.inf
-        for i in near:
+        for i in near:  # type: ignore[assignment]
             qi = _radius_sq(u[i], v[i], a, b)
             if qi > q_near or qi != qi:
                 q_near = qi
@@ -646,7 +646,7 @@ def _cross(pts: FloatArray, a: int, b: int, i: int) -> float:
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def convex_hull(pts: FloatArray) -> FloatArray:
+def convex_hull(pts: FloatArray) -> IntArray:
     """Indices of the convex hull's vertices of points (N, 2), counter-clockwise (quickhull).
 
     Quickhull rather than a sorting hull: numba's argsort is several times slower than numpy's,
