@@ -5,7 +5,8 @@ a. the controller update (safe bounds + task + QP + command) in µs over recorde
 b. the same control problem solved with ``mink.solve_ik`` (FrameTask + PostureTask +
    ConfigurationLimit + a VelocityLimit set to the same safe bounds, solver piqp), and the ratio;
 c. the real-time factor of the closed loop on ``paper_fig6_work_nearby`` with the 512×424 camera
-   at 30 Hz, recording on and off, and with the camera off;
+   at 30 Hz, recording on and off, with the camera off, and with the frames captured on a second
+   thread (``safety_sim.pipeline``); also the controller update as measured inside those loops;
 d. where the time goes (the runner's per-section profile).
 Every figure is repeated (``--repeats``) and reported as min / median / max, because this
 machine is shared and noisy. The figures also go to a JSON file for later comparison.
@@ -107,6 +108,12 @@ def _mink_solver(loop: ClosedLoop) -> Any:
     return solve
 
 
+def _set_state(m: mujoco.MjModel, d: mujoco.MjData, cols: dict[str, np.ndarray], i: int) -> None:
+    d.qpos[:7], d.qvel[:7] = cols["q_rad"][i], cols["qd_meas_rad_s"][i]
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
+
+
 def bench_controller(states: list[tuple[Scenario, dict[str, np.ndarray]]]) -> dict[str, Any]:
     """Per-update wall times [µs] of the fast and reference controllers and of mink."""
     from safety_sim.control.controller import VelocityQpController
@@ -133,27 +140,32 @@ def bench_controller(states: list[tuple[Scenario, dict[str, np.ndarray]]]) -> di
             ),
         }
         mink_solve = _mink_solver(loop)
-        for i in range(len(cols["t_s"])):
-            q, qd, bound = cols["q_rad"][i], cols["qd_meas_rad_s"][i], cols["qd_bound_rad_s"][i]
-            d.qpos[:7], d.qvel[:7] = q, qd
-            mujoco.mj_kinematics(m, d)
-            mujoco.mj_comPos(m, d)
-            tau = float(cols["t_s"][i])
-            outs = {}
-            for name, c in ctrls.items():
-                c.reference.seek(tau)
+        n = len(cols["t_s"])
+
+        # One pass over the states per implementation (as in a loop, where one controller
+        # runs every step), so that one's working set does not evict the other's; the update
+        # inside the loop, between physics and sensing, is reported from the loop runs.
+        cmds: dict[str, list[np.ndarray]] = {"fast": [], "reference": []}
+        for name, c in ctrls.items():
+            for i in range(n):
+                _set_state(m, d, cols, i)
+                c.reference.seek(float(cols["t_s"][i]))
                 c.last_cmd_rad_s = cols["qd_cmd_rad_s"][i].copy()
+                q, qd, bound = cols["q_rad"][i], cols["qd_meas_rad_s"][i], cols["qd_bound_rad_s"][i]
                 t0 = time.perf_counter()
-                outs[name] = c.update(d, q, qd, bound, 0.001)
+                out = c.update(d, q, qd, bound, 0.001)
                 times[name].append((time.perf_counter() - t0) * 1e6)
-            ref = ctrls["reference"].reference.peek()
+                cmds[name].append(out.qd_cmd_rad_s)
+        ref_traj = ctrls["reference"].reference
+        for i in range(n):
+            _set_state(m, d, cols, i)
+            ref_traj.seek(float(cols["t_s"][i]))
+            ref = ref_traj.peek()
             t0 = time.perf_counter()
-            mink_solve(q, ref, bound)
+            mink_solve(cols["q_rad"][i], ref, cols["qd_bound_rad_s"][i])
             times["mink"].append((time.perf_counter() - t0) * 1e6)
-            max_diff = max(
-                max_diff,
-                float(np.max(np.abs(outs["fast"].qd_cmd_rad_s - outs["reference"].qd_cmd_rad_s))),
-            )
+        diff = np.abs(np.array(cmds["fast"]) - np.array(cmds["reference"]))
+        max_diff = max(max_diff, float(diff.max()))
     res: dict[str, Any] = {
         k: {"median_us": float(np.median(v)), "p99_us": float(np.percentile(v, 99))}
         for k, v in times.items()
@@ -173,10 +185,10 @@ def bench_loop(duration_s: float) -> dict[str, Any]:
     base = dc.replace(load_scenario("paper_fig6_work_nearby"), duration_s=duration_s)
     out: dict[str, Any] = {}
     settings = {  # scenario, record, threaded sensing
-        "camera_512x424_record": (base, True, True),
-        "camera_512x424_record_inline": (base, True, False),
-        "camera_512x424_no_record": (base, False, True),
-        "camera_off_no_record": (_ground_truth(base, duration_s), False, True),
+        "camera_512x424_record": (base, True, False),
+        "camera_512x424_record_threaded": (base, True, True),
+        "camera_512x424_no_record": (base, False, False),
+        "camera_off_no_record": (_ground_truth(base, duration_s), False, False),
     }
     for name, (s, record, threaded) in settings.items():
         observers: list[Any] = []
@@ -221,6 +233,9 @@ def run_bench(duration_s: float, repeats: int, every: int) -> dict[str, Any]:
     loops = {
         k: {
             "real_time_factor": _stats([r[k]["real_time_factor"] for r in loop_runs]),
+            "controller_update_median_us": _stats(
+                [r[k]["controller_update_us"]["median"] for r in loop_runs]
+            ),
             "profile_s": loop_runs[-1][k]["profile_s"],
             "sensing_cost_ms": loop_runs[-1][k]["sensing_cost_ms"],
         }
@@ -254,6 +269,9 @@ def format_report(r: dict[str, Any]) -> str:
     lines.append("closed loop on paper_fig6_work_nearby, real-time factor (min / median / max)")
     for k, v in r["closed_loop"].items():
         lines.append(f"  {k:<32}{mmm(v['real_time_factor'], '{:.2f}')}")
+    lines.append("controller update inside those loops, medians [us] (min / median / max)")
+    for k, v in r["closed_loop"].items():
+        lines.append(f"  {k:<32}{mmm(v['controller_update_median_us'])}")
     lines.append(
         "where the time goes (last repeat, camera + recording): the loop's thread [s of wall"
         " time]; the sensor thread's own time apart"

@@ -6,8 +6,16 @@ The capture runs on a snapshot of the simulation state (``mj_copyData`` at the c
 second thread and is joined at the latest one step before it could be used: the readings, their
 order, the random draws (one frame in flight at a time, so the sensor's generator is drawn in the
 same order) and hence the whole run are exactly those of capturing in line
-(``tests/test_pipeline.py`` compares them). It pays off where the capture releases the GIL
-(``mj_multiRay``, numpy's array loops, numba ``nogil`` kernels) and there is a second core.
+(``tests/test_pipeline.py`` compares them).
+
+Measured on the 2-core reference machine it gains nothing (``python -m safety_sim bench`` shows
+threaded and inline side by side: 3.0-3.3× real time both): every MuJoCo call of the loop thread
+(``mj_step1``/``mj_step2``, ``mj_jacSite``, ``mju_boxQP``, ...) releases the GIL, the worker
+takes it for its numpy glue between compiled sections, and the loop thread waits to get it back
+(its physics went from ~28 to ~95 µs per step) while the worker runs at half speed. So the
+runner captures in line by default; the threaded path is there for interpreters without a GIL
+(free-threaded CPython 3.13t+), where it should pay off, and a process-based pipeline is the
+way to gain on a GIL build.
 """
 
 from __future__ import annotations

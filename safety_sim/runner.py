@@ -319,12 +319,13 @@ def run_scenario(
     observers: list[RunObserver] | None = None,
     progress: bool = False,
     loop: ClosedLoop | None = None,
-    threaded_sensing: bool = True,
+    threaded_sensing: bool = False,
 ) -> dict[str, Any]:
     """Run one scenario; returns the summary (also written to ``out_dir/summary.json``).
 
     ``threaded_sensing`` captures sensor frames on a second thread while the loop goes on
     (:mod:`safety_sim.pipeline`; the run is identical either way), when there are two cores.
+    Off by default: under the GIL it gains nothing here (see the module's docstring).
 
     Ctrl-C ends the run early with ``"interrupted": true``; an exception is recorded as
     ``"error"`` and re-raised after the summary and the observers have been finalised.
