@@ -8,8 +8,9 @@ bit-identical to it; ``tests/test_sensing_kernels.py`` checks each one against t
 
 ``cache=True`` keeps the compiled code next to this file (first import after a change: ~1 s per
 kernel). Few arrays are passed per call: numba's dispatch costs ~0.25 us per array argument.
-``nogil=True``: the runner captures frames on a worker thread, so the control loop runs on
-while a kernel does (the kernels touch only their arguments).
+``nogil=True``: the runner can capture frames on a worker thread (``safety_sim.pipeline``,
+opt-in), and the control loop runs on while a kernel does (the kernels touch only their
+arguments).
 """
 
 from __future__ import annotations
