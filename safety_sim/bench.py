@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import dataclasses as dc
 import json
+import os
 import platform
 import statistics
 import sys
@@ -214,7 +215,16 @@ def bench_loop(duration_s: float) -> dict[str, Any]:
     return out
 
 
+def _load() -> list[float]:
+    """The machine's 1/5/15-minute load averages (how noisy the figures are likely to be)."""
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:  # not available on this platform
+        return []
+
+
 def run_bench(duration_s: float, repeats: int, every: int) -> dict[str, Any]:
+    load_before = _load()
     states = recorded_states(duration_s=min(duration_s, 8.0), every=every)
     ctrl_runs = [bench_controller(states) for _ in range(repeats)]
     loop_runs = [bench_loop(duration_s) for _ in range(repeats)]
@@ -242,7 +252,13 @@ def run_bench(duration_s: float, repeats: int, every: int) -> dict[str, Any]:
         for k in loop_runs[0]
     }
     return {
-        "machine": {"python": sys.version.split()[0], "platform": platform.platform()},
+        "machine": {
+            "python": sys.version.split()[0],
+            "platform": platform.platform(),
+            "cores": os.cpu_count(),
+            "load_average_before": load_before,
+            "load_average_after": _load(),
+        },
         "settings": {"duration_s": duration_s, "repeats": repeats, "state_stride": every},
         "controller": ctrl,
         "closed_loop": loops,
@@ -255,7 +271,10 @@ def format_report(r: dict[str, Any]) -> str:
     def mmm(s: dict[str, float], fmt: str = "{:.1f}") -> str:
         return " / ".join(fmt.format(s[k]) for k in ("min", "median", "max"))
 
+    mach = r["machine"]
     lines = [
+        f"machine: {mach['cores']} cores, load average (1/5/15 min) before"
+        f" {mach['load_average_before']}, after {mach['load_average_after']}",
         f"controller update over {c['states']} recorded states (min / median / max of the repeats)",
         f"  {'':<12}{'median [us]':>26}{'p99 [us]':>26}",
     ]

@@ -1,0 +1,33 @@
+"""``python -m safety_sim bench`` runs end to end and reports every figure issue 6 asks for."""
+
+import json
+
+from safety_sim.bench import main
+
+
+def test_bench_prints_and_writes_every_figure(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert main(["--duration", "0.4", "--repeats", "1", "--stride", "40", "--out", str(out)]) == 0
+    r = json.loads(out.read_text())
+    c = r["controller"]
+    for k in ("fast", "reference", "mink"):
+        assert c[k]["median_us"]["median"] > 0 and c[k]["p99_us"]["median"] > 0
+    assert c["mink_over_fast"]["median"] > 0
+    assert c["fast_vs_reference_max_cmd_diff_rad_s"] < 1e-4  # same commands
+    loops = r["closed_loop"]
+    assert set(loops) == {
+        "camera_512x424_record",
+        "camera_512x424_record_threaded",
+        "camera_512x424_no_record",
+        "camera_off_no_record",
+    }
+    for v in loops.values():
+        assert v["real_time_factor"]["median"] > 0
+        assert {"physics", "controller", "sensing", "recording"} <= set(v["profile_s"])
+    text = capsys.readouterr().out
+    assert "mink / fast" in text and "where the time goes" in text and "targets" in text
+
+
+def test_bench_rejects_bad_arguments(capsys):
+    assert main(["--repeats", "0"]) == 2
+    assert "--repeats" in capsys.readouterr().err
