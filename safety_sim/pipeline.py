@@ -72,6 +72,7 @@ class InlineCapture:
 
     def __init__(self, source: SeparationSource, rng: np.random.Generator) -> None:
         self.source, self.rng = source, rng
+        self._ready: Captured | None = None
 
     def submit(self, step: int, t_s: float, data: mujoco.MjData) -> None:
         t0 = time.perf_counter()
@@ -80,7 +81,7 @@ class InlineCapture:
         self._ready = Captured(reading, record, time.perf_counter() - t0)
 
     def collect(self, step: int, final: bool = False) -> Captured | None:
-        ready, self._ready = getattr(self, "_ready", None), None
+        ready, self._ready = self._ready, None
         return ready
 
     def close(self) -> None: ...
