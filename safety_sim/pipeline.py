@@ -8,11 +8,13 @@ order, the random draws (one frame in flight at a time, so the sensor's generato
 same order) and hence the whole run are exactly those of capturing in line
 (``tests/test_pipeline.py`` compares them).
 
-Measured on the 2-core reference machine it gains nothing (``python -m safety_sim bench`` shows
-threaded and inline side by side: 3.0-3.3× real time both): every MuJoCo call of the loop thread
+Measured on the 2-core reference machine it loses (``python -m safety_sim bench`` shows threaded
+and inline side by side: 3.74× against 4.48× real time with camera and recording): every MuJoCo
+call of the loop thread
 (``mj_step1``/``mj_step2``, ``mj_jacSite``, ``mju_boxQP``, ...) releases the GIL, the worker
 takes it for its numpy glue between compiled sections, and the loop thread waits to get it back
-(its physics went from ~28 to ~95 µs per step) while the worker runs at half speed. So the
+(its physics went from ~16 to ~75 µs per step) while the worker runs at half speed. An
+interrupted threaded run drops the frame in flight (an inline run has delivered it). So the
 runner captures in line by default; the threaded path is there for interpreters without a GIL
 (free-threaded CPython 3.13t+), where it should pay off, and a process-based pipeline is the
 way to gain on a GIL build.

@@ -31,7 +31,7 @@ from safety_sim.expectations import check_expectations
 from safety_sim.ground_truth import ContactMonitor, footprint_distance, human_capsules
 from safety_sim.human import HumanMotion
 from safety_sim.metrics import round_floats, safety_metrics, task_metrics
-from safety_sim.pipeline import Captured, make_capture
+from safety_sim.pipeline import Captured, ThreadedCapture, make_capture
 from safety_sim.policies import (
     BrakingQpPolicy,
     IsoSsmPolicy,
@@ -381,10 +381,12 @@ def run_scenario(
     capture = make_capture(
         loop.source, loop.rng, model, t_acq, dt, threaded=threaded_sensing and _cores() > 1
     )
+    threaded = isinstance(capture, ThreadedCapture)
 
     def deliver(got: Captured) -> float:
         """Hand a capture to the monitor and the observers; returns the observers' time [s]."""
-        prof["sensing_worker"] += got.cost_s
+        if threaded:  # in line, the capture's time is the loop's "sensing" already
+            prof["sensing_worker"] += got.cost_s
         if not got.reading.dropped:
             loop.monitor.push(got.reading)
         c = clock()
@@ -572,6 +574,8 @@ def summarise(
     summary["path_progress"] = loop.reference.path_progress_m
     summary["rate_limited_commands"] = loop.sim.robot.rate_limited_commands
     summary["torque_saturated_steps"] = loop.sim.robot.torque_saturated_count
+    # fast controller: mju_boxQP answers that needed restarts to reach the optimum
+    summary["qp_restarts"] = getattr(loop.controller, "restarts", 0)
     summary["frames_used"] = loop.monitor.frames_used
     sensing_summary = getattr(loop.source, "summary", None)
     if sensing_summary is not None:

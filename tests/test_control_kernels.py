@@ -1,5 +1,7 @@
 """The compiled controller kernels against the straightforward numpy / mink formulation."""
 
+from pathlib import Path
+
 import mujoco
 import numpy as np
 import pytest
@@ -8,6 +10,7 @@ from mink.lie import SO3
 from safety_sim.braking import PANDA_LIMITS
 from safety_sim.control import kernels as kn
 from safety_sim.control.controller import time_scaling
+from safety_sim.control.fast import solve_eq10
 from safety_sim.control.limits import (
     BrakingVelocityLimit,
     JointPositionLimit,
@@ -133,3 +136,52 @@ def test_clip_command_reports_nan_and_violations():
     assert W[kn.CMD, 3] == 1.0
     W[kn.X, 5] = np.nan
     assert kn.clip_command(W, 7) == np.inf
+
+
+def _stalls():
+    data = np.load(Path(__file__).parent / "data" / "boxqp_stalls.npz")
+    return [{k: data[k][i] for k in data.files} for i in range(len(data["P"]))]
+
+
+def test_kkt_residual_flags_answers_where_mju_boxqp_stopped_short():
+    """Eq. (10) problems recorded in teleop_nearby where one mju_boxQP call returned a point
+    0.1-0.8 rad/s from the optimum (bounded least squares, BVLS, gives the optimum)."""
+    for p in _stalls():
+        W = np.zeros((kn.N_ROWS, 7))
+        W[kn.C], W[kn.LO], W[kn.HI_QP] = p["c"], p["lower"], p["upper"]
+        W[kn.X] = p["x_raw"]
+        assert kn.kkt_residual(p["P"], W, 7) > 1e3 * kn.KKT_TOL
+        W[kn.X] = p["x_bvls"]
+        assert kn.kkt_residual(p["P"], W, 7) < kn.KKT_TOL
+
+
+def test_solve_eq10_restarts_to_the_optimum():
+    restarted = 0
+    for p in _stalls():
+        W = np.zeros((kn.N_ROWS, 7))
+        W[kn.C], W[kn.LO], W[kn.HI_QP], W[kn.X] = p["c"], p["lower"], p["upper"], p["x0"]
+        x, c, lo, hi = W[kn.X], W[kn.C], W[kn.LO], W[kn.HI_QP]
+        rank, restarts = solve_eq10(W, p["P"].copy(), np.zeros((7, 14)), x, c, lo, hi)
+        assert rank >= 0
+        np.testing.assert_allclose(x, p["x_bvls"], atol=1e-7)
+        restarted += restarts > 0
+    assert restarted > 0  # the recorded stalls still happen with one call
+
+
+def test_a_nan_braking_bound_makes_the_update_fall_back():
+    """np.minimum keeps a NaN; numba's min drops it: the kernels keep it explicitly."""
+    W, P, JJ = np.zeros((kn.N_ROWS, 7)), np.zeros((7, 7)), np.zeros((13, 7))
+    JJ[:6] = np.random.default_rng(4).normal(size=(6, 7))
+    K = np.zeros((kn.N_CONST, 7))
+    K[kn.Q_MAX_M], K[kn.Q_MIN_M], K[kn.CAP], K[kn.TWO_A] = 1.0, -1.0, 2.0, 20.0
+    K[kn.SCALARS, kn.INV_LOOKAHEAD] = 20.0
+    brake = np.full(7, 0.5)
+    brake[2] = np.nan
+    site = np.concatenate([np.zeros(3), np.eye(3).ravel()])
+    ref = np.concatenate([np.zeros(3), [1.0, 0, 0, 0], np.zeros(6)])
+    kn.qp_setup(JJ, site, ref, np.zeros(7), np.zeros(7), brake, np.zeros(7), K, P, W, True)
+    assert np.isnan(W[kn.LO, 2]) and np.isnan(W[kn.HI, 2])
+    assert kn.clip_command(W, 7) == np.inf
+    twist = np.ones(6)
+    jac = np.hstack([JJ[:6], np.zeros((6, 2))])
+    assert kn.jacobian_and_scaling(jac, np.arange(7), twist, brake, JJ, kn.MODULATE) == 0.0

@@ -79,3 +79,18 @@ def test_fast_controller_falls_back_on_failure(recorded, monkeypatch):
     out = c.update(d, loop.q0_rad, np.zeros(7), np.full(7, 2.0), 0.001)
     assert out.fallback and c.fallbacks == 1
     np.testing.assert_allclose(out.qd_cmd_rad_s, 0.5 - loop.limits.qdd_max_rad_s2 * 0.001)
+
+
+def test_a_nan_bound_falls_back_to_the_braking_stop(recorded):
+    s, _ = recorded
+    loop = ClosedLoop(dc.replace(s, controller=dc.replace(s.controller, implementation="fast")))
+    c, d = loop.controller, loop.sim.data
+    d.qpos[:7] = loop.q0_rad
+    mujoco.mj_kinematics(loop.scene.model, d)
+    mujoco.mj_comPos(loop.scene.model, d)
+    c.last_cmd_rad_s = np.full(7, 0.5)
+    bound = np.full(7, 2.0)
+    bound[3] = np.nan
+    out = c.update(d, loop.q0_rad, np.zeros(7), bound, 0.001)
+    assert out.fallback and out.alpha == 0.0
+    assert np.all(np.isfinite(out.qd_cmd_rad_s))

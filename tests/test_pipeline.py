@@ -5,6 +5,7 @@ import dataclasses as dc
 import numpy as np
 import pytest
 
+from safety_sim import pipeline, runner
 from safety_sim.pipeline import lead_steps
 from safety_sim.runner import run_scenario
 from safety_sim.scenario import load_scenario
@@ -33,6 +34,21 @@ def _run(s, threaded):
     return summary, grab
 
 
+@pytest.fixture(autouse=True)
+def two_cores(monkeypatch):
+    """The threaded path is taken only with two cores: make sure it is, and count its use."""
+    monkeypatch.setattr(runner, "_cores", lambda: 2)
+    built = []
+    original = pipeline.ThreadedCapture.__init__
+
+    def init(self, *a, **k):
+        built.append(self)
+        original(self, *a, **k)
+
+    monkeypatch.setattr(pipeline.ThreadedCapture, "__init__", init)
+    return built
+
+
 def _noisy_camera_run():
     """A camera run whose frames are noisy, drop pixels and frames, jitter and stop (outage):
     every random draw of the sensor's generator is exercised."""
@@ -49,12 +65,13 @@ def _noisy_camera_run():
 
 
 @pytest.mark.parametrize("sensing", ["camera", "ground_truth"])
-def test_threaded_capture_gives_the_inline_run(sensing):
+def test_threaded_capture_gives_the_inline_run(sensing, two_cores):
     s = _noisy_camera_run()
     if sensing == "ground_truth":
         s = dc.replace(s, sensing=dc.replace(s.sensing, source="ground_truth"))
     sum_a, a = _run(s, threaded=False)
     sum_b, b = _run(s, threaded=True)
+    assert len(two_cores) == 1  # the second run was threaded
     ca, cb = a.columns, b.columns
     for k in ca:
         if k not in IGNORED:
@@ -76,11 +93,13 @@ def test_threaded_capture_gives_the_inline_run(sensing):
     assert sensing == "ground_truth" or len(a.frames) > 0
 
 
-def test_the_comparison_can_fail():
-    """A different sensor seed changes the columns: equality above is not vacuous."""
+def test_the_comparison_can_fail(monkeypatch):
+    """Delivering frames late (a lead past t_acq) changes the run: equality above is not
+    vacuous, it holds because frames arrive before they are usable."""
     s = _noisy_camera_run()
     _, a = _run(s, threaded=False)
-    _, b = _run(dc.replace(s, seed=s.seed + 1), threaded=True)
+    monkeypatch.setattr(pipeline, "lead_steps", lambda t_acq_s, dt_s: 45)
+    _, b = _run(s, threaded=True)
     assert not np.array_equal(a.columns["d_sensed_m"], b.columns["d_sensed_m"])
 
 

@@ -59,9 +59,12 @@ def fallback_command(
     dt_s: float,
 ) -> FloatArray:
     """What is sent when a QP answer is rejected: the braking stop, kept inside the bounds
-    (widened to contain 0, so that stopping is always allowed)."""
+    (widened to contain 0, so that stopping is always allowed; a NaN bound constrains nothing,
+    so that joint brakes at q̈_max)."""
     stop = braking_stop(last_cmd_rad_s, limits, dt_s)
-    return np.clip(stop, np.minimum(lower, 0.0), np.maximum(upper, 0.0))
+    lo = np.where(np.isnan(lower), -np.inf, np.minimum(lower, 0.0))
+    hi = np.where(np.isnan(upper), np.inf, np.maximum(upper, 0.0))
+    return np.clip(stop, lo, hi)
 
 
 def time_scaling(

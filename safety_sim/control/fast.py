@@ -35,6 +35,40 @@ from safety_sim.control.task import TaskGains
 from safety_sim.trajectory import TimeScaledReference
 
 FloatArray = NDArray[np.float64]
+MAX_RESTARTS = 20  # of mju_boxQP from its own answer before the answer counts as a failure
+
+
+def solve_eq10(
+    W: FloatArray,
+    P: FloatArray,
+    R: FloatArray,
+    x: FloatArray,
+    c: FloatArray,
+    lower: FloatArray,
+    upper_qp: FloatArray,
+) -> tuple[int, int]:
+    """Eq. (10) by ``mju_boxQP``: x ← argmin ½ xᵀPx + cᵀx over [lower, upper_qp], warm-started
+    from x; ``x``, ``c``, ``lower``, ``upper_qp`` are the rows X, C, LO, HI_QP of ``W``, and
+    ``R`` the solver's (n, n + 7) workspace. Returns (rank, restarts); rank −1 is a failure.
+
+    mju_boxQP can stop short of the optimum on these ill-conditioned problems (ω_reg = 1e-7):
+    its answer is checked against the optimality conditions (``kernels.kkt_residual``) and the
+    solver restarted from it, which converges (2-5 restarts in the cases seen,
+    ``tests/data/boxqp_stalls.npz``); an answer still short after ``MAX_RESTARTS`` is rejected
+    like a failure (the braking-stop fallback).
+    """
+    n = x.shape[0]
+    rank = mujoco.mju_boxQP(x, R, None, P, c, lower, upper_qp)
+    restarts = 0
+    while rank >= 0:
+        residual = kn.kkt_residual(P, W, n)
+        if residual <= kn.KKT_TOL:
+            break
+        if restarts == MAX_RESTARTS or residual == np.inf:  # inf: NaN in the problem
+            return -1, restarts
+        rank = mujoco.mju_boxQP(x, R, None, P, c, lower, upper_qp)
+        restarts += 1
+    return rank, restarts
 
 
 class FastVelocityQpController:
@@ -59,6 +93,7 @@ class FastVelocityQpController:
         self.modulate = modulate
         self.q_reg_rad = limits.q_mid_rad  # the middle of the range, see VelocityQpController
         self.fallbacks = 0
+        self.restarts = 0  # mju_boxQP restarts from its own answer (see update)
         self.last_cmd_rad_s = np.zeros(n)
         # mj_jacSite writes the translational and rotational halves into rows of one array.
         self._jac = np.zeros((6, model.nv))
@@ -90,11 +125,6 @@ class FastVelocityQpController:
             K[kn.TWO_A] = 2.0 * pos.limits.qdd_max_rad_s2
             K[kn.SCALARS, kn.INV_LOOKAHEAD] = 1.0 / pos.lookahead_s
         self._K = K
-
-    # The task reads the same quantities as PoseTask; exposed for the runner (ee speed).
-    @property
-    def task(self) -> FastVelocityQpController:
-        return self
 
     def update(
         self,
@@ -137,7 +167,8 @@ class FastVelocityQpController:
             W,
             inline,
         )
-        rank = mujoco.mju_boxQP(self._x, self._R, None, self._P, self._c, self._lo, self._hi_qp)
+        rank, restarts = solve_eq10(W, self._P, self._R, self._x, self._c, self._lo, self._hi_qp)
+        self.restarts += restarts
         dev = kn.clip_command(W, n)
         out = W.copy()  # the outputs are rows of a fresh array, never overwritten later
         cmd = out[kn.CMD, :n]
@@ -160,6 +191,6 @@ class FastVelocityQpController:
             v_des_norm_m_s=float(out[kn.NORMS, kn.V_DES_NORM]),
             alpha=alpha,
             fallback=fallback,
-            solver_status=f"boxqp rank {rank}",
+            solver_status=f"boxqp rank {rank}, {restarts} restarts",
             update_s=time.perf_counter() - t0,
         )

@@ -33,6 +33,12 @@ INV_LOOKAHEAD, W_REG = range(2)
 HOLD, MODULATE, FULL_SPEED = 0, 1, 2
 FF_REG = 1e-6  # Tikhonov term of the feed-forward solve, as in time_scaling
 BOX_WIDEN = 1e-12  # mju_boxQP needs lower < upper strictly; see FastVelocityQpController
+# Largest violation of Eq. (10)'s optimality conditions accepted from mju_boxQP, relative to
+# 1 + max|c|. A converged answer reaches ~1e-15; with ω_reg = 1e-7 (condition numbers ~1e7)
+# the solver sometimes stops far from the optimum (residual ~1, seen in teleop_nearby), and
+# a restart from its own answer converges: see FastVelocityQpController.update.
+KKT_TOL = 1e-9
+AT_BOUND_RAD_S = 1e-10  # a joint this close to a bound counts as on it (moving it gains ~0)
 
 
 @njit(cache=True)
@@ -65,6 +71,9 @@ def jacobian_and_scaling(
         return 0.0
     if mode == FULL_SPEED:
         return 1.0
+    for i in range(n):
+        if qd_brake[i] != qd_brake[i]:  # a NaN bound: hold the reference (the update falls back)
+            return 0.0
     moving = False
     for r in range(6):
         if twist0[r] != 0.0:
@@ -187,8 +196,10 @@ def qp_setup(
             gap_lo = max(q[i] - K[Q_MIN_M, i], 0.0)
             b_hi = min(min(gap_hi * inv_la, math.sqrt(K[TWO_A, i] * gap_hi)), K[CAP, i])
             b_lo = min(min(gap_lo * inv_la, math.sqrt(K[TWO_A, i] * gap_lo)), K[CAP, i])
-            W[HI, i] = min(b_hi, qd_brake[i])
-            W[LO, i] = -min(b_lo, qd_brake[i])
+            # a NaN |q̇_brake| stays NaN (as np.minimum keeps it) so the update falls back
+            brake = qd_brake[i]
+            W[HI, i] = brake if brake != brake else min(b_hi, brake)
+            W[LO, i] = -brake if brake != brake else -min(b_lo, brake)
         lo, hi = W[LO, i], W[HI, i]
         W[HI_QP, i] = max(hi, lo + BOX_WIDEN)
         W[X, i] = min(max(last_cmd[i], lo), hi)
@@ -211,15 +222,41 @@ def qp_setup(
 
 
 @njit(cache=True)
+def kkt_residual(P: np.ndarray, W: np.ndarray, n: int) -> float:
+    """How far x = W[X] is from optimal for min ½ xᵀPx + cᵀx over the QP's box [LO, HI_QP]:
+    the largest violation of the optimality conditions by the gradient G = Px + c (G_i = 0 for
+    a free joint, G_i ≥ 0 at its lower bound, ≤ 0 at its upper; within ``AT_BOUND_RAD_S`` of a
+    bound counts as on it), relative to 1 + max|c|; inf for NaN. Zero-width boxes (a stopped
+    joint) have no condition."""
+    r, scale = 0.0, 1.0
+    for i in range(n):
+        scale = max(scale, 1.0 + abs(W[C, i]))
+    for i in range(n):
+        g = W[C, i]
+        for k in range(n):
+            g += P[i, k] * W[X, k]
+        x, lo, hi = W[X, i], W[LO, i], W[HI_QP, i]
+        if not (g == g and x == x):
+            return np.inf
+        at_lo, at_hi = x <= lo + AT_BOUND_RAD_S, x >= hi - AT_BOUND_RAD_S
+        if at_lo and at_hi:
+            continue
+        v = max(0.0, -g) if at_lo else (max(0.0, g) if at_hi else abs(g))
+        r = max(r, v)
+    return r / scale
+
+
+@njit(cache=True)
 def clip_command(W: np.ndarray, n: int) -> float:
     """The command = the QP's answer clipped into the true box (row CMD); returns how far the
-    answer was outside it [rad/s] (inf for NaN), so one comparison detects every failure."""
+    answer was outside it [rad/s] (inf when the answer or a bound is NaN), so one comparison
+    detects every failure. Row CMD is complete only when the result is finite."""
     dev = 0.0
     for i in range(n):
-        x = W[X, i]
-        if x != x:
+        x, lo, hi = W[X, i], W[LO, i], W[HI, i]
+        if x != x or lo != lo or hi != hi:
             return np.inf
-        c = min(max(x, W[LO, i]), W[HI, i])
+        c = min(max(x, lo), hi)
         W[CMD, i] = c
         dev = max(dev, abs(c - x))
     return dev
