@@ -50,6 +50,8 @@ def solve_eq10(
     """Eq. (10) by ``mju_boxQP``: x ← argmin ½ xᵀPx + cᵀx over [lower, upper_qp], warm-started
     from x; ``x``, ``c``, ``lower``, ``upper_qp`` are the rows X, C, LO, HI_QP of ``W``, and
     ``R`` the solver's (n, n + 7) workspace. Returns (rank, restarts); rank −1 is a failure.
+    With rank ≥ 0, W's row CMD holds the answer clipped into the true box and NORMS[OUT_OF_BOX]
+    how far outside it the answer was.
 
     mju_boxQP can stop short of the optimum on these ill-conditioned problems (ω_reg = 1e-7):
     its answer is checked against the optimality conditions (``kernels.kkt_residual``) and the
@@ -61,7 +63,7 @@ def solve_eq10(
     rank = mujoco.mju_boxQP(x, R, None, P, c, lower, upper_qp)
     restarts = 0
     while rank >= 0:
-        residual = kn.kkt_residual(P, W, n)
+        residual = kn.check_answer(P, W, n)  # also clips the answer into row CMD
         if residual <= kn.KKT_TOL:
             break
         if restarts == MAX_RESTARTS or residual == np.inf:  # inf: NaN in the problem
@@ -169,7 +171,7 @@ class FastVelocityQpController:
         )
         rank, restarts = solve_eq10(W, self._P, self._R, self._x, self._c, self._lo, self._hi_qp)
         self.restarts += restarts
-        dev = kn.clip_command(W, n)
+        dev = W[kn.NORMS, kn.OUT_OF_BOX] if rank >= 0 else np.inf
         out = W.copy()  # the outputs are rows of a fresh array, never overwritten later
         cmd = out[kn.CMD, :n]
         # One check covers failure, NaN (dev is inf) and bound violations.

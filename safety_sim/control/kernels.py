@@ -20,8 +20,8 @@ from numba import njit
 # Rows of the per-step work array ``W`` [rad/s unless noted], shape (N_ROWS, max(n, 6)).
 LO, HI, HI_QP, X, C, CMD, ERR, V_DES, EE_POS, NORMS = range(10)
 N_ROWS = 10
-# Columns of the NORMS row [m, m/s, m/s].
-TRACKING_ERROR, EE_SPEED, V_DES_NORM = range(3)
+# Columns of the NORMS row [m, m/s, m/s, rad/s].
+TRACKING_ERROR, EE_SPEED, V_DES_NORM, OUT_OF_BOX = range(4)
 # Rows of the constant array ``K``, shape (N_CONST, n).
 # KP holds K_p (6,) of Eq. (7) in its first 6 columns; KP_REG and KP_REG_Q_REG are K_reg and
 # K_reg q_reg of Eq. (9).
@@ -260,3 +260,11 @@ def clip_command(W: np.ndarray, n: int) -> float:
         W[CMD, i] = c
         dev = max(dev, abs(c - x))
     return dev
+
+
+@njit(cache=True)
+def check_answer(P: np.ndarray, W: np.ndarray, n: int) -> float:
+    """``clip_command`` (row CMD, its deviation into NORMS[OUT_OF_BOX]) and ``kkt_residual`` of
+    the QP's answer in one call (one dispatch less per control step); returns the residual."""
+    W[NORMS, OUT_OF_BOX] = clip_command(W, n)
+    return kkt_residual(P, W, n)
