@@ -55,9 +55,9 @@ def solve_eq10(
 
     mju_boxQP can stop short of the optimum on these ill-conditioned problems (ω_reg = 1e-7):
     its answer is checked against the optimality conditions (``kernels.kkt_residual``) and the
-    solver restarted from it, which converges (2-5 restarts in the cases seen,
-    ``tests/data/boxqp_stalls.npz``); an answer still short after ``MAX_RESTARTS`` is rejected
-    like a failure (the braking-stop fallback).
+    solver restarted from it, which converges (1-5 restarts in the cases seen,
+    ``tests/data/boxqp_stalls.npz``); an answer still short of ``KKT_ACCEPT`` after
+    ``MAX_RESTARTS`` is rejected like a failure (the braking-stop fallback).
     """
     n = x.shape[0]
     rank = mujoco.mju_boxQP(x, R, None, P, c, lower, upper_qp)
@@ -66,8 +66,10 @@ def solve_eq10(
         residual = kn.check_answer(P, W, n)  # also clips the answer into row CMD
         if residual <= kn.KKT_TOL:
             break
-        if restarts == MAX_RESTARTS or residual == np.inf:  # inf: NaN in the problem
+        if residual == np.inf:  # NaN in the problem
             return -1, restarts
+        if restarts == MAX_RESTARTS:
+            return (rank if residual <= kn.KKT_ACCEPT else -1), restarts
         rank = mujoco.mju_boxQP(x, R, None, P, c, lower, upper_qp)
         restarts += 1
     return rank, restarts

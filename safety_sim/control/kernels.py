@@ -33,11 +33,14 @@ INV_LOOKAHEAD, W_REG = range(2)
 HOLD, MODULATE, FULL_SPEED = 0, 1, 2
 FF_REG = 1e-6  # Tikhonov term of the feed-forward solve, as in time_scaling
 BOX_WIDEN = 1e-12  # mju_boxQP needs lower < upper strictly; see FastVelocityQpController
-# Largest violation of Eq. (10)'s optimality conditions accepted from mju_boxQP, relative to
-# 1 + max|c|. A converged answer reaches ~1e-15; with ω_reg = 1e-7 (condition numbers ~1e7)
-# the solver sometimes stops far from the optimum (residual ~1, seen in teleop_nearby), and
-# a restart from its own answer converges: see FastVelocityQpController.update.
-KKT_TOL = 1e-9
+# Violation of Eq. (10)'s optimality conditions, relative to 1 + max|c|, below which an answer
+# of mju_boxQP is taken as optimal. A converged answer reaches ~1e-15 (the rounding of Px + c is
+# ~1e-14); with ω_reg = 1e-7 (condition numbers ~1e7) the solver sometimes stops far from the
+# optimum (residual ~1, seen in teleop_nearby) and a restart from its own answer converges, see
+# fast.solve_eq10. In the flattest direction (eigenvalue 2 ω_reg) a residual r leaves the
+# answer ~r (1 + |c|) / (2 ω_reg) from the optimum: 1e-12 → ~2e-5 rad/s.
+KKT_TOL = 1e-12
+KKT_ACCEPT = 1e-6  # still accepted when the restarts run out (never seen); above: a failure
 AT_BOUND_RAD_S = 1e-10  # a joint this close to a bound counts as on it (moving it gains ~0)
 
 
