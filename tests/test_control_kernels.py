@@ -104,7 +104,23 @@ def test_qp_setup_is_eqs_7_9_10_and_the_limit_objects():
         ref = np.concatenate([rng.normal(size=3), quat_des[0], rng.normal(size=6)])
         last = rng.normal(size=7)
         qd = rng.normal(size=7)
-        err_m = kn.qp_setup(JJ, site, ref, q, qd, brake, last, K, P, W, True)
+        err_m = kn.qp_setup(
+            JJ,
+            site[None, :3],
+            site[None, 3:],
+            0,
+            ref[:3],
+            ref[3:7],
+            ref[7:],
+            q,
+            qd,
+            brake,
+            last,
+            K,
+            P,
+            W,
+            True,
+        )
         e = pose_error(ref[:3], SO3(wxyz=ref[3:7]), site[:3], quat_site[0])
         v_des = gains.kp_per_s * e + ref[7:]
         lo, hi = intersect(objects, LimitContext(q, np.zeros(7), brake, 1e-3), 7)
@@ -179,7 +195,24 @@ def test_a_nan_braking_bound_makes_the_update_fall_back():
     brake[2] = np.nan
     site = np.concatenate([np.zeros(3), np.eye(3).ravel()])
     ref = np.concatenate([np.zeros(3), [1.0, 0, 0, 0], np.zeros(6)])
-    kn.qp_setup(JJ, site, ref, np.zeros(7), np.zeros(7), brake, np.zeros(7), K, P, W, True)
+    zeros = np.zeros(7)
+    kn.qp_setup(
+        JJ,
+        site[None, :3],
+        site[None, 3:],
+        0,
+        ref[:3],
+        ref[3:7],
+        ref[7:],
+        zeros,
+        zeros,
+        brake,
+        zeros,
+        K,
+        P,
+        W,
+        True,
+    )
     assert np.isnan(W[kn.LO, 2]) and np.isnan(W[kn.HI, 2])
     assert kn.clip_command(W, 7) == np.inf
     twist = np.ones(6)

@@ -106,8 +106,6 @@ class FastVelocityQpController:
         self.jacobian = self._JJ[:6]
         self._P = np.zeros((n, n))
         self._R = np.zeros((n, n + 7))
-        self._site = np.zeros(12)  # position [m] then rotation matrix of the site
-        self._ref = np.zeros(13)  # desired position [m], orientation wxyz, twist (6,)
         self._W = np.zeros((kn.N_ROWS, max(n, 6)))
         W = self._W
         self._x, self._c = W[kn.X, :n], W[kn.C, :n]
@@ -147,12 +145,6 @@ class FastVelocityQpController:
             self._jac, self.dof_adr, self.reference.peek().twist, qd_brake_rad_s, self._JJ, mode
         )
         ref = self.reference.advance(alpha, dt_s)
-        site, r = self._site, self._ref
-        site[:3] = data.site_xpos[sid]
-        site[3:] = data.site_xmat[sid]
-        r[:3] = ref.pos_m
-        r[3:7] = ref.rot.wxyz
-        r[7:] = ref.twist
         inline = self._inline
         if not inline:
             ctx = LimitContext(q_rad, qd_rad_s, qd_brake_rad_s, dt_s)
@@ -160,8 +152,12 @@ class FastVelocityQpController:
         W = self._W
         err_m = kn.qp_setup(
             self._JJ,
-            site,
-            r,
+            data.site_xpos,
+            data.site_xmat,
+            sid,
+            ref.pos_m,
+            ref.rot.wxyz,
+            ref.twist,
             q_rad,
             qd_rad_s,
             qd_brake_rad_s,

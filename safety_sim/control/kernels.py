@@ -160,8 +160,12 @@ def rotation_error(xmat: np.ndarray, quat_des: np.ndarray, out: np.ndarray) -> N
 @njit(cache=True)
 def qp_setup(
     JJ: np.ndarray,
-    site: np.ndarray,
-    ref: np.ndarray,
+    site_xpos: np.ndarray,
+    site_xmat: np.ndarray,
+    site_id: int,
+    pos_des: np.ndarray,
+    quat_des: np.ndarray,
+    twist_des: np.ndarray,
     q: np.ndarray,
     qd: np.ndarray,
     qd_brake: np.ndarray,
@@ -174,9 +178,11 @@ def qp_setup(
     """Eqs. (7), (9) and the Hessian and gradient of Eq. (10), and the box; returns the
     end-effector position error [m].
 
-    ``site`` (12,): the site position [m] then its rotation matrix; ``ref`` (13,): the desired
-    position [m], orientation (wxyz) and twist ξ_d (6,) (already scaled by α); ``q``, ``qd`` the
-    measured joint positions [rad] and velocities [rad/s] (7,). Writes into ``W``:
+    ``site_xpos`` (nsite, 3) [m] and ``site_xmat`` (nsite, 9): MjData's site poses, read at
+    ``site_id`` (passed whole: cheaper than copying the row out); ``pos_des`` [m] (3,),
+    ``quat_des`` (wxyz) and ``twist_des`` ξ_d (6,) (already scaled by α): the reference;
+    ``q``, ``qd`` the measured joint positions [rad] and velocities [rad/s] (7,). Writes into
+    ``W``:
     the tracking error and v_des = K_p e + ξ_d (rows ERR, V_DES), the site position (EE_POS), the
     bounds (LO, HI; computed here when ``inline_bounds``: Table I velocity ∩ joint-position
     look-ahead ∩ |q̇_brake| of Eq. (6), as the three limit objects; given otherwise), the QP's
@@ -188,11 +194,11 @@ def qp_setup(
     n = q.shape[0]
     inv_la, w = K[SCALARS, INV_LOOKAHEAD], K[SCALARS, W_REG]
     for r in range(3):
-        W[ERR, r] = ref[r] - site[r]
-        W[EE_POS, r] = site[r]
-    rotation_error(site[3:12], ref[3:7], W[ERR, 3:6])
+        W[ERR, r] = pos_des[r] - site_xpos[site_id, r]
+        W[EE_POS, r] = site_xpos[site_id, r]
+    rotation_error(site_xmat[site_id], quat_des, W[ERR, 3:6])
     for r in range(6):
-        W[V_DES, r] = K[KP, r] * W[ERR, r] + ref[7 + r]
+        W[V_DES, r] = K[KP, r] * W[ERR, r] + twist_des[r]
     for i in range(n):
         if inline_bounds:
             gap_hi = max(K[Q_MAX_M, i] - q[i], 0.0)
