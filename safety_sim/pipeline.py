@@ -93,7 +93,9 @@ class ThreadedCapture:
     """Captures on a worker thread from a snapshot of ``data``; see the module docstring.
 
     ``submit`` at the capture step; ``collect`` every step returns the capture once it is due
-    (``lead_steps`` after its capture step, or at the next submit, or when ``final``).
+    (``lead_steps`` after its capture step, or at the next submit, or when ``final``). It sets
+    the process-wide ``sys.setswitchinterval`` while it lives: run one threaded loop at a time
+    per process.
     """
 
     def __init__(
@@ -149,4 +151,3 @@ def make_capture(
     if threaded and lead > 0:
         return ThreadedCapture(source, rng, model, lead)
     return InlineCapture(source, rng)
-
