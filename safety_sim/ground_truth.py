@@ -6,7 +6,7 @@ collision meshes, and measured joint velocities.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -18,30 +18,17 @@ from safety_sim.workspace import WorkspaceCircle
 FloatArray = NDArray[np.float64]
 
 
-@dataclass(frozen=True, init=False)
-class Capsules:
-    """Capsule segments in the world frame: endpoints a, b [m] (k, 3), radii [m] (k,)."""
+class Capsules(NamedTuple):
+    """Capsule segments in the world frame: endpoints a, b [m] (k, 3), radii [m] (k,).
+
+    A NamedTuple, as the other records built every control step (a frozen dataclass's
+    generated __init__ pays an object.__setattr__ per field)."""
 
     a_m: FloatArray
     b_m: FloatArray
     radius_m: FloatArray
     # [a; b] (2k, 3) when a_m and b_m are its halves (human_capsules): saves a concatenate
-    ends_m: FloatArray | None = field(default=None, repr=False, compare=False)
-
-    def __init__(
-        self,
-        a_m: FloatArray,
-        b_m: FloatArray,
-        radius_m: FloatArray,
-        ends_m: FloatArray | None = None,
-    ) -> None:
-        # The generated frozen __init__ pays an object.__setattr__ per field; at 1 kHz the
-        # instance dict is filled directly.
-        d = self.__dict__
-        d["a_m"] = a_m
-        d["b_m"] = b_m
-        d["radius_m"] = radius_m
-        d["ends_m"] = ends_m
+    ends_m: FloatArray | None = None
 
     @property
     def endpoints_m(self) -> FloatArray:

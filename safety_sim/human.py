@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -53,17 +54,11 @@ class HumanState:
     targets: dict[str, FloatArray | None]
 
 
-@dataclass(frozen=True, init=False)
-class BodyPose:
+class BodyPose(NamedTuple):
+    """A mocap body's pose (a NamedTuple: several are built every control step)."""
+
     pos_m: FloatArray  # (3,)
     quat_wxyz: FloatArray  # (4,)
-
-    def __init__(self, pos_m: FloatArray, quat_wxyz: FloatArray) -> None:
-        # The generated frozen __init__ pays an object.__setattr__ per field; five poses per
-        # step (1 kHz) are worth filling the instance dict directly.
-        d = self.__dict__
-        d["pos_m"] = pos_m
-        d["quat_wxyz"] = quat_wxyz
 
 
 def _yaw_quat(yaw: float) -> FloatArray:

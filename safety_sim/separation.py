@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import mujoco
 import numpy as np
@@ -121,9 +121,8 @@ class GroundTruthSource:
         )
 
 
-@dataclass(frozen=True, init=False)
-class SafetyState:
-    """What the braking layer knows at time t."""
+class SafetyState(NamedTuple):
+    """What the braking layer knows at time t (a NamedTuple: built every control step)."""
 
     distance_m: float  # d_s of the reading in use [m] (inf before any)
     t_col_s: float  # d_s / v_h [s]
@@ -131,25 +130,6 @@ class SafetyState:
     frame_age_s: float  # t − t_capture of the reading in use [s]
     stale: bool  # no usable reading younger than the stale timeout
     reading: SeparationReading | None
-
-    def __init__(
-        self,
-        distance_m: float,
-        t_col_s: float,
-        t_stop_available_s: float,
-        frame_age_s: float,
-        stale: bool,
-        reading: SeparationReading | None,
-    ) -> None:
-        # The generated frozen __init__ pays an object.__setattr__ per field; one per step
-        # (1 kHz) is worth filling the instance dict directly.
-        d = self.__dict__
-        d["distance_m"] = distance_m
-        d["t_col_s"] = t_col_s
-        d["t_stop_available_s"] = t_stop_available_s
-        d["frame_age_s"] = frame_age_s
-        d["stale"] = stale
-        d["reading"] = reading
 
 
 class SeparationMonitor:

@@ -340,19 +340,18 @@ def test_braking_bound_cache_equals_the_reference(lag):
         (Capsules, (np.zeros((2, 3)), np.ones((2, 3)), np.ones(2))),
     ],
 )
-def test_hand_written_inits_build_the_frozen_dataclass(cls, args):
-    """The 1 kHz dataclasses fill their instance dict in __init__: the same fields, in the same
-    order, the same object as the generated __init__ gives (replace, frozenness, repr)."""
-    import dataclasses
+def test_per_step_records_are_immutable_typed_records(cls, args):
+    """The 1 kHz records are NamedTuples (built every step; a frozen dataclass's generated
+    __init__ pays an object.__setattr__ per field): the fields in the constructor's order,
+    immutable, replaceable, with a readable repr."""
     import inspect
 
-    names = [f.name for f in dataclasses.fields(cls)]
+    names = list(cls._fields)
     assert list(inspect.signature(cls).parameters) == names
     obj = cls(*args)
     assert [getattr(obj, n) for n in names[: len(args)]] == list(args)
-    assert list(vars(obj)) == names
-    with pytest.raises(dataclasses.FrozenInstanceError):
+    with pytest.raises(AttributeError):
         setattr(obj, names[0], None)
-    other = dataclasses.replace(obj, **{names[0]: "x"})
+    other = obj._replace(**{names[0]: "x"})
     assert getattr(other, names[0]) == "x" and type(other) is cls
     assert repr(obj).startswith(cls.__name__ + "(")
