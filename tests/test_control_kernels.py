@@ -10,7 +10,7 @@ from mink.lie import SO3
 from safety_sim.braking import PANDA_LIMITS
 from safety_sim.control import kernels as kn
 from safety_sim.control.controller import time_scaling
-from safety_sim.control.fast import solve_eq10
+from safety_sim.control.fast import pack_constants, solve_eq10
 from safety_sim.control.limits import (
     BrakingVelocityLimit,
     JointPositionLimit,
@@ -85,12 +85,7 @@ def test_qp_setup_is_eqs_7_9_10_and_the_limit_objects():
     lim, gains = PANDA_LIMITS, TaskGains()
     pos = JointPositionLimit(lim)
     objects = [MaxVelocityLimit(lim), pos, BrakingVelocityLimit()]
-    K = np.zeros((kn.N_CONST, 7))
-    K[kn.Q_MAX_M], K[kn.Q_MIN_M] = lim.q_max_rad - pos.margin_rad, lim.q_min_rad + pos.margin_rad
-    K[kn.CAP], K[kn.TWO_A] = lim.qd_max_rad_s, 2.0 * lim.qdd_max_rad_s2
-    K[kn.KP_REG_Q_REG], K[kn.KP_REG] = gains.kp_reg_per_s * lim.q_mid_rad, gains.kp_reg_per_s
-    K[kn.KP, :6] = gains.kp_per_s
-    K[kn.SCALARS, kn.INV_LOOKAHEAD], K[kn.SCALARS, kn.W_REG] = 1 / pos.lookahead_s, gains.w_reg
+    K = pack_constants(lim, gains, pos)
     P, W, JJ = np.zeros((7, 7)), np.zeros((kn.N_ROWS, 7)), np.zeros((13, 7))
     for _ in range(300):
         # positions inside and beyond the joint limits, some bounds zero
@@ -188,9 +183,7 @@ def test_a_nan_braking_bound_makes_the_update_fall_back():
     """np.minimum keeps a NaN; numba's min drops it: the kernels keep it explicitly."""
     W, P, JJ = np.zeros((kn.N_ROWS, 7)), np.zeros((7, 7)), np.zeros((13, 7))
     JJ[:6] = np.random.default_rng(4).normal(size=(6, 7))
-    K = np.zeros((kn.N_CONST, 7))
-    K[kn.Q_MAX_M], K[kn.Q_MIN_M], K[kn.CAP], K[kn.TWO_A] = 1.0, -1.0, 2.0, 20.0
-    K[kn.SCALARS, kn.INV_LOOKAHEAD] = 20.0
+    K = pack_constants(PANDA_LIMITS, TaskGains(), JointPositionLimit(PANDA_LIMITS))
     brake = np.full(7, 0.5)
     brake[2] = np.nan
     site = np.concatenate([np.zeros(3), np.eye(3).ravel()])

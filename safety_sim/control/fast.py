@@ -38,6 +38,28 @@ FloatArray = NDArray[np.float64]
 MAX_RESTARTS = 20  # of mju_boxQP from its own answer before the answer counts as a failure
 
 
+def pack_constants(
+    limits: JointLimits, gains: TaskGains, position_limit: JointPositionLimit | None
+) -> FloatArray:
+    """The kernels' constant array K (rows named in :mod:`~safety_sim.control.kernels`): the
+    gains of Eqs. (7) and (9) with q_reg = the middle of the range, and, with
+    ``position_limit``, what the inline bounds need of Table I and of the joint-position
+    look-ahead (the three standard limits)."""
+    n = limits.n
+    K = np.zeros((kn.N_CONST, max(n, 6)))
+    K[kn.KP_REG_Q_REG] = gains.kp_reg_per_s * limits.q_mid_rad
+    K[kn.KP, :6] = gains.kp_per_s
+    K[kn.KP_REG] = gains.kp_reg_per_s
+    K[kn.SCALARS, kn.W_REG] = gains.w_reg
+    if position_limit is not None:
+        K[kn.Q_MAX_M] = limits.q_max_rad - position_limit.margin_rad
+        K[kn.Q_MIN_M] = limits.q_min_rad + position_limit.margin_rad
+        K[kn.CAP] = limits.qd_max_rad_s
+        K[kn.TWO_A] = 2.0 * position_limit.limits.qdd_max_rad_s2
+        K[kn.SCALARS, kn.INV_LOOKAHEAD] = 1.0 / position_limit.lookahead_s
+    return K
+
+
 def solve_eq10(
     W: FloatArray,
     P: FloatArray,
@@ -103,7 +125,6 @@ class FastVelocityQpController:
         self._jac = np.zeros((6, model.nv))
         self._jacp, self._jacr = self._jac[:3], self._jac[3:]
         self._JJ = np.zeros((6 + n, n))  # J (rows 0-5) and JᵀJ (rows 6..)
-        self.jacobian = self._JJ[:6]
         self._P = np.zeros((n, n))
         self._R = np.zeros((n, n + 7))
         self._W = np.zeros((kn.N_ROWS, max(n, 6)))
@@ -112,21 +133,9 @@ class FastVelocityQpController:
         self._lo, self._hi, self._hi_qp = W[kn.LO, :n], W[kn.HI, :n], W[kn.HI_QP, :n]
         std = [type(v) for v in velocity_limits]
         self._inline = std == [MaxVelocityLimit, JointPositionLimit, BrakingVelocityLimit]
-        K = np.zeros((kn.N_CONST, max(n, 6)))
-        g = self.gains
-        K[kn.KP_REG_Q_REG] = g.kp_reg_per_s * self.q_reg_rad
-        K[kn.KP, :6] = g.kp_per_s
-        K[kn.KP_REG] = g.kp_reg_per_s
-        K[kn.SCALARS, kn.W_REG] = g.w_reg
-        if self._inline:
-            pos = velocity_limits[1]
-            assert isinstance(pos, JointPositionLimit)
-            K[kn.Q_MAX_M] = limits.q_max_rad - pos.margin_rad
-            K[kn.Q_MIN_M] = limits.q_min_rad + pos.margin_rad
-            K[kn.CAP] = limits.qd_max_rad_s
-            K[kn.TWO_A] = 2.0 * pos.limits.qdd_max_rad_s2
-            K[kn.SCALARS, kn.INV_LOOKAHEAD] = 1.0 / pos.lookahead_s
-        self._K = K
+        pos = velocity_limits[1] if self._inline else None
+        assert pos is None or isinstance(pos, JointPositionLimit)
+        self._K = pack_constants(limits, self.gains, pos)
 
     def update(
         self,
