@@ -176,35 +176,6 @@ class SeparationMonitor:
         self._pending.append(reading)
 
     def state(self, t_s: float) -> SafetyState:
-        pending = self._pending
-        if pending and pending[0].t_usable_s <= t_s + 1e-12:
-            newest: SeparationReading | None = None
-            while pending and pending[0].t_usable_s <= t_s + 1e-12:
-                head = pending.popleft()
-                if self.current is None or head.t_capture_s >= self.current.t_capture_s:
-                    newest = head
-            if newest is not None:
-                self.current = newest
-                self.frames_used += 1
-        r = self.current
-        if r is None:  # nothing usable yet: assume the worst
-            return SafetyState(0.0, 0.0, 0.0, np.inf, True, None)
-        age = t_s - r.t_capture_s
-        stale = age > self.stale_timeout_s
-        t_col = r.distance_m / self.v_h_m_s
-        # available_stop_time (Eq. 4) inlined: max(0, t_col − Δt − subtracted time), 1 kHz
-        rule = self.rule
-        if rule == "paper" and not stale:
-            t_avail = max(0.0, t_col - self.dt_s - self.t_acq_s)
-        elif rule == "held":
-            held = max(age, self.t_acq_s + self.frame_period_s)
-            t_avail = max(0.0, t_col - self.dt_s - held)
-        else:
-            t_avail = max(0.0, t_col - self.dt_s - max(age, self.t_acq_s))
-        return SafetyState(r.distance_m, t_col, t_avail, age, stale, r)
-
-    def state_reference(self, t_s: float) -> SafetyState:
-        """The straightforward formulation of :meth:`state` (the tests compare them)."""
         newest: SeparationReading | None = None
         while self._pending and self._pending[0].t_usable_s <= t_s + 1e-12:
             head = self._pending.popleft()

@@ -27,7 +27,7 @@ from safety_sim.human import BodyPose, BodyPoses, HumanMotion, HumanScript, Phas
 from safety_sim.policies import BrakingQpPolicy, PolicyInput
 from safety_sim.robot import FrankaVelocityInterface, RateLimiter
 from safety_sim.scenario import SCENARIO_DIR, load_scenario
-from safety_sim.separation import SafetyState, SeparationMonitor, SeparationReading
+from safety_sim.separation import SafetyState
 from safety_sim.setup_ik import HOME_Q_RAD
 from safety_sim.sim import Simulation
 from safety_sim.workspace import WorkspaceCircle
@@ -297,22 +297,6 @@ def test_apply_accepts_int32_addresses(scene):
     mujoco.mj_forward(scene.model, robot.data)
     robot.apply(np.full(7, 0.1))
     assert np.all(np.isfinite(robot.data.ctrl))
-
-
-@pytest.mark.parametrize("rule", ["held", "conservative", "paper"])
-def test_monitor_state_equals_the_reference(rule):
-    rng = np.random.default_rng(5)
-    fast = SeparationMonitor(rule=rule, stale_timeout_s=0.1)
-    ref = SeparationMonitor(rule=rule, stale_timeout_s=0.1)
-    for i in range(4000):
-        t = i * 0.001
-        if i % 33 == 0 and rng.random() < 0.8:  # frames with gaps, some late and out of order
-            r = SeparationReading(t - rng.uniform(0, 0.05), 0.03, True, float(rng.uniform(0, 3)))
-            fast.push(r)
-            ref.push(r)
-        a, b = fast.state(t), ref.state_reference(t)
-        assert a == b and a.reading is b.reading
-    assert fast.frames_used == ref.frames_used > 50
 
 
 @pytest.mark.parametrize("lag", [True, False])
