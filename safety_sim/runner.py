@@ -14,6 +14,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from dataclasses import replace as dc_replace
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -295,9 +296,7 @@ class ClosedLoop:
         )
 
 
-def derive_columns(
-    cols: dict[str, np.ndarray], limits: Any, dt_s: float, t_acq_s: float
-) -> None:
+def derive_columns(cols: dict[str, np.ndarray], limits: Any, dt_s: float, t_acq_s: float) -> None:
     """Columns that follow from others, computed per batch instead of per step.
 
     ``qd_brake_rad_s`` is the braking envelope that holds whatever the timing rule: Eq. (5) at
@@ -313,6 +312,40 @@ def derive_columns(
     )
 
 
+# Configurations whose compiled kernels this process has loaded (see warm_up).
+_WARM: set[tuple[Any, ...]] = set()
+WARM_UP_S = 0.1  # simulated time of the throwaway run that loads the kernels [s]
+
+
+def _warm_key(scenario: Scenario) -> tuple[Any, ...]:
+    """What decides which kernels a run calls (and so has to load)."""
+    sn, c = scenario.sensing, scenario.controller
+    return (sn.source, sn.classifier, sn.capture, c.implementation, c.mode, c.timing_rule,
+            scenario.robot.mode, scenario.task.kind, len(scenario.other_humans) > 0)  # fmt: skip
+
+
+def warm_up(scenario: Scenario) -> float:
+    """Load the compiled kernels a run of ``scenario`` calls; returns the time it took [s].
+
+    numba loads a cached kernel from ``__pycache__`` at its first call (~0.3 s for a camera run
+    in all), which would otherwise land inside the first run's timed loop and lower its
+    real-time factor by ~20 % for a 6 s scenario. A throwaway run of ``WARM_UP_S`` on a fresh
+    ``ClosedLoop`` (the scene is cached) makes those calls; once per process and configuration.
+    It records nothing; if it fails, the real run reports the failure.
+    """
+    key = _warm_key(scenario)
+    if key in _WARM:
+        return 0.0
+    t0 = time.perf_counter()
+    short = dc_replace(scenario, duration_s=min(WARM_UP_S, scenario.duration_s))
+    try:
+        run_scenario(short, warm=False)
+    except Exception:  # noqa: BLE001 - the real run raises it again, with its summary
+        return time.perf_counter() - t0
+    _WARM.add(key)
+    return time.perf_counter() - t0
+
+
 def run_scenario(
     scenario: Scenario,
     out_dir: Path | None = None,
@@ -320,8 +353,13 @@ def run_scenario(
     progress: bool = False,
     loop: ClosedLoop | None = None,
     threaded_sensing: bool = False,
+    warm: bool = True,
 ) -> dict[str, Any]:
     """Run one scenario; returns the summary (also written to ``out_dir/summary.json``).
+
+    ``warm`` first loads the compiled kernels outside the timed loop (:func:`warm_up`); the
+    summary's ``warm_up_s`` says how long that took (it is part of ``wall_time_s``, not of
+    ``loop_wall_time_s``, from which the real-time factor is computed).
 
     ``threaded_sensing`` captures sensor frames on a second thread while the loop goes on
     (:mod:`safety_sim.pipeline`; the run is identical either way), when there are two cores.
@@ -332,6 +370,7 @@ def run_scenario(
     """
     observers = observers or []
     wall0 = time.perf_counter()
+    warm_up_s = warm_up(scenario) if warm else 0.0
     loop = loop or ClosedLoop(scenario)
     sim, model, ix = loop.sim, loop.scene.model, loop.scene.index
     data = sim.data
@@ -531,6 +570,7 @@ def run_scenario(
         wall_loop = time.perf_counter() - wall_loop0
         summary = summarise(loop, log, events, wall_loop, time.perf_counter() - wall0, min_sep)
         summary["profile_s"] = {k: round(v, 4) for k, v in prof.items()}
+        summary["warm_up_s"] = warm_up_s
         summary["interrupted"] = interrupted
         if error:
             summary["error"] = error
