@@ -152,6 +152,93 @@ def footprint_outline_xy(capsules: Capsules, n_per_disc: int = 16) -> FloatArray
     return (centres[:, None, :] + radii[:, None, None] * ring[None]).reshape(-1, 2)
 
 
+class HumanGroundTruth:
+    """Per control step, from ``MjData``: the footprint distance [m] (:func:`footprint_distance`)
+    and the human's speed [m/s], the fastest capsule endpoint's displacement since the previous
+    call over ``dt_s`` (0 at the first call).
+
+    One kernel per step (capsules, footprint and speed) instead of three calls and a few numpy
+    operations; :meth:`step_reference` is the straightforward formulation (the tests compare).
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        geoms: NDArray[np.int_],
+        circle: WorkspaceCircle,
+        dt_s: float,
+    ) -> None:
+        self.model, self.circle, self.dt_s = model, circle, dt_s
+        self.geoms = np.ascontiguousarray(geoms, dtype=np.int64)
+        self._centre = np.ascontiguousarray(circle.center_xy_m, dtype=float)
+        self._prev_ends = np.zeros((2 * len(geoms), 3))
+        self._have_prev = False
+        self._prev_reference: FloatArray | None = None
+
+    def step(self, data: mujoco.MjData) -> tuple[float, float]:
+        """(footprint distance [m], human speed [m/s]) at the state in ``data``."""
+        d_fp, speed = _human_step_kernel(
+            data.geom_xpos,
+            data.geom_xmat,
+            self.model.geom_size,
+            self.geoms,
+            self._centre,
+            self.circle.radius_m,
+            self._prev_ends,
+            self._have_prev,
+            self.dt_s,
+        )
+        self._have_prev = True
+        return d_fp, speed
+
+    def step_reference(self, data: mujoco.MjData) -> tuple[float, float]:
+        """The straightforward formulation of :meth:`step` (keeps its own previous endpoints)."""
+        caps = human_capsules_reference(self.model, data, self.geoms)
+        d_fp = footprint_distance_reference(caps, self.circle)
+        ends = caps.endpoints_m
+        speed = 0.0
+        if self._prev_reference is not None:
+            step = ends - self._prev_reference
+            speed = float(np.sqrt((step * step).sum(1).max())) / self.dt_s
+        self._prev_reference = ends
+        return d_fp, speed
+
+
+@njit(cache=True)
+def _human_step_kernel(
+    xpos: FloatArray,
+    xmat: FloatArray,
+    size: FloatArray,
+    geoms: NDArray[np.int64],
+    centre: FloatArray,
+    circle_radius_m: float,
+    prev_ends: FloatArray,
+    have_prev: bool,
+    dt: float,
+) -> tuple[float, float]:
+    """HumanGroundTruth.step: the capsules' endpoints (``_capsules_kernel``), the footprint
+    distance (``_footprint_kernel``) and the largest endpoint displacement since ``prev_ends``
+    (2k, 3) over ``dt`` [s], which it then overwrites with the new endpoints. The squares are
+    summed left to right, as numpy's ``(step * step).sum(1)`` does for three columns (the
+    runner's former ``einsum`` differed from both by an ulp at times)."""
+    ends, radius = _capsules_kernel(xpos, xmat, size, geoms)
+    k = len(radius)
+    d_fp = _footprint_kernel(ends[:k], ends[k:], radius, centre, circle_radius_m)
+    speed = 0.0
+    if have_prev:
+        worst = -np.inf
+        for i in range(2 * k):
+            d0 = ends[i, 0] - prev_ends[i, 0]
+            d1 = ends[i, 1] - prev_ends[i, 1]
+            d2 = ends[i, 2] - prev_ends[i, 2]
+            s = d0 * d0 + d1 * d1 + d2 * d2
+            if s > worst or s != s:  # np.max keeps NaN
+                worst = s
+        speed = np.sqrt(worst) / dt
+    prev_ends[:, :] = ends
+    return d_fp, speed
+
+
 class ContactMonitor:
     """Human-robot distance [m] with ``mj_geomDistance``, culled by bounding spheres.
 

@@ -235,12 +235,12 @@ class FrankaVelocityInterface:
 
     @property
     def q_rad(self) -> FloatArray:
-        """Measured joint positions [rad], shape (7,)."""
+        """Measured joint positions [rad], shape (7,), a new array (never a view of MjData)."""
         return self.data.qpos[self.qpos_adr]
 
     @property
     def qd_rad_s(self) -> FloatArray:
-        """Measured joint velocities [rad/s], shape (7,) (the simulator's state)."""
+        """Measured joint velocities [rad/s], shape (7,) (the simulator's state), a new array."""
         return self.data.qvel[self.dof_adr]
 
     @property

@@ -29,7 +29,7 @@ from safety_sim.control import (
 )
 from safety_sim.control.fast import FastVelocityQpController
 from safety_sim.expectations import check_expectations
-from safety_sim.ground_truth import ContactMonitor, footprint_distance, human_capsules
+from safety_sim.ground_truth import ContactMonitor, HumanGroundTruth
 from safety_sim.human import HumanMotion
 from safety_sim.metrics import round_floats, safety_metrics, task_metrics
 from safety_sim.pipeline import Captured, ThreadedCapture, make_capture
@@ -401,7 +401,7 @@ def run_scenario(
         learn(data, loop.rng)
     bar = Progress(scenario.duration_s, enabled=progress)
     period_steps = max(1, int(round(1.0 / (scenario.sensing.rate_hz * dt))))
-    prev_endpoints = None
+    human_truth = HumanGroundTruth(model, ix.human_geoms, loop.workspace, dt)
     min_sep = np.inf
     flushed = 0
     was_stale = True  # the bring-up before the first frame is not a stale-sensor event
@@ -444,15 +444,7 @@ def run_scenario(
             c1 = clock()
             sim.begin_step()
             c2 = clock()
-            caps = human_capsules(model, data, ix.human_geoms)
-            d_fp = footprint_distance(caps, loop.workspace)
-            ends = caps.endpoints_m
-            if prev_endpoints is None:
-                h_speed = 0.0
-            else:
-                step = ends - prev_endpoints
-                h_speed = float(np.sqrt(np.einsum("ij,ij->i", step, step).max())) / dt
-            prev_endpoints = ends
+            d_fp, h_speed = human_truth.step(data)
             d3 = loop.contact.capped_distance(data, CONTACT_NEAR_M)
             if i % EXACT_DISTANCE_EVERY == 0 and d3 >= CONTACT_NEAR_M:
                 # min(true distance, min_sep so far): only pairs that could lower the minimum
@@ -480,7 +472,7 @@ def run_scenario(
                     kind = "stale_sensor" if safety.stale else "sensor_recovered"
                     emit(Event(t, kind, f"frame age {safety.frame_age_s:.3f} s"))
                 was_stale = safety.stale
-            q, qd = sim.robot.q_rad.copy(), sim.robot.qd_rad_s.copy()
+            q, qd = sim.robot.q_rad, sim.robot.qd_rad_s  # new arrays (fancy-indexed)
             if safety.reading is None:
                 # Sensor bring-up, in every mode: the cell holds until a first frame is usable.
                 bound = np.zeros(loop.limits.n)

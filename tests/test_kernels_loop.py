@@ -339,3 +339,26 @@ def test_per_step_records_are_immutable_typed_records(cls, args):
     other = obj._replace(**{names[0]: "x"})
     assert getattr(other, names[0]) == "x" and type(other) is cls
     assert repr(obj).startswith(cls.__name__ + "(")
+
+
+def test_human_ground_truth_step_equals_its_reference_over_random_walks():
+    from safety_sim.ground_truth import HumanGroundTruth
+
+    rng = np.random.default_rng(7)
+    for _ in range(40):
+        ngeom = int(rng.integers(3, 20))
+        k = int(rng.integers(1, ngeom))
+        geoms = rng.choice(ngeom, k, replace=False)
+        model = SimpleNamespace(geom_size=rng.uniform(0.0, 0.5, (ngeom, 3)))
+        circle = WorkspaceCircle(rng.uniform(-1, 1, 2), float(rng.uniform(0.1, 1.5)), 0.0, 0.0)
+        truth = HumanGroundTruth(model, geoms, circle, dt_s=1e-3)
+        xpos = rng.uniform(-2, 2, (ngeom, 3))
+        xmat = np.tile(np.eye(3).ravel(), (ngeom, 1))
+        speeds = []
+        for _step in range(30):
+            xpos = xpos + rng.normal(scale=1e-3, size=xpos.shape) * (rng.random() < 0.8)
+            data = SimpleNamespace(geom_xpos=xpos, geom_xmat=xmat)
+            fast, ref = truth.step(data), truth.step_reference(data)
+            assert fast == ref
+            speeds.append(fast[1])
+        assert speeds[0] == 0.0 and max(speeds) > 0.0

@@ -78,3 +78,13 @@ def test_ideal_mode_integrates_exactly(scene):
     np.testing.assert_allclose(sim.robot.q_rad, HOME_Q_RAD + 0.1 * cmd, atol=1e-12)
     np.testing.assert_allclose(sim.robot.qd_rad_s, cmd)
     assert sim.time_s == pytest.approx(0.1)
+
+
+def test_measured_state_is_a_snapshot_not_a_view(scene):
+    """The runner keeps q and qd of step k after stepping: they must not follow MjData."""
+    sim = _sim(scene, "torque")
+    q, qd = sim.robot.q_rad, sim.robot.qd_rad_s
+    assert not np.shares_memory(q, sim.data.qpos) and not np.shares_memory(qd, sim.data.qvel)
+    before = q.copy()
+    sim.data.qpos[sim.robot.qpos_adr] += 0.1
+    assert np.array_equal(q, before)
