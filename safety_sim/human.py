@@ -13,7 +13,12 @@ from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
 from numpy.typing import NDArray
+
+from safety_sim.errors import SafetySimError
 
 FloatArray = NDArray[np.float64]
 
@@ -171,6 +176,188 @@ def _floats3(v: FloatArray | None) -> tuple[float, float, float] | None:
     return None if v is None else (float(v[0]), float(v[1]), float(v[2]))
 
 
+@intrinsic
+def _fma(typingctx, a, b, c):  # type: ignore[no-untyped-def]
+    """a * b + c rounded once (LLVM's ``fma``: one instruction on FMA hardware, else libm's)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        f64 = ir.DoubleType()
+        fnty = ir.FunctionType(f64, [f64, f64, f64])
+        fn = builder.module.declare_intrinsic("llvm.fma", [f64], fnty)
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+@njit(cache=True)
+def _fma_py(a: float, b: float, c: float) -> float:
+    return _fma(a, b, c)  # type: ignore[call-arg]  # typingctx is numba's, not an argument
+
+
+_DOT_ORDER: list[int] = []  # once known: 1 = fused, 0 = plain, -1 = neither
+
+
+def _dot_order() -> int:
+    """How numpy's ``v.dot(v)`` (``np.linalg.norm``'s BLAS ddot) sums a 3-vector, found once by
+    probing: 1 when as ``fma(z, z, fma(y, y, x * x))`` (OpenBLAS's scalar tail compiled with FMA
+    contraction: this host), 0 when as ``x * x + y * y + z * z``, -1 when as neither.
+
+    It is the one operation of ``_arm_geometry`` that numpy, not Python, performs; the plain sum
+    differs from the fused one by an ulp for about one vector in five."""
+    if not _DOT_ORDER:
+        probes = np.random.default_rng(0).normal(size=(256, 3))
+        fused = plain = True
+        for v in probes:
+            d = float(v.dot(v))
+            x, y, z = v.tolist()
+            plain = plain and d == x * x + y * y + z * z
+            fused = fused and d == _fma_py(z, z, _fma_py(y, y, x * x))
+        _DOT_ORDER.append(1 if fused else 0 if plain else -1)
+    return _DOT_ORDER[0]
+
+
+# _pose_blocks_kernel's per-phase table: HumanMotion._fast's floats, one row per phase.
+_T0, _DURATION, _X, _Y, _DX, _DY, _HEADING, _D_HEADING, _REACH, _AIMABLE, _TARGET = (
+    0, 1, 2, 3, 4, 5, 6, 7, 8, 10, 12
+)  # fmt: skip
+# _REACH + i, _AIMABLE + i (1.0 with a target), _TARGET + 3 * i + (0, 1, 2) per arm i
+_TABLE_COLUMNS = 18
+_WALK, _PAUSE, _TURN, _REACH_KIND, _RETRACT = range(len(PHASE_KINDS))
+_quat_from_to_kernel = njit(cache=True)(_quat_from_to_floats)  # the very same arithmetic
+_SHOULDER_OFFSETS_M = np.array([SHOULDER_OFFSET_M[arm] for arm in ARMS])  # (2, 3), as ARMS
+
+
+# The kernels index scalars only: an array view costs numba reference counting, ~10 ns each.
+@njit(cache=True)
+def _arm_rows_kernel(
+    out: FloatArray,
+    j: int,
+    row: int,
+    x: float,
+    y: float,
+    c: float,
+    sn: float,
+    offsets: FloatArray,
+    aimed: bool,
+    table: FloatArray,
+    k: int,
+    reach: float,
+    fused: bool,
+) -> None:
+    """``_arm_geometry`` then ``_arm_rows`` of arm ``i = (row - 1) // 2`` into ``out[j, row]``
+    and ``out[j, row + 1]`` (upper and lower arm, (x y z qw qx qy qz)); ``aimed`` stands for a
+    target that is not None (phase ``k``'s in ``table``)."""
+    i = (row - 1) // 2
+    ox, oy, oz = offsets[i, 0], offsets[i, 1], offsets[i, 2]
+    px = x + (c * ox + -sn * oy + 0.0 * oz)
+    py = y + (sn * ox + c * oy + 0.0 * oz)
+    pz = 0.0 + (0.0 * ox + 0.0 * oy + 1.0 * oz)
+    dirx, diry, dirz = 0.0, 0.0, -1.0
+    qw, qx, qy, qz = 1.0, 0.0, 0.0, 0.0
+    if aimed:
+        col = _TARGET + 3 * i
+        vx, vy, vz = table[k, col] - px, table[k, col + 1] - py, table[k, col + 2] - pz
+        if fused:
+            norm = math.sqrt(_fma(vz, vz, _fma(vy, vy, vx * vx)))  # type: ignore[call-arg]
+        else:
+            norm = math.sqrt(vx * vx + vy * vy + vz * vz)
+        if norm > 1e-6 and reach > 0.0:
+            bx, by, bz = vx / norm, vy / norm, vz / norm
+            cos_omega = 0.0 * bx + 0.0 * by + -1.0 * bz
+            cos_omega = cos_omega if cos_omega < 1.0 else 1.0  # Python's min(1.0, .)
+            cos_omega = cos_omega if cos_omega > -1.0 else -1.0  # max(-1.0, .)
+            omega = math.acos(cos_omega)
+            if omega < 1e-9:
+                dirx, diry, dirz = bx, by, bz
+            else:
+                wa, wb = math.sin((1 - reach) * omega), math.sin(reach * omega)
+                so = math.sin(omega)
+                dirx = (wa * 0.0 + wb * bx) / so
+                diry = (wa * 0.0 + wb * by) / so
+                dirz = (wa * -1.0 + wb * bz) / so
+            qw, qx, qy, qz = _quat_from_to_kernel(0.0, 0.0, -1.0, dirx, diry, dirz)
+    lx = px + UPPER_ARM_LENGTH_M * dirx
+    ly = py + UPPER_ARM_LENGTH_M * diry
+    lz = pz + UPPER_ARM_LENGTH_M * dirz
+    out[j, row, 0], out[j, row, 1], out[j, row, 2] = px, py, pz
+    out[j, row + 1, 0], out[j, row + 1, 1], out[j, row + 1, 2] = lx, ly, lz
+    for r in (row, row + 1):
+        out[j, r, 3], out[j, r, 4], out[j, r, 5], out[j, r, 6] = qw, qx, qy, qz
+
+
+@njit(cache=True)
+def _pose_blocks_kernel(
+    t_s: FloatArray,
+    ends_s: FloatArray,
+    table: FloatArray,
+    kinds: NDArray[np.int64],
+    arms: NDArray[np.int64],
+    offsets: FloatArray,
+    end_rows: FloatArray,
+    fused: bool,
+    out: FloatArray,
+) -> None:
+    """``HumanMotion._fast_poses`` (phases ``k < len(ends_s)``) or ``end_rows`` (after the
+    script) for every time of ``t_s`` [s] into ``out`` (n, 5, 7), operation for operation."""
+    n_phases, n_rows = ends_s.shape[0], end_rows.shape[0]
+    for j in range(t_s.shape[0]):
+        t = t_s[j]
+        k = 0
+        while k < n_phases and not t < ends_s[k]:  # HumanMotion._phase_index
+            k += 1
+        if k == n_phases:
+            for r in range(n_rows):
+                for col in range(7):
+                    out[j, r, col] = end_rows[r, col]
+            continue
+        t0, duration = table[k, _T0], table[k, _DURATION]
+        if duration <= 0:
+            s = 1.0
+        else:  # min(1.0, max(0.0, t - t0) / duration), with Python's min and max
+            elapsed = t - t0
+            elapsed = elapsed if elapsed > 0.0 else 0.0
+            s = elapsed / duration
+            s = s if s < 1.0 else 1.0
+        x, y, heading = table[k, _X], table[k, _Y], table[k, _HEADING]
+        reach_l, reach_r = table[k, _REACH], table[k, _REACH + 1]
+        kind, moving = kinds[k], -1  # moving: the arm of a reach or retract
+        if kind == _WALK:
+            x, y = x + s * table[k, _DX], y + s * table[k, _DY]
+        elif kind == _TURN:
+            heading = heading + s * table[k, _D_HEADING]
+        elif kind in (_REACH_KIND, _RETRACT):
+            moving = arms[k]
+            clipped = s if s > 0.0 else 0.0  # min(max(s, 0.0), 1.0)
+            clipped = 1.0 if clipped > 1.0 else clipped
+            e = 0.5 - 0.5 * math.cos(math.pi * clipped)
+            r = reach_l if moving == 0 else reach_r
+            r = r + e * (1.0 - r) if kind == _REACH_KIND else r * (1.0 - e)
+            if moving == 0:
+                reach_l = r
+            else:
+                reach_r = r
+        c, sn = math.cos(heading), math.sin(heading)
+        half = heading / 2
+        out[j, 0, 0], out[j, 0, 1], out[j, 0, 2] = x, y, 0.0
+        out[j, 0, 3], out[j, 0, 4], out[j, 0, 5] = math.cos(half), 0.0, 0.0
+        out[j, 0, 6] = math.sin(half)
+        for i in range(2):
+            reach = reach_l if i == 0 else reach_r
+            aimed = (reach > 0.0 or moving == i) and table[k, _AIMABLE + i] != 0.0
+            _arm_rows_kernel(out, j, 1 + 2 * i, x, y, c, sn, offsets, aimed, table, k, reach, fused)
+
+
+class _Timeline(NamedTuple):
+    """:func:`_pose_blocks_kernel`'s inputs for one script."""
+
+    ends_s: FloatArray  # (k,) end of each phase, summed as _phase_index sums it
+    table: FloatArray  # (k, _TABLE_COLUMNS) HumanMotion._fast's floats per phase
+    kinds: NDArray[np.int64]  # (k,) index in PHASE_KINDS (an unknown kind: a pause)
+    arms: NDArray[np.int64]  # (k,) the arm a reach or retract moves, 0 left, 1 right
+    end_rows: FloatArray  # (5, 7) the rows after the script
+
+
 class BodyPoses(dict[str, BodyPose]):
     """Poses by body name, also as one ``block`` [m, -] (k, 7) of rows (x, y, z, qw, qx, qy, qz)
     in the order of ``names`` (a new block per call; the poses' arrays are views of it or, for
@@ -269,6 +456,7 @@ class HumanMotion:
         ] = {}
         # Poses do not change during a pause or after the script: cache them per phase.
         self._static_cache: dict[tuple[int, str], dict[str, BodyPose]] = {}
+        self._timeline: _Timeline | None = None  # pose_blocks' kernel inputs, once needed
 
     @staticmethod
     def _duration(phase: Phase, state: HumanState) -> float:
@@ -326,6 +514,7 @@ class HumanMotion:
         that ``Simulation.set_human`` writes it in two assignments). It equals
         ``_poses(state(t_s), prefix)`` (the straightforward formulation, kept as the reference
         of the tests), computed with plain floats: a 1 kHz loop pays ~1 µs per numpy call.
+        :meth:`pose_blocks` gives the same rows for a whole run at once, ~30x cheaper per time.
         """
         k = self._phase_index(t_s)
         static = k == len(self._starts) or self.script.phases[k].kind == "pause"
@@ -338,6 +527,62 @@ class HumanMotion:
         if static:
             self._static_cache[(k, prefix)] = poses
         return poses
+
+    def pose_blocks(self, t_s: FloatArray) -> FloatArray:
+        """The poses of :meth:`body_poses` at every time of ``t_s`` [s], shape (n,), at once: the
+        human is scripted, so a run can compute them up front.
+
+        Returns:
+            (n, 5, 7) [m, -]: per time, per mocap body in the order of ``_BODY_NAMES`` (root,
+            upper and lower left arm, upper and lower right arm), (x, y, z, qw, qx, qy, qz).
+            Row ``j`` is bit-identical to ``body_poses(t_s[j]).block`` (the rows of the plain
+            dict that ``body_poses`` returns after the script): ``_pose_blocks_kernel`` repeats
+            ``_fast_poses``' operations in their order, with libm's sin/cos/acos as ``math``
+            calls them and the sum numpy's BLAS dot uses in the norm; after the script the
+            rows are ``_poses``' own.
+        """
+        t = np.ascontiguousarray(t_s, dtype=np.float64)
+        if t.ndim != 1:
+            raise SafetySimError(f"pose_blocks: t_s has shape {t.shape}, expected (n,)")
+        out = np.empty((t.shape[0], len(_BODY_NAMES), 7))
+        order = _dot_order()
+        if order < 0:  # no kernel reproduces this numpy's norm: the per-time path, exactly
+            for j, tj in enumerate(t.tolist()):
+                out[j] = np.array([np.concatenate(p) for p in self.body_poses(tj).values()])
+            return out
+        if self._timeline is None:
+            self._timeline = self._timeline_arrays()
+        ends, table, kinds, arms, end_rows = self._timeline
+        fused = order == 1
+        _pose_blocks_kernel(t, ends, table, kinds, arms, _SHOULDER_OFFSETS_M, end_rows, fused, out)
+        return out
+
+    def _timeline_arrays(self) -> _Timeline:
+        """``_pose_blocks_kernel``'s inputs: per phase its end [s] (as ``_phase_index`` sums
+        it), ``_fast``'s floats as a table row, kind code and moving arm; the rows after it."""
+        n = len(self._fast)
+        ends, table = np.empty(n), np.zeros((n, _TABLE_COLUMNS))
+        kinds, arms = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+        for k, (fast, phase, (t0, duration, _)) in enumerate(
+            zip(self._fast, self.script.phases, self._starts, strict=True)
+        ):
+            _, _, kind, x, y, dx, dy, heading, d_heading, reach, targets = fast
+            ends[k] = t0 + duration
+            row = table[k]
+            row[[_T0, _DURATION, _X, _Y, _DX, _DY, _HEADING, _D_HEADING]] = (
+                t0, duration, x, y, dx, dy, heading, d_heading
+            )  # fmt: skip
+            for i in (0, 1):
+                row[_REACH + i] = reach[i]
+                if targets[i] is not None:
+                    row[_AIMABLE + i] = 1.0
+                    row[_TARGET + 3 * i : _TARGET + 3 * i + 3] = targets[i]
+            # an unknown kind moves nothing in _fast_poses, like a pause
+            kinds[k] = PHASE_KINDS.index(kind) if kind in PHASE_KINDS else _PAUSE
+            arms[k] = 0 if phase.arm == "left" else 1
+        after = self._poses(self._end_state, "human_")
+        end_rows = np.array([np.concatenate(p) for p in after.values()])
+        return _Timeline(ends, table, kinds, arms, end_rows)
 
     def _fast_poses(self, k: int, t_s: float, prefix: str) -> BodyPoses:
         """``_poses(state(t_s), prefix)`` for phase ``k`` (running at ``t_s``), in plain floats.
