@@ -7,8 +7,10 @@ exact geometry); the :class:`SeparationMonitor` holds readings until they are us
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
@@ -18,16 +20,20 @@ from numpy.typing import NDArray
 
 from safety_sim.braking import available_stop_time
 from safety_sim.ground_truth import footprint_outline_xy, human_capsules
+from safety_sim.sensing import frame_kernels
 from safety_sim.sensing.ellipse import (
     Ellipse2D,
     ellipse_circle_distance,
     min_area_enclosing_ellipse,
+    normalised_angle,
 )
 from safety_sim.workspace import WorkspaceCircle
 
 FloatArray = NDArray[np.float64]
 TIMING_RULES = ("held", "conservative", "paper")
 V_HUMAN_M_S = 1.6  # ISO/TS 15066 walking speed used by the paper
+# The fit of every ellipse: min_area_enclosing_ellipse's defaults.
+_FIT_TOL, _FIT_MAX_ITER = 1e-7, 1000
 
 
 @dataclass(frozen=True)
@@ -52,22 +58,59 @@ class SeparationReading:
 def ellipse_separation(
     points_xy_m: FloatArray, circle: WorkspaceCircle
 ) -> tuple[float, Ellipse2D, FloatArray]:
-    """d_s [m], the circumscribed ellipse and its point nearest the circle (Sec. IV)."""
-    ellipse = min_area_enclosing_ellipse(points_xy_m)
+    """d_s [m], the circumscribed ellipse and its point nearest the circle (Sec. IV).
+
+    :func:`ellipse_separation_reference` in three compiled calls (``frame_kernels``): the same
+    d_s and ellipse up to rounding; inputs off the fit's main path (degenerate, invalid or not
+    converging) go to the reference itself, so its errors and warnings are unchanged.
+    """
+    try:
+        pts = np.ascontiguousarray(points_xy_m, dtype=np.float64)
+    except (TypeError, ValueError):
+        return ellipse_separation_reference(points_xy_m, circle)  # raises GeometryError
+    cx, cy = float(circle.center_xy_m[0]), float(circle.center_xy_m[1])
+    radius = float(circle.radius_m)
+    valid_circle = math.isfinite(cx) and math.isfinite(cy) and math.isfinite(radius)
+    if pts.ndim == 2 and pts.shape[1] == 2 and valid_circle and radius >= 0.0:
+        fit = frame_kernels.fit_axes(pts, _FIT_TOL, _FIT_MAX_ITER)
+        if fit[0] == frame_kernels.FIT_OK and fit[4] > 0.0:
+            angle = normalised_angle(float(fit[5]))
+            shape = np.array([fit[1], fit[2], math.cos(angle), math.sin(angle), fit[3], fit[4]])
+            res = frame_kernels.enclose_distance(pts, shape, np.array([cx, cy, radius]))
+            if res[0] == frame_kernels.FIT_OK:
+                ellipse = Ellipse2D(fit[1:3], res[1:3], angle)
+                nearest = res[4:6]
+                nearest.setflags(write=False)
+                return float(res[3]), ellipse, nearest
+    return ellipse_separation_reference(points_xy_m, circle)
+
+
+def ellipse_separation_reference(
+    points_xy_m: FloatArray, circle: WorkspaceCircle
+) -> tuple[float, Ellipse2D, FloatArray]:
+    """:func:`ellipse_separation` through the public geometry API (the tests' reference)."""
+    ellipse = min_area_enclosing_ellipse(points_xy_m, tol=_FIT_TOL, max_iter=_FIT_MAX_ITER)
     geo = ellipse_circle_distance(ellipse, circle.center_xy_m, circle.radius_m)
     return float(geo.distance_m), ellipse, np.asarray(geo.nearest_on_ellipse_xy)
 
 
+SeparationFn = Callable[[FloatArray, WorkspaceCircle], tuple[float, Ellipse2D, FloatArray]]
+
+
 def grouped_separation(
-    groups_xy_m: list[FloatArray], circle: WorkspaceCircle
+    groups_xy_m: list[FloatArray],
+    circle: WorkspaceCircle,
+    separation: SeparationFn = ellipse_separation,
 ) -> tuple[float, Ellipse2D, FloatArray]:
     """One ellipse per person (each group of points), d_s = the smallest distance (Sec. IV for
-    each human; a single ellipse around two people would be needlessly conservative)."""
+    each human; a single ellipse around two people would be needlessly conservative).
+
+    ``separation`` fits one group (:func:`ellipse_separation_reference` for the reference)."""
     best: tuple[float, Ellipse2D, FloatArray] | None = None
     for pts in groups_xy_m:
         if len(pts) == 0:
             continue
-        res = ellipse_separation(pts, circle)
+        res = separation(pts, circle)
         if best is None or res[0] < best[0]:
             best = res
     if best is None:

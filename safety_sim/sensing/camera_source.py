@@ -24,14 +24,14 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from safety_sim.ground_truth import footprint_outline_xy, human_capsules
+from safety_sim.ground_truth import Capsules, footprint_outline_xy, human_capsules
 from safety_sim.sensing.depth_camera import (
     CameraIntrinsics,
     DepthFrame,
     RayCastDepthCamera,
     SensorFaults,
 )
-from safety_sim.sensing.kernels import select_human_points
+from safety_sim.sensing.frame_kernels import footprint_outline, human_points_world
 from safety_sim.sensing.point_cloud import (
     BackgroundSubtractor,
     RobotSelfFilter,
@@ -39,7 +39,14 @@ from safety_sim.sensing.point_cloud import (
     deproject,
     human_label_mask,
 )
-from safety_sim.separation import SeparationReading, grouped_separation, split_by_owner
+from safety_sim.separation import (
+    SeparationFn,
+    SeparationReading,
+    ellipse_separation,
+    ellipse_separation_reference,
+    grouped_separation,
+    split_by_owner,
+)
 from safety_sim.workspace import WorkspaceCircle
 
 FloatArray = NDArray[np.float64]
@@ -111,6 +118,10 @@ class CameraSource:
         self._owner_of_geom = np.full(model.ngeom, -1, dtype=np.int64)
         self._owner_of_geom[human_geoms] = self.owner
         self._one_person = np.unique(self.owner).size == 1
+        # footprint_outline_xy's n-gon around the unit disc: its outline of a unit-radius point.
+        zero = np.zeros((1, 3))
+        unit = footprint_outline_xy(Capsules(zero, zero, np.ones(1)))  # the ring at a, then b
+        self._ring = np.ascontiguousarray(unit[: len(unit) // 2])
         self.latency_s = latency_s
         self.camera = RayCastDepthCamera(
             model, camera_id, config.intrinsics, n_threads=config.n_threads
@@ -140,13 +151,27 @@ class CameraSource:
         mujoco.mj_kinematics(self.model, data)
 
     def _true_distance(self, data: mujoco.MjData) -> float:
+        """d_s [m] of the human's exact footprint (:meth:`_true_distance_reference`, with the
+        outline from one kernel)."""
         caps = human_capsules(self.model, data, self.human_geoms)
-        outline = footprint_outline_xy(caps)
+        ends = caps.ends_m if caps.ends_m is not None else caps.endpoints_m
+        outline = footprint_outline(ends, caps.radius_m, self._ring)
+        return self._outline_distance(outline)
+
+    def _true_distance_reference(self, data: mujoco.MjData) -> float:
+        """d_s [m] of ``footprint_outline_xy`` of the human's capsules, fitted by the public
+        geometry API."""
+        caps = human_capsules(self.model, data, self.human_geoms)
+        return self._outline_distance(footprint_outline_xy(caps), ellipse_separation_reference)
+
+    def _outline_distance(
+        self, outline: FloatArray, separation: SeparationFn = ellipse_separation
+    ) -> float:
         if self._one_person:  # split_by_owner would return the outline itself
-            return grouped_separation([outline], self.circle)[0]
+            return separation(outline, self.circle)[0]
         n_ring = len(outline) // (2 * len(self.human_geoms))
         owner = np.repeat(np.concatenate([self.owner, self.owner]), n_ring)
-        return grouped_separation(split_by_owner(outline, owner), self.circle)[0]
+        return grouped_separation(split_by_owner(outline, owner), self.circle, separation)[0]
 
     def _in_outage(self, t_s: float) -> bool:
         return any(t0 <= t_s < t1 for t0, t1 in self.config.outages_s)
@@ -171,10 +196,16 @@ class CameraSource:
         if hits is not None and cfg.classifier == "ideal":
             # The human points of the mask pixels alone: the same points, in the same order, as
             # deproject(frame, human_label_mask(frame)) over the whole image.
-            p_cam, owner = select_human_points(
-                hits.pixel_index, hits.dist_m, hits.geom_id, self._owner_of_geom, self._grid_xy
+            # to_world(select_human_points(...)) and the XY copy, in one kernel.
+            points, xy, owner = human_points_world(
+                hits.pixel_index,
+                hits.dist_m,
+                hits.geom_id,
+                self._owner_of_geom,
+                self._grid_xy,
+                frame.camera_rot,
+                frame.camera_pos_m,
             )
-            points = to_world(p_cam, frame.camera_rot, frame.camera_pos_m)
         else:
             if cfg.classifier == "realistic":
                 assert self._background is not None
@@ -183,6 +214,7 @@ class CameraSource:
                 mask = human_label_mask(frame, self.human_geoms)
             cloud = deproject(frame, pixel_mask=mask)
             points = cloud.points_m
+            xy = np.ascontiguousarray(points[:, :2])  # the fit's checks are faster on it
             if cfg.classifier == "ideal":  # the tracker knows who is who: one ellipse per person
                 owner = self._owner_lut[cloud.geom_id]
             else:  # one cluster: conservative for several people
@@ -192,9 +224,10 @@ class CameraSource:
             reading = SeparationReading(t, latency, False, cfg.unseen_distance_m)
         else:
             one = self._one_person or cfg.classifier != "ideal"
-            xy = np.ascontiguousarray(points[:, :2])  # the fit's checks are faster on it
-            groups = [xy] if one else split_by_owner(xy, owner)
-            d, ellipse, nearest = grouped_separation(groups, self.circle)
+            if one:
+                d, ellipse, nearest = ellipse_separation(xy, self.circle)
+            else:
+                d, ellipse, nearest = grouped_separation(split_by_owner(xy, owner), self.circle)
             reading = SeparationReading(
                 t, latency, True, d, ellipse=ellipse, nearest_xy_m=nearest, points_m=points
             )

@@ -33,6 +33,7 @@ __all__ = [
     "SeparationGeometry",
     "ellipse_circle_distance",
     "min_area_enclosing_ellipse",
+    "normalised_angle",
     "point_ellipse_distance",
 ]
 
@@ -93,6 +94,17 @@ def _normalised_radius_sq(u: FloatArray, v: FloatArray, a: float, b: float) -> F
     return tu + tv
 
 
+def normalised_angle(angle_rad: float) -> float:
+    """A finite ellipse orientation [rad] moved by multiples of pi into ``[-pi/2, pi/2)``, as
+    :class:`Ellipse2D` stores it."""
+    angle = angle_rad
+    if not -math.pi / 2 <= angle < math.pi / 2:
+        angle = (angle + math.pi / 2) % math.pi - math.pi / 2
+        if angle >= math.pi / 2:  # rounding
+            angle -= math.pi
+    return angle
+
+
 @dataclass(frozen=True)
 class Ellipse2D:
     """A filled ellipse in the XY plane.
@@ -125,10 +137,7 @@ class Ellipse2D:
         angle = float(self.angle_rad)
         if not math.isfinite(angle):
             raise GeometryError(f"angle_rad must be finite, got {angle}")
-        if not -math.pi / 2 <= angle < math.pi / 2:
-            angle = (angle + math.pi / 2) % math.pi - math.pi / 2
-            if angle >= math.pi / 2:  # rounding
-                angle -= math.pi
+        angle = normalised_angle(angle)
         object.__setattr__(self, "center_m", _readonly(center))
         object.__setattr__(self, "semi_axes_m", _readonly(axes))
         object.__setattr__(self, "angle_rad", angle)
