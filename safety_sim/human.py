@@ -667,3 +667,46 @@ class HumanMotion:
             lower = shoulder + UPPER_ARM_LENGTH_M * direction
             poses[f"{prefix}lower_arm_{tag}"] = BodyPose(lower, q)
         return poses
+
+
+class HumanTimeline:
+    """The mocap poses of every human of a run, one row per control step, computed a chunk of
+    steps at a time by :meth:`HumanMotion.pose_blocks` instead of ``body_poses`` per step.
+
+    Args:
+        humans: (prefix, motion) per human (``safety_sim.scene.human_prefix``).
+        dt_s: control period [s]; step i is at t = i · dt_s, as the runner counts.
+        chunk_steps: steps computed per call (memory: 280 B per step and human).
+    """
+
+    def __init__(
+        self, humans: list[tuple[str, HumanMotion]], dt_s: float, chunk_steps: int = 1000
+    ) -> None:
+        self.humans, self.dt_s, self.chunk_steps = humans, dt_s, max(1, int(chunk_steps))
+        # mocap body names, in the order of a row's bodies
+        self.names: tuple[str, ...] = tuple(
+            name for prefix, _ in humans for name in HumanMotion._names(prefix)
+        )
+        self._start = -1  # first step of the chunk held
+        self._blocks = np.zeros((0, len(self.names), 7))
+        self._same = np.zeros(0, dtype=bool)  # row k equals the step before it
+
+    def block(self, step: int) -> FloatArray | None:
+        """Poses at step ``step`` [m, -], shape (bodies, 7), rows (x, y, z, qw, qx, qy, qz) in
+        the order of ``names``; ``None`` when they equal the previous step's (a pause), so
+        nothing needs writing. Steps are asked for in increasing order."""
+        k = step - self._start
+        if self._start < 0 or not 0 <= k < len(self._blocks):
+            self._compute(step)
+            k = 0
+        return None if self._same[k] else self._blocks[k]
+
+    def _compute(self, start: int) -> None:
+        steps = np.arange(start, start + self.chunk_steps)
+        t_s = steps * self.dt_s  # the floats of the runner's i * dt
+        blocks = np.concatenate([m.pose_blocks(t_s) for _, m in self.humans], axis=1)
+        same = np.zeros(len(blocks), dtype=bool)
+        same[1:] = np.all(blocks[1:] == blocks[:-1], axis=(1, 2))
+        if len(self._blocks) and start == self._start + len(self._blocks):
+            same[0] = bool(np.array_equal(blocks[0], self._blocks[-1]))
+        self._start, self._blocks, self._same = start, blocks, same

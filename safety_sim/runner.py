@@ -30,7 +30,7 @@ from safety_sim.control import (
 from safety_sim.control.fast import FastVelocityQpController
 from safety_sim.expectations import check_expectations
 from safety_sim.ground_truth import ContactMonitor, HumanGroundTruth
-from safety_sim.human import HumanMotion
+from safety_sim.human import HumanMotion, HumanTimeline
 from safety_sim.metrics import round_floats, safety_metrics, task_metrics
 from safety_sim.pipeline import Captured, ThreadedCapture, make_capture
 from safety_sim.policies import (
@@ -402,6 +402,7 @@ def run_scenario(
     bar = Progress(scenario.duration_s, enabled=progress)
     period_steps = max(1, int(round(1.0 / (scenario.sensing.rate_hz * dt))))
     human_truth = HumanGroundTruth(model, ix.human_geoms, loop.workspace, dt)
+    timeline = HumanTimeline(loop.humans, dt)
     min_sep = np.inf
     flushed = 0
     was_stale = True  # the bring-up before the first frame is not a stale-sensor event
@@ -440,7 +441,9 @@ def run_scenario(
                 raise KeyboardInterrupt
             t = i * dt
             c0 = clock()
-            sim.set_human(loop.human_poses(t))
+            poses = timeline.block(i)
+            if poses is not None:
+                sim.set_human_block(timeline.names, poses)
             c1 = clock()
             sim.begin_step()
             c2 = clock()

@@ -63,23 +63,32 @@ class Simulation:
             return
         self._last_poses = poses
         if type(poses) is BodyPoses and poses.block is not None:  # two assignments in all
-            rows = self._block_rows.get(poses.names)
-            if rows is None:
-                ids = np.array([self._mocap_ids[n] for n in poses.names])
-                contiguous = np.array_equal(ids, np.arange(ids[0], ids[0] + len(ids)))
-                rows = slice(int(ids[0]), int(ids[0]) + len(ids)) if contiguous else ids
-                self._block_rows[poses.names] = rows
-            views = self._mocap_views
-            if views[0] is not self.data:  # MjData's arrays cost ~0.2 µs per attribute access
-                views = self._mocap_views = (self.data, self.data.mocap_pos, self.data.mocap_quat)
-            block = poses.block
-            views[1][rows] = block[:, :3]
-            views[2][rows] = block[:, 3:]
+            self._write_block(poses.names, poses.block)
             return
         for name, pose in poses.items():
             mid = self._mocap_ids[name]
             self.data.mocap_pos[mid] = pose.pos_m
             self.data.mocap_quat[mid] = pose.quat_wxyz
+
+    def set_human_block(self, names: tuple[str, ...], block: np.ndarray) -> None:
+        """Write the poses of the mocap bodies ``names``: ``block`` (len(names), 7) rows of
+        [x, y, z [m], qw, qx, qy, qz] (a ``BodyPoses.block``, or a row of a precomputed human
+        timeline). Two array assignments."""
+        self._last_poses = None  # set_human must write its next poses
+        self._write_block(names, block)
+
+    def _write_block(self, names: tuple[str, ...], block: np.ndarray) -> None:
+        rows = self._block_rows.get(names)
+        if rows is None:
+            ids = np.array([self._mocap_ids[n] for n in names])
+            contiguous = np.array_equal(ids, np.arange(ids[0], ids[0] + len(ids)))
+            rows = slice(int(ids[0]), int(ids[0]) + len(ids)) if contiguous else ids
+            self._block_rows[names] = rows
+        views = self._mocap_views
+        if views[0] is not self.data:  # MjData's arrays cost ~0.2 µs per attribute access
+            views = self._mocap_views = (self.data, self.data.mocap_pos, self.data.mocap_quat)
+        views[1][rows] = block[:, :3]
+        views[2][rows] = block[:, 3:]
 
     def begin_step(self) -> None:
         if self.robot.mode == "ideal":

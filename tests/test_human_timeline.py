@@ -247,3 +247,33 @@ def test_benchmark_pose_blocks_vs_body_poses():
         f"body_poses {per_call:.2f} us/step ({per_call / per_block:.0f}x)"
     )
     assert np.array_equal(blocks[-1], _rows(rows[-1]))
+
+
+@pytest.mark.parametrize("name", ["two_humans", "paper_fig6_work_nearby", "reach_into_path"])
+@pytest.mark.parametrize("chunk_steps", [7, 1000])
+def test_timeline_writes_what_the_loop_wrote_per_step(name, chunk_steps):
+    """HumanTimeline (what the runner writes) against body_poses per step, through a Simulation:
+    the mocap state after every step is the same, and a skipped write (None) is a pause."""
+    from safety_sim.human import HumanTimeline
+    from safety_sim.runner import ClosedLoop
+
+    loop = ClosedLoop(load_scenario(name))
+    fresh = ClosedLoop(load_scenario(name))  # body_poses caches per object: keep them apart
+    tl = HumanTimeline(loop.humans, loop.dt_s, chunk_steps=chunk_steps)
+    sim_a, sim_b = loop.sim, fresh.sim
+    sim_a.reset(loop.q0_rad, loop.human_poses(0.0))
+    sim_b.reset(fresh.q0_rad, fresh.human_poses(0.0))
+    skipped = 0
+    for i in range(3000):
+        block = tl.block(i)
+        if block is None:
+            skipped += 1
+            p, q = fresh.human_poses(i * DT_S), fresh.human_poses((i - 1) * DT_S)
+            assert all(np.array_equal(np.r_[p[n]], np.r_[q[n]]) for n in tl.names)
+        else:
+            sim_a.set_human_block(tl.names, block)
+        sim_b.set_human(fresh.human_poses(i * DT_S))
+        assert np.array_equal(sim_a.data.mocap_pos, sim_b.data.mocap_pos), i
+        assert np.array_equal(sim_a.data.mocap_quat, sim_b.data.mocap_quat), i
+    if name == "reach_into_path":  # it pauses before reaching: the skip path is exercised
+        assert skipped > 0
