@@ -304,9 +304,9 @@ def _intersect(a: Rect, b: Rect) -> Rect | None:
     return r if r[0] < r[1] and r[2] < r[3] else None
 
 
-def half_open(bounds: IntArray) -> Rect | None:
+def half_open(bounds: IntArray | Sequence[int]) -> Rect | None:
     """Half-open (v0, v1, u0, u1) of inclusive (u0, u1, v0, v1) bounds; None when empty."""
-    u0, u1, v0, v1 = (int(x) for x in bounds)
+    u0, u1, v0, v1 = map(int, bounds.tolist() if isinstance(bounds, np.ndarray) else bounds)
     return (v0, v1 + 1, u0, u1 + 1) if u0 <= u1 and v0 <= v1 else None
 
 

@@ -790,6 +790,7 @@ class RayCastDepthCamera:
         self._primitives = PrimitiveRayScene(
             model, geomgroup, camera_body, self._moving_geoms if self.cache_static else None
         )
+        self._scene_ids: list[int] = self._primitives.geoms.tolist()
         self._static_base_key: bytes | None = None
         self._static_base: tuple[FloatArray, npt.NDArray[np.int32]] | None = None
         i = self.intrinsics
@@ -1037,20 +1038,22 @@ class RayCastDepthCamera:
         bounds = geom_pixel_rects(
             self.model, data, np.concatenate([human, scene]), pos, rot, intr, pads
         )
-        known = {int(g): half_open(b) for g, b in zip(scene, bounds[human.size :], strict=True)}
-        rects = bounds[: human.size]
-        rects = rects[(rects[:, 0] <= rects[:, 1]) & (rects[:, 2] <= rects[:, 3])]
-        if rects.shape[0] == 0:
+        # Python ints from here on: the per-geom loops below index with them (numpy scalars
+        # cost ~1 us per operation there).
+        scene_bounds = bounds[human.size :].tolist()
+        known = {g: half_open(b) for g, b in zip(self._scene_ids, scene_bounds, strict=True)}
+        rects = [r for r in bounds[: human.size].tolist() if r[0] <= r[1] and r[2] <= r[3]]
+        if not rects:
             return PixelHits(np.empty(0, dtype=np.int64), np.empty(0), np.empty(0, dtype=np.int32))
         box = (
-            int(rects[:, 2].min()),
-            int(rects[:, 3].max()) + 1,
-            int(rects[:, 0].min()),
-            int(rects[:, 1].max()) + 1,
+            min(r[2] for r in rects),
+            max(r[3] for r in rects) + 1,
+            min(r[0] for r in rects),
+            max(r[1] for r in rects) + 1,
         )
         in_box = np.zeros((box[1] - box[0], box[3] - box[2]), dtype=bool)
-        for u0, u1, v0, v1 in rects - np.array([box[2], box[2], box[0], box[0]]):
-            in_box[v0 : v1 + 1, u0 : u1 + 1] = True
+        for u0, u1, v0, v1 in rects:
+            in_box[v0 - box[0] : v1 + 1 - box[0], u0 - box[2] : u1 + 1 - box[2]] = True
         base = None
         if self.cache_static:
             static_dist, static_geom = self._static_image(data, pos, rot)
