@@ -1,7 +1,9 @@
 """Entity paths of a safety_sim recording, shared by the recorder, the blueprint and readers.
 
 Joints are numbered 1..7 like the Panda's ``joint1``..``joint7`` and the paper's figures
-("joint 3" is ``plots/joints/j3``).
+("joint 3" is ``plots/joints/j3``). Several lines that are always sampled together share one
+entity (one ``Scalars`` row of several values per step); a single line of it is named with
+rerun's instance notation, ``plots/joints/j3/qd[#1]``, which ``readback.scalar_samples`` reads.
 """
 
 from __future__ import annotations
@@ -41,19 +43,37 @@ def joint(j: int) -> str:
     return f"plots/joints/j{j}"
 
 
+def joint_velocity(j: int) -> str:
+    """Entity holding joint ``j``'s three lines, one ``Scalars`` row of 3 per step:
+    [q̇_j, +|q̇_brake,j|, −|q̇_brake,j|] [rad/s] (Eq. (5)'s envelope around the velocity).
+
+    One entity instead of three: a flush then makes one ``send_columns`` call per joint.
+    """
+    return f"{joint(j)}/qd"
+
+
+# Instance of each line in joint_velocity(j), and rerun's ``entity[#instance]`` path of a line.
+QD, BRAKE_POS, BRAKE_NEG = 0, 1, 2
+
+
+def instance(entity: str, index: int) -> str:
+    """One line of a multi-line entity, written as rerun writes instance paths."""
+    return f"{entity}[#{index}]"
+
+
 def joint_qd(j: int) -> str:
     """Measured joint velocity q̇_j [rad/s] of joint ``j`` (1-based)."""
-    return f"{joint(j)}/qd"
+    return instance(joint_velocity(j), QD)
 
 
 def joint_brake_pos(j: int) -> str:
     """+|q̇_brake,j| [rad/s], the upper braking envelope of Eq. (5)."""
-    return f"{joint(j)}/qd_brake_pos"
+    return instance(joint_velocity(j), BRAKE_POS)
 
 
 def joint_brake_neg(j: int) -> str:
     """−|q̇_brake,j| [rad/s], the lower braking envelope of Eq. (5)."""
-    return f"{joint(j)}/qd_brake_neg"
+    return instance(joint_velocity(j), BRAKE_NEG)
 
 
 def event_marker(kind: str) -> str:

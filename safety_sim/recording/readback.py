@@ -6,6 +6,7 @@ viewer or a server. Used by the tests and handy to inspect what a run wrote.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -57,14 +58,23 @@ def read_entities(path: Path | str) -> dict[str, EntityContents]:
     return out
 
 
+def _split_instance(entity: str) -> tuple[str, int]:
+    """``"a/b[#2]"`` → ``("/a/b", 2)``; a plain entity path is instance 0."""
+    match = re.fullmatch(r"(.*)\[#(\d+)\]", entity)
+    path, index = (match.group(1), int(match.group(2))) if match else (entity, 0)
+    return "/" + path.lstrip("/"), index
+
+
 def scalar_samples(path: Path | str, entity: str) -> tuple[FloatArray, FloatArray]:
     """Times [s] and values of the ``Scalars`` on ``entity``, sorted by time; shape (n,) each.
 
-    A row holding several scalars contributes its first one.
+    ``entity`` may name one line of a multi-line entity with rerun's instance notation
+    (``paths.joint_qd(3)`` is ``plots/joints/j3/qd[#0]``); a plain path reads instance 0.
+    Rows without that instance are skipped.
     """
     times: list[np.ndarray] = []
     values: list[np.ndarray] = []
-    target = "/" + entity.lstrip("/")
+    target, index = _split_instance(entity)
     for chunk in RrdReader(path).stream():
         if chunk.entity_path != target or chunk.is_static:
             continue
@@ -72,11 +82,15 @@ def scalar_samples(path: Path | str, entity: str) -> tuple[FloatArray, FloatArra
         if "Scalars:scalars" not in batch.schema.names:
             continue
         lists = batch.column("Scalars:scalars")
-        present = np.asarray(lists.is_valid())
+        if isinstance(lists, pa.ChunkedArray):
+            lists = lists.combine_chunks()
+        starts = np.asarray(lists.offsets)[:-1]  # into lists.values, which ignores slicing
+        lengths = np.asarray(lists.value_lengths().fill_null(0))
+        present = np.asarray(lists.is_valid()) & (lengths > index)
+        flat = np.asarray(lists.values.to_numpy(zero_copy_only=False), dtype=float)
         t_ns = batch.column(paths.TIMELINE).cast(pa.int64()).to_numpy(zero_copy_only=False)
-        first = np.array([row[0] if row else np.nan for row in lists.to_pylist()], dtype=float)
         times.append(t_ns[present] / 1e9)
-        values.append(first[present])
+        values.append(flat[starts[present] + index])
     if not times:
         return np.zeros(0), np.zeros(0)
     t, v = np.concatenate(times), np.concatenate(values)

@@ -1,11 +1,17 @@
 """``RerunRecorder``: a ``RunObserver`` that turns the runner's typed records into a recording.
 
 Only this package imports rerun; the runner hands over plain records. Everything time-varying is
-buffered and sent columnar (``send_columns``) every ``flush_interval_s`` of simulated time: a
-``send_columns`` call costs 0.2-0.5 ms on this machine whatever its length, and a flush makes
-about 50 of them (one per series and per posed body), so sending 1 s of 1 kHz samples at once
-instead of one flush per 100-step batch divides the recorder's cost by ten. The one exception
-is the depth image, logged as it comes (it is one large array per frame anyway).
+buffered and sent columnar (``send_columns``) every ``flush_interval_s`` of simulated time. Each
+``send_columns`` call has a fixed cost whatever its length (≈ 0.1 ms in rerun's native code, as
+much again to build its arrow columns), so a flush makes as few as it can: one per scalar entity
+(8 series, and one per joint holding q̇ and its ±|q̇_brake| envelope), per posed body and per
+3D overlay, about 33 in all, with columns built straight from numpy (``columns.py``). Per
+simulated second of ``paper_fig6_work_nearby`` (6 s, depth every 10th frame, every 4th human
+point; on this 2-core host, whose speed drifts 2x) the recorder spent ≈ 14 ms in flushes,
+10 ms in depth images and 2 ms in the rest before, ≈ 3 / 5 / 2 ms after: the flushes were
+≈ 50 sends with rerun's archetype converters, which cost more than the sends themselves. The
+one exception is the depth image, logged as it comes (one large array per frame anyway;
+batching the ≈ 3 a second would save ≈ 0.3 ms each).
 
 Lifecycle: ``on_finish`` sends what is buffered, flushes the stream and closes the file. If it
 is never called (a crash outside the runner's ``finally``), an ``atexit`` hook does the same,
@@ -20,30 +26,27 @@ import uuid
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import rerun as rr
+from numpy.typing import NDArray
 
-from safety_sim.recording import paths
+from safety_sim.recording import columns, paths
 from safety_sim.recording.blueprint import default_blueprint
-from safety_sim.recording.poses import FloatArray, on_floor, xyzw
+from safety_sim.recording.columns import time_column
+from safety_sim.recording.poses import FloatArray, xyzw
 from safety_sim.recording.series import SCALAR_SERIES, SeriesSpec
 from safety_sim.recording.static_scene import FLOOR_Z_M, SceneLayout, log_static_scene
 from safety_sim.records import Event, FrameRecord, RunInfo
 
-FILE_FLUSH_INTERVAL_S = 1.0
+FILE_FLUSH_INTERVAL_S = 2.0  # 1 → 2 s took 16 → 13 µs per step; 5 s would give 10.5
 SPAWN_FLUSH_INTERVAL_S = 0.2
 DEPTH_METER = 1000.0  # depth images are stored as uint16 millimetres (half the bytes of float32)
 _WARN_EVENTS = {"qp_fallback", "stale_sensor", "workspace_entry", "interrupted"}
 _ERROR_EVENTS = {"contact", "error"}
-_STEP_KEYS = ("t_s", "ee_pos_m", "ee_des_m", *sorted({s.column for s in SCALAR_SERIES}))
-
-
-def _time_column(t_s: Sequence[float] | FloatArray) -> rr.TimeColumn:
-    """``sim_time`` column from seconds, rounded to whole nanoseconds (0.003 s is 3 000 000 ns)."""
-    ns = np.round(np.asarray(t_s, dtype=float) * 1e9).astype(np.int64)
-    return rr.TimeColumn(paths.TIMELINE, duration=ns.astype("timedelta64[ns]"))
+_SERIES_KEYS = sorted({c for s in SCALAR_SERIES for c in s.columns})
+_STEP_KEYS = ("t_s", "ee_pos_m", "ee_des_m", *_SERIES_KEYS)
 
 
 def _event_level(kind: str) -> str:
@@ -63,7 +66,9 @@ class RerunRecorder:
         spawn: also start a rerun viewer and stream to it live.
         application_id: rerun application id (the viewer keys blueprints by it).
         flush_interval_s: simulated time [s] buffered between sends; larger is cheaper, smaller
-            makes a live viewer lag less. Default: 1 s for a file only, 0.2 s with ``spawn``.
+            makes a live viewer lag less. Default: 2 s for a file only, 0.2 s with ``spawn``.
+            Whatever it is, ``on_finish``, ``close`` or the ``atexit`` hook sends the rest; only
+            a process killed outright (SIGKILL) loses up to this much of the end of its run.
         depth_every: log every n-th depth image (1 = all of them; they cost ≈ 0.4 MB each).
         cloud_stride: keep every n-th point of the full camera cloud (``cloud_points_m``).
         human_stride: keep every n-th human point (``human_points_m``; 10-20 k per frame at
@@ -117,9 +122,20 @@ class RerunRecorder:
             rr.spawn(connect=False, recording=self.stream)
             sinks.append(rr.GrpcSink())
         self.stream.set_sinks(*sinks, default_blueprint=default_blueprint())
+        for spec in SCALAR_SERIES:  # legends: one name and colour per line of an entity
+            self.stream.log(
+                spec.path,
+                rr.SeriesLines(
+                    names=[line.name for line in spec.lines],
+                    colors=[line.color for line in spec.lines],
+                    widths=[1.5] * len(spec.lines),
+                ),
+                static=True,
+            )
         self.layout: SceneLayout | None = None
         self._steps: list[dict[str, FloatArray]] = []
-        self._frames: list[FrameRecord] = []
+        self._frames: list[_Frame] = []
+        self._body_ids: NDArray[np.intp] = np.zeros(0, dtype=np.intp)
         self._events: list[Event] = []
         self._ee_last: dict[str, FloatArray] = {}
         self._event_kinds: set[str] = set()
@@ -133,17 +149,12 @@ class RerunRecorder:
     # --- RunObserver -------------------------------------------------------------------------
 
     def on_start(self, info: RunInfo) -> None:
-        """Log the static scene (meshes, capsules, camera, workspace circle) and series styles."""
+        """Log the static scene (meshes, capsules, camera, workspace circle)."""
         name = getattr(info.scenario, "name", None)
         if name:
             self.stream.send_recording_name(str(name))
         self.layout = log_static_scene(self.stream, info)
-        for spec in SCALAR_SERIES:
-            self.stream.log(
-                spec.path,
-                rr.SeriesLines(names=spec.name, colors=spec.color, widths=1.5),
-                static=True,
-            )
+        self._body_ids = np.array([b.body_id for b in self.layout.posed_bodies], dtype=np.intp)
 
     def on_steps(self, columns: Mapping[str, FloatArray]) -> None:
         """Buffer a batch of per-step rows; send once ``flush_interval_s`` is buffered."""
@@ -158,8 +169,22 @@ class RerunRecorder:
             self.flush()
 
     def on_frame(self, frame: FrameRecord) -> None:
-        """Buffer a frame (poses, points, ellipse); log its depth image now if it has one."""
-        self._frames.append(frame)
+        """Buffer a frame (poses, points, ellipse); log its depth image now if it has one.
+
+        Only what is recorded is kept (the posed bodies, every n-th point), not the frame.
+        """
+        ids = self._body_ids  # the layout's posed bodies; none before on_start
+        self._frames.append(
+            _Frame(
+                frame.t_s,
+                frame.body_pos_m[ids],
+                frame.body_quat_wxyz[ids],
+                _every(frame.human_points_m, self.human_stride),
+                _every(frame.cloud_points_m, self.cloud_stride),
+                frame.ellipse_xy_m,
+                frame.nearest_xy_m,
+            )
+        )
         if frame.depth_m is not None:
             if self._depth_frames % self.depth_every == 0:
                 self._log_depth(frame.t_s, frame.depth_m)
@@ -230,85 +255,91 @@ class RerunRecorder:
         except Exception as err:  # at interpreter exit there is no one left to raise to
             warnings.warn(f"RerunRecorder: closing {self.path} at exit failed: {err}", stacklevel=1)
 
-    def _send(self, path: str, times: rr.TimeColumn, columns: Any) -> None:
-        self.stream.send_columns(path, indexes=[times], columns=columns)
+    def _send(self, path: str, times: rr.TimeColumn, cols: Any) -> None:
+        self.stream.send_columns(path, indexes=[times], columns=cols)
 
     def _send_scalars(
         self, spec: SeriesSpec, t: FloatArray, tc: rr.TimeColumn, v: FloatArray
     ) -> None:
         finite = np.isfinite(v)
         if finite.all():
-            self._send(spec.path, tc, rr.Scalars.columns(scalars=v))
-        elif finite.any():
-            self._send(spec.path, _time_column(t[finite]), rr.Scalars.columns(scalars=v[finite]))
+            self._send(spec.path, tc, [columns.scalars(v)])
+            return
+        rows = finite if v.ndim == 1 else finite.all(axis=1)
+        if rows.any():
+            self._send(spec.path, time_column(t[rows]), [columns.scalars(v[rows])])
 
     def _send_steps(self, batches: list[dict[str, FloatArray]]) -> None:
         cols = {k: np.concatenate([b[k] for b in batches]) for k in batches[0]}
         t = cols["t_s"]
-        tc = _time_column(t)
+        tc = time_column(t)
         for spec in SCALAR_SERIES:
-            if spec.column in cols:
+            if spec.columns <= cols.keys():
                 self._send_scalars(spec, t, tc, spec.values(cols))
         # One path piece per runner batch (100 ms), joined to the previous piece; the blueprint
         # shows all pieces up to the time cursor.
-        batch_ends = _time_column([b["t_s"][-1] for b in batches])
+        batch_ends = time_column([b["t_s"][-1] for b in batches])
         for key, path in (("ee_des_m", paths.EE_DESIRED), ("ee_pos_m", paths.EE_ACTUAL)):
             if key not in cols:
                 continue
-            pieces = []
+            pieces, lengths = [], []
             prev = self._ee_last.get(key)
             for b in batches:
-                pts = b[key] if prev is None else np.vstack([prev[None, :], b[key]])
-                pieces.append(pts)
+                if prev is not None:
+                    pieces.append(prev[None, :])
+                pieces.append(b[key])
+                lengths.append(len(b[key]) + (prev is not None))
                 prev = b[key][-1]
             if prev is not None:
                 self._ee_last[key] = prev
-            self._send(path, batch_ends, rr.LineStrips3D.columns(strips=pieces))
+            self._send(
+                path,
+                batch_ends,
+                [
+                    columns.strips(
+                        np.concatenate(pieces),
+                        columns.offsets(lengths),
+                        np.arange(len(batches) + 1, dtype=np.int32),
+                    )
+                ],
+            )
 
-    def _send_frames(self, frames: list[FrameRecord]) -> None:
+    def _send_frames(self, frames: list[_Frame]) -> None:
         layout = self.layout
-        tc = _time_column([f.t_s for f in frames])
-        if layout is not None:
-            pos = np.stack([f.body_pos_m for f in frames])
-            quat = np.stack([f.body_quat_wxyz for f in frames])
+        tc = time_column([f.t_s for f in frames])
+        n_bodies = 0 if layout is None else len(layout.posed_bodies)
+        posed = [f for f in frames if len(f.body_pos_m) == n_bodies > 0]  # after on_start
+        if layout is not None and posed:
+            ptc = tc if len(posed) == len(frames) else time_column([f.t_s for f in posed])
+            pos = np.stack([f.body_pos_m for f in posed])  # (n_frames, n_bodies, 3)
+            quat = np.stack([f.body_quat_wxyz for f in posed])
             cam = layout.camera
-            for body in layout.posed_bodies:
-                p, q = pos[:, body.body_id], quat[:, body.body_id]
+            for k, body in enumerate(layout.posed_bodies):
+                p, q = pos[:, k], quat[:, k]
                 if body.path == paths.CAMERA and cam is not None:
                     p, q = cam.world_pose(p, q)
-                self._send(body.path, tc, rr.Transform3D.columns(translation=p, quaternion=xyzw(q)))
-        self._send_point_rows(
-            paths.HUMAN_POINTS,
-            tc,
-            [
-                None if f.human_points_m is None else f.human_points_m[:: self.human_stride]
-                for f in frames
-            ],
-        )
-        self._send_point_rows(
-            paths.CLOUD_POINTS,
-            tc,
-            [
-                None if f.cloud_points_m is None else f.cloud_points_m[:: self.cloud_stride]
-                for f in frames
-            ],
-        )
-        ellipses = [
-            None if f.ellipse_xy_m is None else on_floor(f.ellipse_xy_m, FLOOR_Z_M) for f in frames
-        ]
+                self._send(body.path, ptc, columns.transforms(p, xyzw(q)))
+        self._send_point_rows(paths.HUMAN_POINTS, tc, [f.human_points_m for f in frames])
+        self._send_point_rows(paths.CLOUD_POINTS, tc, [f.cloud_points_m for f in frames])
+        ellipses = [f.ellipse_xy_m for f in frames]
         if self._has_rows(paths.ELLIPSE, ellipses):
+            outlines = [_closed(e) for e in ellipses if e is not None]
             self._send(
                 paths.ELLIPSE,
                 tc,
-                rr.LineStrips3D.columns(strips=[e for e in ellipses if e is not None]).partition(
-                    [0 if e is None else 1 for e in ellipses]
-                ),
+                [
+                    columns.strips(
+                        _on_floor(outlines),
+                        columns.offsets([len(o) for o in outlines]),
+                        columns.offsets([e is not None for e in ellipses]),
+                    )
+                ],
             )
-        nearest = [
-            None if f.nearest_xy_m is None else on_floor(f.nearest_xy_m, FLOOR_Z_M, False)
-            for f in frames
-        ]
-        self._send_point_rows(paths.NEAREST_POINT, tc, nearest)
+        self._send_point_rows(
+            paths.NEAREST_POINT,
+            tc,
+            [None if f.nearest_xy_m is None else f.nearest_xy_m.reshape(1, 2) for f in frames],
+        )
 
     def _has_rows(self, path: str, rows: Sequence[Any]) -> bool:
         """Whether ``path`` needs sending: it has data now, or had some that must be cleared."""
@@ -317,27 +348,25 @@ class RerunRecorder:
         return path in self._had_rows
 
     def _send_point_rows(
-        self, path: str, tc: rr.TimeColumn, rows: Sequence[FloatArray | None]
+        self, path: str, tc: rr.TimeColumn, rows: Sequence[NDArray[Any] | None]
     ) -> None:
-        """One row of points per frame; a frame without points clears the previous ones."""
+        """One row of points per frame (3D, or 2D on the floor); no points clears the previous."""
         if not self._has_rows(path, rows):
             return
-        arrays = [
-            np.zeros((0, 3)) if r is None else np.asarray(r, dtype=float).reshape(-1, 3)
-            for r in rows
-        ]
+        present = [r for r in rows if r is not None]
+        flat = np.concatenate(present) if present else np.zeros((0, 3))
+        if flat.shape[1] == 2:
+            flat = _on_floor([flat])
         self._send(
             path,
             tc,
-            rr.Points3D.columns(positions=np.concatenate(arrays)).partition(
-                [len(a) for a in arrays]
-            ),
+            [columns.points(flat, columns.offsets([0 if r is None else len(r) for r in rows]))],
         )
 
     def _send_events(self, events: list[Event]) -> None:
         self._send(
             paths.EVENTS,
-            _time_column([e.t_s for e in events]),
+            time_column([e.t_s for e in events]),
             rr.TextLog.columns(
                 text=[f"{e.kind}: {e.detail}" if e.detail else e.kind for e in events],
                 level=[_event_level(e.kind) for e in events],
@@ -355,12 +384,10 @@ class RerunRecorder:
                     rr.SeriesPoints(names=kind, markers="diamond", marker_sizes=4.0),
                     static=True,
                 )
-            self._send(path, _time_column(times), rr.Scalars.columns(scalars=np.ones(len(times))))
+            self._send(path, time_column(times), rr.Scalars.columns(scalars=np.ones(len(times))))
 
     def _log_depth(self, t_s: float, depth_m: FloatArray) -> None:
-        depth = np.asarray(depth_m, dtype=float)
-        mm = np.nan_to_num(depth * DEPTH_METER, nan=0.0, posinf=0.0, neginf=0.0)
-        image = np.clip(mm, 0, np.iinfo(np.uint16).max).astype(np.uint16)
+        image = _depth_mm(depth_m)
         shape = (int(image.shape[1]), int(image.shape[0]))
         cam = self.layout.camera if self.layout is not None else None
         if cam is not None and shape != self._depth_shape and shape != cam.resolution_px:
@@ -368,3 +395,51 @@ class RerunRecorder:
         self._depth_shape = shape
         self.stream.set_time(paths.TIMELINE, duration=t_s)
         self.stream.log(paths.CAMERA, rr.DepthImage(image, meter=DEPTH_METER))
+
+
+class _Frame(NamedTuple):
+    """What the recorder keeps of a ``FrameRecord`` until the next flush (see ``on_frame``)."""
+
+    t_s: float
+    body_pos_m: FloatArray  # (n_posed, 3): the layout's posed bodies, in its order
+    body_quat_wxyz: FloatArray  # (n_posed, 4)
+    human_points_m: NDArray[np.float32] | None  # every human_stride-th point, (N, 3)
+    cloud_points_m: NDArray[np.float32] | None  # every cloud_stride-th point, (M, 3)
+    ellipse_xy_m: FloatArray | None  # (K, 2)
+    nearest_xy_m: FloatArray | None  # (2,)
+
+
+def _every(points_m: FloatArray | None, stride: int) -> NDArray[np.float32] | None:
+    """Every ``stride``-th point, as the float32 copy rerun stores (the frame is not kept)."""
+    if points_m is None:
+        return None
+    return np.asarray(points_m).reshape(-1, 3)[::stride].astype(np.float32)
+
+
+def _closed(xy_m: FloatArray) -> FloatArray:
+    """A 2D outline (K, 2) with its first point repeated at the end, if it is not already."""
+    xy = np.asarray(xy_m, dtype=float).reshape(-1, 2)
+    if len(xy) > 1 and (xy[0] != xy[-1]).any():
+        return np.vstack([xy, xy[:1]])
+    return xy
+
+
+def _on_floor(xy_m: list[FloatArray]) -> FloatArray:
+    """2D points [m], stacked, lifted to the floor overlay height ``FLOOR_Z_M``: (N, 3)."""
+    xy = np.concatenate(xy_m) if xy_m else np.zeros((0, 2))
+    out = np.empty((len(xy), 3))
+    out[:, :2] = xy
+    out[:, 2] = FLOOR_Z_M
+    return out
+
+
+def _depth_mm(depth_m: FloatArray) -> NDArray[np.uint16]:
+    """Depth [m] → uint16 millimetres; no return (nan, ±inf) is 0, beyond 65.535 m saturates.
+
+    In one float64 buffer, changed in place: half the time of ``nan_to_num`` + ``clip`` (which
+    allocate three more) on a 512x424 image, with the same values.
+    """
+    mm = np.multiply(depth_m, DEPTH_METER, dtype=np.float64)
+    mm[~np.isfinite(mm)] = 0.0
+    np.clip(mm, 0.0, np.iinfo(np.uint16).max, out=mm)
+    return mm.astype(np.uint16)

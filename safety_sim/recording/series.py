@@ -1,7 +1,9 @@
 """Which step columns (``safety_sim.records.STEP_FIELDS``) become which scalar time series.
 
 Every series is sampled at the control rate (1 kHz): one sample per step. Non-finite samples
-(e.g. an infinite t_col before the first sensor reading) are dropped, never sent as inf.
+(e.g. an infinite t_col before the first sensor reading) are dropped, never sent as inf; in a
+multi-line entity (a joint's q̇ and its envelope, all finite by construction) a row with any
+non-finite value is dropped whole, since every row of an entity must hold all its lines.
 """
 
 from __future__ import annotations
@@ -25,11 +27,10 @@ GREY: Rgb = (127, 127, 127)
 
 
 @dataclass(frozen=True)
-class SeriesSpec:
-    """One scalar series: ``sign * |col[:, index]|`` (or without the abs) on ``path``.
+class LineSpec:
+    """One line of a plot: ``sign * |col[:, index]|`` (or without the abs).
 
     Attributes:
-        path: entity path.
         column: key into the step columns.
         name: legend label, with the unit.
         color: line colour (RGB).
@@ -38,7 +39,6 @@ class SeriesSpec:
         sign: factor applied last (``-1`` for the lower envelope).
     """
 
-    path: str
     column: str
     name: str
     color: Rgb
@@ -47,7 +47,7 @@ class SeriesSpec:
     sign: float = 1.0
 
     def values(self, columns: Mapping[str, FloatArray]) -> FloatArray:
-        """The series' samples [its unit], shape (n,), float64 (may hold non-finite values)."""
+        """The line's samples [its unit], shape (n,), float64 (may hold non-finite values)."""
         col = np.asarray(columns[self.column], dtype=float)
         v = col[:, self.index] if self.index is not None else col
         if self.absolute:
@@ -55,38 +55,56 @@ class SeriesSpec:
         return self.sign * v if self.sign != 1.0 else v
 
 
-def _joint_series(j: int) -> tuple[SeriesSpec, ...]:
+@dataclass(frozen=True)
+class SeriesSpec:
+    """One scalar entity: its lines are sent together, a row of ``len(lines)`` scalars per step.
+
+    Attributes:
+        path: entity path.
+        lines: the lines, in instance order (line ``k`` is ``paths.instance(path, k)``).
+    """
+
+    path: str
+    lines: tuple[LineSpec, ...]
+
+    @property
+    def columns(self) -> frozenset[str]:
+        return frozenset(line.column for line in self.lines)
+
+    def values(self, columns: Mapping[str, FloatArray]) -> FloatArray:
+        """Samples, shape (n,) for one line, (n, k) for k lines; float64, maybe non-finite."""
+        if len(self.lines) == 1:
+            return self.lines[0].values(columns)
+        return np.column_stack([line.values(columns) for line in self.lines])
+
+
+def _single(path: str, column: str, name: str, color: Rgb) -> SeriesSpec:
+    return SeriesSpec(path, (LineSpec(column, name, color),))
+
+
+def _joint_series(j: int) -> SeriesSpec:
+    """q̇_j inside its braking envelope: instances ``paths.QD``, ``BRAKE_POS``, ``BRAKE_NEG``."""
     i = j - 1
-    return (
-        SeriesSpec(paths.joint_qd(j), "qd_meas_rad_s", f"q̇{j} [rad/s]", BLUE, index=i),
-        SeriesSpec(
-            paths.joint_brake_pos(j),
-            "qd_brake_rad_s",
-            f"+|q̇{j},brake| [rad/s]",
-            RED,
-            index=i,
-            absolute=True,
+    lines = {
+        paths.QD: LineSpec("qd_meas_rad_s", f"q̇{j} [rad/s]", BLUE, index=i),
+        paths.BRAKE_POS: LineSpec(
+            "qd_brake_rad_s", f"+|q̇{j},brake| [rad/s]", RED, index=i, absolute=True
         ),
-        SeriesSpec(
-            paths.joint_brake_neg(j),
-            "qd_brake_rad_s",
-            f"−|q̇{j},brake| [rad/s]",
-            RED,
-            index=i,
-            absolute=True,
-            sign=-1.0,
+        paths.BRAKE_NEG: LineSpec(
+            "qd_brake_rad_s", f"−|q̇{j},brake| [rad/s]", RED, index=i, absolute=True, sign=-1.0
         ),
-    )
+    }
+    return SeriesSpec(paths.joint_velocity(j), tuple(lines[k] for k in sorted(lines)))
 
 
 SCALAR_SERIES: tuple[SeriesSpec, ...] = (
-    SeriesSpec(paths.D_SENSED, "d_sensed_m", "d_s [m]", BLUE),
-    SeriesSpec(paths.D_TRUE, "d_footprint_m", "d_true (footprint) [m]", GREY),
-    SeriesSpec(paths.T_COL, "t_col_s", "t_col [s]", BLUE),
-    SeriesSpec(paths.T_STOP, "t_stop_available_s", "t'_stop available [s]", ORANGE),
-    SeriesSpec(paths.T_STOP_REQUIRED, "t_stop_required_s", "t_stop required [s]", RED),
-    SeriesSpec(paths.V_DES, "v_des_norm_m_s", "‖v_des‖ [m/s]", GREEN),
-    SeriesSpec(paths.TRACKING_ERROR, "tracking_error_m", "tracking error [m]", PURPLE),
-    SeriesSpec(paths.ALPHA, "alpha", "α (time scaling) [-]", GREY),
-    *(s for j in range(1, paths.N_JOINTS + 1) for s in _joint_series(j)),
+    _single(paths.D_SENSED, "d_sensed_m", "d_s [m]", BLUE),
+    _single(paths.D_TRUE, "d_footprint_m", "d_true (footprint) [m]", GREY),
+    _single(paths.T_COL, "t_col_s", "t_col [s]", BLUE),
+    _single(paths.T_STOP, "t_stop_available_s", "t'_stop available [s]", ORANGE),
+    _single(paths.T_STOP_REQUIRED, "t_stop_required_s", "t_stop required [s]", RED),
+    _single(paths.V_DES, "v_des_norm_m_s", "‖v_des‖ [m/s]", GREEN),
+    _single(paths.TRACKING_ERROR, "tracking_error_m", "tracking error [m]", PURPLE),
+    _single(paths.ALPHA, "alpha", "α (time scaling) [-]", GREY),
+    *(_joint_series(j) for j in range(1, paths.N_JOINTS + 1)),
 )

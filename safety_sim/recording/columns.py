@@ -1,0 +1,102 @@
+"""Component columns for ``send_columns`` built straight from numpy arrays.
+
+rerun's archetype helpers (``rr.Scalars.columns``, ``rr.Transform3D.columns``,
+``rr.LineStrips3D.columns``, ...) validate and convert their input field by field, and line strips
+one strip at a time: 0.1-0.5 ms per call on this machine, as much again as sending the chunk.
+These functions build the same arrow layout in a few vectorised numpy operations and wrap it in
+the public ``rr.ComponentColumn`` (whose second argument only needs ``as_arrow_array()``). The
+arrow types are taken from rerun's own converters once, so a rerun upgrade that changes them
+changes them here too; ``tests/test_recording_columns.py`` compares both paths element by element.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import pyarrow as pa
+import rerun as rr
+from numpy.typing import NDArray
+
+from safety_sim.recording import paths
+from safety_sim.recording.poses import FloatArray
+
+IntArray = NDArray[np.int32]
+
+# Element types as rerun's converters produce them (e.g. fixed_size_list<float not null>[3]).
+_VEC3 = rr.components.Position3DBatch(np.zeros((1, 3))).as_arrow_array().type
+_QUAT = rr.components.RotationQuatBatch([rr.Quaternion(xyzw=[0, 0, 0, 1])]).as_arrow_array().type
+_STRIP = rr.components.LineStrip3DBatch([np.zeros((2, 3))]).as_arrow_array().type
+
+_SCALARS = rr.Scalars.descriptor_scalars()
+_TRANSLATION = rr.Transform3D.descriptor_translation()
+_QUATERNION = rr.Transform3D.descriptor_quaternion()
+_POSITIONS = rr.Points3D.descriptor_positions()
+_STRIPS = rr.LineStrips3D.descriptor_strips()
+
+
+class _Arrow:
+    """An arrow array as a ``rerun.ComponentBatchLike``."""
+
+    __slots__ = ("array",)
+
+    def __init__(self, array: pa.Array) -> None:
+        self.array = array
+
+    def as_arrow_array(self) -> pa.Array:
+        return self.array
+
+
+def offsets(lengths: Sequence[int] | NDArray[np.integer]) -> IntArray:
+    """Row offsets (leading 0) from row lengths, as int32 for arrow list arrays."""
+    out = np.zeros(len(lengths) + 1, dtype=np.int32)
+    np.cumsum(lengths, out=out[1:])
+    return out
+
+
+def _fixed(values: FloatArray, type_: pa.DataType) -> pa.Array:
+    flat = np.ascontiguousarray(values, dtype=np.float32).reshape(-1)
+    return pa.FixedSizeListArray.from_arrays(pa.array(flat), type=type_)
+
+
+def time_column(t_s: Sequence[float] | FloatArray) -> rr.TimeColumn:
+    """``sim_time`` column from seconds, rounded to whole nanoseconds (0.003 s is 3 000 000 ns)."""
+    ns = np.round(np.asarray(t_s, dtype=float) * 1e9).astype(np.int64)
+    return rr.TimeColumn(paths.TIMELINE, duration=ns.astype("timedelta64[ns]"))
+
+
+def scalars(values: FloatArray) -> rr.ComponentColumn:
+    """``Scalars`` column: shape (n,) gives one scalar per row, (n, k) gives k (k lines)."""
+    v = np.ascontiguousarray(values, dtype=np.float64)
+    width = 1 if v.ndim == 1 else v.shape[1]
+    return rr.ComponentColumn(
+        _SCALARS,
+        _Arrow(pa.array(v.reshape(-1))),
+        offsets=np.arange(0, v.size + 1, width, dtype=np.int32),
+    )
+
+
+def transforms(translation_m: FloatArray, quat_xyzw: FloatArray) -> list[rr.ComponentColumn]:
+    """``Transform3D`` translation (n, 3) and quaternion (n, 4, x y z w) columns, one per row."""
+    rows = np.arange(len(translation_m) + 1, dtype=np.int32)
+    return [
+        rr.ComponentColumn(_TRANSLATION, _Arrow(_fixed(translation_m, _VEC3)), offsets=rows),
+        rr.ComponentColumn(_QUATERNION, _Arrow(_fixed(quat_xyzw, _QUAT)), offsets=rows),
+    ]
+
+
+def points(positions_m: FloatArray, row_offsets: IntArray) -> rr.ComponentColumn:
+    """``Points3D`` positions: all rows' points (N, 3) stacked, row ``i`` is ``[o[i]:o[i+1]]``."""
+    return rr.ComponentColumn(_POSITIONS, _Arrow(_fixed(positions_m, _VEC3)), offsets=row_offsets)
+
+
+def strips(
+    points_m: FloatArray, strip_offsets: IntArray, row_offsets: IntArray
+) -> rr.ComponentColumn:
+    """``LineStrips3D`` strips: all strips' points (N, 3) stacked.
+
+    Strip ``s`` is ``points_m[strip_offsets[s]:strip_offsets[s + 1]]``; row ``i`` holds strips
+    ``row_offsets[i]:row_offsets[i + 1]`` (an empty row clears the previous strips).
+    """
+    inner = pa.ListArray.from_arrays(pa.array(strip_offsets), _fixed(points_m, _VEC3), type=_STRIP)
+    return rr.ComponentColumn(_STRIPS, _Arrow(inner), offsets=row_offsets)
