@@ -14,7 +14,13 @@ from safety_sim.ground_truth import Capsules, footprint_outline_xy
 from safety_sim.sensing import frame_kernels
 from safety_sim.sensing.analytic_rays import pixel_grid
 from safety_sim.sensing.camera_source import CameraSource, CameraSourceConfig, to_world
-from safety_sim.sensing.depth_camera import CameraIntrinsics, RayCastDepthCamera, SensorFaults
+from safety_sim.sensing.depth_camera import (
+    CameraIntrinsics,
+    RayCastDepthCamera,
+    SensorFaults,
+    geom_pixel_rects,
+    geom_pixel_rects_reference,
+)
 from safety_sim.sensing.ellipse import GeometryError, min_area_enclosing_ellipse
 from safety_sim.sensing.kernels import select_human_points
 from safety_sim.separation import (
@@ -252,3 +258,26 @@ def test_true_distance_moves_with_the_human(cell):
     mujoco.mj_kinematics(cell.model, far)
     d_near, d_far = src._true_distance(near), src._true_distance_reference(far)
     assert d_far - d_near == pytest.approx(0.5, abs=0.05)
+
+
+def test_rect_kernels_equal_the_numpy_geom_pixel_rects(cell):
+    """Every geom of the cell from cameras all around it (geoms behind, beside and in front,
+    capsules near the camera plane), with mixed inflation: the same rectangles."""
+    model = cell.model
+    rng = np.random.default_rng(11)
+    intr = CameraIntrinsics()
+    ids = np.arange(model.ngeom)
+    n_visible = 0
+    for _ in range(60):
+        data = _posed(cell, rng.uniform(-2.0, 2.0, 2), rng.uniform(-1.0, 1.0, 7))
+        pos, rot = rng.normal(size=3) * 1.5 + [0.0, 0.0, 1.0], _rotation(rng)
+        pads = rng.integers(0, 3, size=ids.size)
+        fast = geom_pixel_rects(model, data, ids, pos, rot, intr, pads)
+        ref = geom_pixel_rects_reference(model, data, ids, pos, rot, intr, pads)
+        np.testing.assert_array_equal(fast, ref)
+        n_visible += int(np.sum(ref[:, 0] <= ref[:, 1]))
+        np.testing.assert_array_equal(
+            geom_pixel_rects(model, data, ids[::3], pos, rot, intr),
+            geom_pixel_rects_reference(model, data, ids[::3], pos, rot, intr),
+        )
+    assert 0 < n_visible < 60 * ids.size  # both visible and hidden geoms were exercised

@@ -54,7 +54,7 @@ import numpy as np
 import numpy.typing as npt
 
 from safety_sim.errors import ResourceError, ScenarioError
-from safety_sim.sensing import kernels
+from safety_sim.sensing import kernels, rect_kernels
 from safety_sim.sensing.analytic_rays import PrimitiveRayScene, half_open, pixel_grid
 
 FloatArray = npt.NDArray[np.float64]
@@ -508,10 +508,12 @@ def _empty_frame(
     )
 
 
-def _sphere_pixel_extents(
+def _sphere_tangents(
     centers_cam: FloatArray, radii_m: FloatArray, intrinsics: CameraIntrinsics
-) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
-    """Unrounded pixel-coordinate extents (u_lo, u_hi, v_lo, v_hi) (K, 4) and visibility (K,)."""
+) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
+    """Tangents of the spheres' angular extents (K, 2) (x, y: low, high), clipped far outside
+    the image, and visibility per axis (K, 2): the transcendental part of the projection (numpy's
+    SIMD functions, which round differently from a compiled libm call)."""
     c = np.asarray(centers_cam, dtype=np.float64).reshape(-1, 3)
     r = np.asarray(radii_m, dtype=np.float64).reshape(-1, 1)
     fwd = -c[:, 2:3]
@@ -528,9 +530,17 @@ def _sphere_pixel_extents(
     hi = np.where(inside, half_pi, np.minimum(alpha + beta, half_pi))
     t_lo = np.minimum(np.maximum(np.tan(lo), -big), big)  # columns: x, y
     t_hi = np.minimum(np.maximum(np.tan(hi), -big), big)
+    return t_lo, t_hi, visible
+
+
+def _sphere_pixel_extents(
+    centers_cam: FloatArray, radii_m: FloatArray, intrinsics: CameraIntrinsics
+) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
+    """Unrounded pixel-coordinate extents (u_lo, u_hi, v_lo, v_hi) (K, 4) and visibility (K,)."""
+    t_lo, t_hi, visible = _sphere_tangents(centers_cam, radii_m, intrinsics)
     # Pixel u's centre ray has x_n = (u + 0.5 - cx) / fx; row v's has y_n = (cy - v - 0.5) / fy.
     i = intrinsics
-    extents = np.empty((c.shape[0], 4))
+    extents = np.empty((t_lo.shape[0], 4))
     extents[:, 0] = t_lo[:, 0] * i.fx_px + i.cx_px - 0.5
     extents[:, 1] = t_hi[:, 0] * i.fx_px + i.cx_px - 0.5
     extents[:, 2] = i.cy_px - 0.5 - t_hi[:, 1] * i.fy_px
@@ -583,6 +593,43 @@ def sphere_pixel_bounds(
 
 
 def geom_pixel_rects(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    geom_ids: Sequence[int] | npt.ArrayLike,
+    camera_pos_m: FloatArray,
+    camera_rot: FloatArray,
+    intrinsics: CameraIntrinsics,
+    inflate_px: int | npt.ArrayLike = 1,
+) -> npt.NDArray[np.int64]:
+    """Conservative pixel rectangle of each geom, inclusive ``(u0, u1, v0, v1)``, shape (K, 4).
+
+    :func:`geom_pixel_rects_reference` (see there) with its element-wise arithmetic in two
+    kernels around the numpy transcendental functions: the same rectangles, bit for bit.
+    """
+    ids = np.asarray(geom_ids, dtype=np.int64).reshape(-1)
+    k = ids.size
+    if k == 0:
+        return np.empty((0, 4), dtype=np.int64)
+    centers, radii = rect_kernels.bounding_spheres(
+        data.geom_xpos,
+        data.geom_xmat,
+        ids,
+        np.asarray(camera_pos_m, dtype=np.float64),
+        np.asarray(camera_rot, dtype=np.float64),
+        model.geom_size,
+        model.geom_rbound,
+        model.geom_type == int(mujoco.mjtGeom.mjGEOM_CAPSULE),
+    )
+    t_lo, t_hi, visible = _sphere_tangents(centers, radii, intrinsics)
+    i = intrinsics
+    camera = np.array(
+        [i.fx_px, i.fy_px, i.cx_px, i.cy_px, i.width_px, i.height_px], dtype=np.float64
+    )
+    pad = np.broadcast_to(np.asarray(inflate_px, dtype=np.float64), (k,))
+    return rect_kernels.rects_from_tangents(t_lo, t_hi, visible, camera, np.ascontiguousarray(pad))
+
+
+def geom_pixel_rects_reference(
     model: mujoco.MjModel,
     data: mujoco.MjData,
     geom_ids: Sequence[int] | npt.ArrayLike,
