@@ -7,11 +7,12 @@ much again to build its arrow columns), so a flush makes as few as it can: one p
 (8 series, and one per joint holding q̇ and its ±|q̇_brake| envelope), per posed body and per
 3D overlay, about 33 in all, with columns built straight from numpy (``columns.py``). Per
 simulated second of ``paper_fig6_work_nearby`` (6 s, depth every 10th frame, every 4th human
-point; on this 2-core host, whose speed drifts 2x) the recorder spent ≈ 14 ms in flushes,
-10 ms in depth images and 2 ms in the rest before, ≈ 3 / 5 / 2 ms after: the flushes were
-≈ 50 sends with rerun's archetype converters, which cost more than the sends themselves. The
-one exception is the depth image, logged as it comes (one large array per frame anyway;
-batching the ≈ 3 a second would save ≈ 0.3 ms each).
+point; on this 2-core host, whose speed drifts 2x) the recorder spent 17-26 ms in flushes and
+14 ms in depth images before (36-40 µs per step), 4 ms in flushes, 7 ms in depth images and
+2 ms in the rest of ``on_frame`` after (14 µs per step): the flushes were ≈ 50 sends a second,
+with rerun's archetype converters costing more than the sends themselves. The one exception
+is the depth image, logged as it comes (one large array per frame anyway; batching the ≈ 3 a
+second would save ≈ 0.3 ms each).
 
 Lifecycle: ``on_finish`` sends what is buffered, flushes the stream and closes the file. If it
 is never called (a crash outside the runner's ``finally``), an ``atexit`` hook does the same,
@@ -40,7 +41,7 @@ from safety_sim.recording.series import SCALAR_SERIES, SeriesSpec
 from safety_sim.recording.static_scene import FLOOR_Z_M, SceneLayout, log_static_scene
 from safety_sim.records import Event, FrameRecord, RunInfo
 
-FILE_FLUSH_INTERVAL_S = 2.0  # 1 → 2 s took 16 → 13 µs per step; 5 s would give 10.5
+FILE_FLUSH_INTERVAL_S = 2.0  # replaying a run: 1 → 2 s took 16 → 13 µs per step, 5 s 10.5
 SPAWN_FLUSH_INTERVAL_S = 0.2
 DEPTH_METER = 1000.0  # depth images are stored as uint16 millimetres (half the bytes of float32)
 _WARN_EVENTS = {"qp_fallback", "stale_sensor", "workspace_entry", "interrupted"}
