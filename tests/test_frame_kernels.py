@@ -1,6 +1,7 @@
 """safety_sim.sensing.frame_kernels and the fast paths built on them, against their references:
 the points and the outline bit for bit, the fit and d_s to rounding."""
 
+import functools
 import math
 from fractions import Fraction
 
@@ -59,6 +60,30 @@ def _exact_fma_chain(p: np.ndarray, rot: np.ndarray, pos: np.ndarray) -> np.ndar
     return out
 
 
+@functools.cache
+def _blas_rounds_as_the_chain() -> bool:
+    """Whether this host's numpy matmul (``to_world``) rounds as the kernel's FMA chain. It does
+    here (OpenBLAS's kernel for this CPU); another BLAS may round a product differently, and
+    there the kernel's points may differ from ``to_world``'s by an ulp (the kernel is then the
+    machine-independent one: it equals the exact-arithmetic chain everywhere)."""
+    rng = np.random.default_rng(123)
+    p, rot, pos = rng.normal(size=(200, 3)), _rotation(rng), rng.normal(size=3)
+    return bool(np.array_equal(to_world(p, rot, pos), _exact_fma_chain(p, rot, pos)))
+
+
+def _assert_points_equal_to_world(points: np.ndarray, reference: np.ndarray) -> None:
+    """Bit for bit where to_world rounds as the chain (this host), else within 2 ulp."""
+    if _blas_rounds_as_the_chain():
+        np.testing.assert_array_equal(points, reference)
+    else:
+        np.testing.assert_allclose(
+            points,
+            reference,
+            rtol=0,
+            atol=4.5e-16 * max(1.0, float(np.abs(reference).max(initial=0.0))),
+        )
+
+
 def _synthetic_hits(rng: np.random.Generator, width: int = 64, height: int = 48):
     """Random hits of a small image: geoms 0..5 (0, 1 not human), some without a return."""
     n = int(rng.integers(1, width * height))
@@ -80,7 +105,7 @@ def test_world_points_kernel_equals_select_then_to_world_on_random_hits():
         points, xy, owner_k = frame_kernels.human_points_world(
             pixels, depth, geom, owner_of_geom, grid, rot, pos
         )
-        np.testing.assert_array_equal(points, to_world(p_cam, rot, pos))  # bit for bit
+        _assert_points_equal_to_world(points, to_world(p_cam, rot, pos))  # bit for bit here
         np.testing.assert_array_equal(xy, points[:, :2])
         assert xy.flags.c_contiguous
         np.testing.assert_array_equal(owner_k, owner)
@@ -111,7 +136,7 @@ def test_world_points_kernel_equals_reference_on_camera_frames(cell, human_xy, q
         *args, frame.camera_rot, frame.camera_pos_m
     )
     assert len(points) > 1000
-    np.testing.assert_array_equal(points, to_world(p_cam, frame.camera_rot, frame.camera_pos_m))
+    _assert_points_equal_to_world(points, to_world(p_cam, frame.camera_rot, frame.camera_pos_m))
     np.testing.assert_array_equal(xy, points[:, :2])
     np.testing.assert_array_equal(owner_k, owner)
 
@@ -238,7 +263,7 @@ def test_camera_source_equals_its_reference_composition(cell, two_people):
             hits.pixel_index, hits.dist_m, hits.geom_id, src._owner_of_geom, src._grid_xy
         )
         points = to_world(p_cam, frame.camera_rot, frame.camera_pos_m)
-        np.testing.assert_array_equal(reading.points_m, points)
+        _assert_points_equal_to_world(reading.points_m, points)
         xy = np.ascontiguousarray(points[:, :2])
         groups = [xy] if not two_people else split_by_owner(xy, own)
         d_ref, ell_ref, _ = grouped_separation(groups, CIRCLE, ellipse_separation_reference)
