@@ -39,7 +39,8 @@ def _wait_until_the_loop_has_run(proc: subprocess.Popen[str], rrd: Path) -> None
     With ``--quiet`` the CLI prints nothing before the end, and a fixed sleep is either too short
     on a loaded machine (SIGINT during the scene build is a plain KeyboardInterrupt, not an
     interrupted run) or too long on a fast one (the run has finished). The recorder sends the
-    step series once per simulated second, so their presence in the file is the signal.
+    step series every FILE_FLUSH_INTERVAL_S (2 s) of simulated time, so their presence in the
+    file is the signal.
     """
     deadline = time.monotonic() + STARTUP_TIMEOUT_S
     while time.monotonic() < deadline:
