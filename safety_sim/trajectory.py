@@ -15,6 +15,7 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 from mink.lie import SO3
+from numba import njit
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
@@ -102,6 +103,16 @@ class ShuttleTrajectory:
         twist = np.array((0.0, vy, 0.0, 0.0, 0.0, 0.0))
         return Reference(pos, self.rot, twist)
 
+    def packed(self) -> FloatArray:
+        """This trajectory for the compiled kernels (layout: :data:`PACKED_LAYOUT`), every value
+        the one :meth:`sample` uses. Raises as :attr:`period_s` does (ZeroDivisionError when
+        ``length_m == 0``: a zero-length profile has no duration)."""
+        prof = self.profile
+        head = _packed_header(KIND_SHUTTLE, self.period_s, self.rot)
+        direction = float(np.sign(self.length_m) or 1.0)
+        body = [prof.duration_s + self.dwell_s, *map(float, self.start_m), direction]
+        return np.array([*head, *body, *_packed_profile(prof)], dtype=np.float64)
+
 
 class TimeScaledReference:
     """Advances a trajectory in its own time τ, scaled by α each step; tracks path progress."""
@@ -124,13 +135,34 @@ class TimeScaledReference:
         return self._last
 
     def advance(self, alpha: float, dt_s: float) -> Reference:
-        """Move τ by α·Δt and return the reference there, its twist scaled by α."""
+        """Move τ by α·Δt and return the reference there, its twist scaled by α.
+
+        The path progress grows by the step's length as ``math.sqrt(dx*dx + dy*dy + dz*dz)``
+        [m] (not ``math.dist``, whose CPython algorithm a compiled kernel cannot reproduce bit
+        for bit: :func:`advance_into` sums exactly these floats; the two differ by about an ulp,
+        and the progress is a reported metric only)."""
         self.tau_s += alpha * dt_s
         ref = self.trajectory.sample(self.tau_s)
         p = ref.pos_m.tolist()
-        self.path_progress_m += math.dist(p, self._last_pos_m)
+        last = self._last_pos_m
+        dx, dy, dz = p[0] - last[0], p[1] - last[1], p[2] - last[2]
+        self.path_progress_m += math.sqrt(dx * dx + dy * dy + dz * dz)
         self._last, self._last_pos_m = ref, p
         return ref if alpha == 1.0 else Reference(ref.pos_m, ref.rot, alpha * ref.twist)
+
+    def state_array(self) -> FloatArray:
+        """The state :func:`advance_into` advances, (5,) float64: [τ [s], path progress [m],
+        last position x, y, z [m]]."""
+        return np.array([self.tau_s, self.path_progress_m, *self._last_pos_m], dtype=np.float64)
+
+    def load_state(self, state: FloatArray) -> None:
+        """Take τ and the path progress from a :meth:`state_array` advanced by compiled code;
+        the reference :meth:`peek` returns (and the last position) is sampled again at τ, which
+        is where :func:`advance_into` left ``state[2:5]``."""
+        self.tau_s = float(state[0])
+        self.path_progress_m = float(state[1])
+        self._last = self.trajectory.sample(self.tau_s)
+        self._last_pos_m = self._last.pos_m.tolist()
 
 
 @dataclass(frozen=True)
@@ -179,6 +211,18 @@ class WaypointTrajectory:
         s, v = prof.sample(t)
         twist = np.concatenate([direction * v, np.zeros(3)])
         return Reference(p0 + direction * s, self.rot, twist)
+
+    def packed(self) -> FloatArray:
+        """This trajectory for the compiled kernels (layout: :data:`PACKED_LAYOUT`), every value
+        (the norms, the directions) the one :meth:`sample` uses. Raises as :attr:`period_s`
+        does (ZeroDivisionError for a zero-length segment: its profile has no duration)."""
+        out = [*_packed_header(KIND_WAYPOINTS, self.period_s, self.rot), len(self._segments)]
+        for p0, p1, prof in self._segments:
+            # sample() never uses the direction of a zero-length segment (it returns p0, at rest)
+            direction = np.zeros(3) if prof.length_m <= 0 else (p1 - p0) / prof.length_m
+            out += [prof.duration_s + self.dwell_s, *_packed_profile(prof)]
+            out += [*p0.tolist(), *p1.tolist(), *direction.tolist()]
+        return np.array(out, dtype=np.float64)
 
 
 class OnlineTargetReference:
@@ -229,3 +273,126 @@ class OnlineTargetReference:
         self.path_progress_m += float(np.linalg.norm(step))
         self.tau_s += dt_s
         return self.peek()
+
+
+# --- Compiled form (numba) ---------------------------------------------------------------------
+
+KIND_SHUTTLE = 1
+KIND_WAYPOINTS = 2
+_HEADER = 6  # kind, period [s], rot (w, x, y, z)
+_PROFILE = 5  # Trapezoid1D: length [m], a_max [m/s²], t_acc [s], v_peak [m/s], duration [s]
+_SEGMENT = 1 + _PROFILE + 9  # segment time [s], profile, p0, p1, direction (3 each)
+
+PACKED_LAYOUT = """float64 1-D; indices:
+  [0] kind (1 shuttle, 2 waypoint cycle)  [1] period_s  [2:6] rot wxyz (constant)
+  shuttle  [6] half period = profile duration + dwell [s]  [7:10] start_m  [10] direction (±1)
+           [11:16] profile: length_m (|length|), a_max_m_s2, t_acc_s, v_peak_m_s, duration_s
+  waypoint [6] n segments, then per segment k at 7 + 15 k: [+0] duration + dwell [s],
+           [+1:+6] profile (as above), [+6:+9] p0_m, [+9:+12] p1_m, [+12:+15] direction
+           ((p1 - p0) / length, zeros when length <= 0)"""
+
+
+def _packed_header(kind: int, period_s: float, rot: SO3) -> list[float]:
+    return [float(kind), float(period_s), *np.asarray(rot.wxyz, dtype=np.float64).tolist()]
+
+
+def _packed_profile(prof: Trapezoid1D) -> list[float]:
+    values = (prof.length_m, prof.a_max_m_s2, prof.t_acc_s, prof.v_peak_m_s, prof.duration_s)
+    return [float(v) for v in values]
+
+
+def packed_reference(ref: TimeScaledReference) -> FloatArray | None:
+    """The packed trajectory of ``ref`` for :func:`sample_into` / :func:`advance_into`, or None
+    when it has no compiled form (any trajectory but a shuttle or a waypoint cycle)."""
+    traj = ref.trajectory
+    if isinstance(traj, ShuttleTrajectory | WaypointTrajectory):
+        return traj.packed()
+    return None
+
+
+@njit(cache=True)
+def _profile_sample(packed: FloatArray, i: int, t_s: float) -> tuple[float, float]:
+    """Trapezoid1D.sample of the profile packed at ``packed[i:i + 5]``: (distance [m], speed
+    [m/s]); the clamp compares as Python's ``min(max(t, 0.0), T)`` does (NaN passes)."""
+    length, a, ta, vp, T = packed[i], packed[i + 1], packed[i + 2], packed[i + 3], packed[i + 4]
+    t = t_s
+    if t < 0.0:
+        t = 0.0
+    if t > T:
+        t = T
+    if t < ta:
+        return 0.5 * a * t * t, a * t
+    if t <= T - ta:
+        return 0.5 * a * ta * ta + vp * (t - ta), vp
+    r = T - t
+    return length - 0.5 * a * r * r, a * r
+
+
+@njit(cache=True)
+def sample_into(
+    packed: FloatArray, tau_s: float, pos_out: FloatArray, twist_out: FloatArray
+) -> None:
+    """``trajectory.sample(tau_s)`` of a packed trajectory: position [m] into ``pos_out`` (3,),
+    twist (linear [m/s], angular [rad/s]) into ``twist_out`` (6,); bit for bit."""
+    t = tau_s % packed[1]  # numba's float % is CPython's (fmod, then the divisor's sign)
+    for i in range(6):
+        twist_out[i] = 0.0
+    if packed[0] == KIND_SHUTTLE:
+        seg, d = packed[6], packed[10]
+        forward = t < seg
+        s, v = _profile_sample(packed, 11, t if forward else t - seg)
+        pos_out[0], pos_out[2] = packed[7], packed[9]
+        if forward:
+            pos_out[1], twist_out[1] = packed[8] + d * s, d * v
+        else:
+            pos_out[1], twist_out[1] = packed[8] + d * (packed[11] - s), -d * v
+        return
+    n = int(packed[6])
+    i = 7 + (n - 1) * _SEGMENT
+    for k in range(n):
+        j = 7 + k * _SEGMENT
+        if t < packed[j] or k == n - 1:
+            i = j
+            break
+        t -= packed[j]
+    if packed[i + 1] <= 0:
+        for m in range(3):
+            pos_out[m] = packed[i + 6 + m]
+        return
+    s, v = _profile_sample(packed, i + 1, t)
+    for m in range(3):
+        d = packed[i + 12 + m]
+        pos_out[m] = packed[i + 6 + m] + d * s
+        twist_out[m] = d * v
+
+
+@njit(cache=True)
+def peek_into(
+    packed: FloatArray, state: FloatArray, pos_out: FloatArray, twist_out: FloatArray
+) -> None:
+    """TimeScaledReference.peek() at ``state`` (see :meth:`TimeScaledReference.state_array`):
+    the reference at τ = ``state[0]`` with its nominal (unscaled) twist."""
+    sample_into(packed, state[0], pos_out, twist_out)
+
+
+@njit(cache=True)
+def advance_into(
+    packed: FloatArray,
+    state: FloatArray,
+    alpha: float,
+    dt_s: float,
+    pos_out: FloatArray,
+    twist_out: FloatArray,
+) -> None:
+    """TimeScaledReference.advance(alpha, dt_s), bit for bit: ``state`` = [τ [s], path progress
+    [m], last position (3,) [m]] is updated in place; the position [m] goes to ``pos_out`` (3,),
+    the twist scaled by α to ``twist_out`` (6,) (α = 1 leaves it as sampled, as 1.0·x = x)."""
+    tau_s = state[0] + alpha * dt_s
+    state[0] = tau_s
+    sample_into(packed, tau_s, pos_out, twist_out)
+    dx, dy, dz = pos_out[0] - state[2], pos_out[1] - state[3], pos_out[2] - state[4]
+    state[1] += math.sqrt(dx * dx + dy * dy + dz * dz)
+    for m in range(3):
+        state[2 + m] = pos_out[m]
+    for m in range(6):
+        twist_out[m] = alpha * twist_out[m]

@@ -1,3 +1,5 @@
+import math
+
 import numpy as np
 import pytest
 from mink.lie import SO3
@@ -47,3 +49,31 @@ def test_time_scaling_freezes_and_scales():
     r = ref.advance(0.5, 0.001)
     assert r.twist[1] == pytest.approx(0.5 * traj.sample(ref.tau_s).twist[1])
     assert ref.path_progress_m == pytest.approx(abs(r.pos_m[1] - (-0.35)), abs=1e-9)
+
+
+def test_path_progress_sums_step_lengths_and_state_round_trips():
+    """Path progress is Σ sqrt(dx² + dy² + dz²) over the steps, summed in that order (the
+    formula the compiled advance_into reproduces bit for bit); load_state(state_array())
+    restores τ, the progress and peek()."""
+    traj = ShuttleTrajectory((0.45, -0.35, 0.4), -0.7, SO3.identity(), dwell_s=0.2)
+    ref = TimeScaledReference(traj)
+    rng = np.random.default_rng(0)
+    last, total, total_dist = traj.sample(0.0).pos_m, 0.0, 0.0
+    for a in rng.random(3000).tolist():
+        p = ref.advance(a, 0.002).pos_m
+        dx, dy, dz = (p - last).tolist()
+        total += math.sqrt(dx * dx + dy * dy + dz * dz)
+        total_dist += math.dist(p.tolist(), last.tolist())
+        last = p
+    assert ref.path_progress_m == total
+    assert ref.path_progress_m == pytest.approx(total_dist, rel=1e-13)  # math.dist's, to ulps
+    state = ref.state_array()
+    assert state.tolist() == [ref.tau_s, ref.path_progress_m, *ref.peek().pos_m.tolist()]
+    other = TimeScaledReference(traj)
+    other.load_state(state)
+    assert other.tau_s == ref.tau_s and other.path_progress_m == ref.path_progress_m
+    assert np.array_equal(other.peek().pos_m, ref.peek().pos_m)
+    assert np.array_equal(other.peek().twist, traj.sample(ref.tau_s).twist)
+    r1, r2 = ref.advance(0.7, 0.002), other.advance(0.7, 0.002)
+    assert np.array_equal(r1.pos_m, r2.pos_m) and np.array_equal(r1.twist, r2.twist)
+    assert other.path_progress_m == ref.path_progress_m
