@@ -198,6 +198,8 @@ def test_compiled_human_hits_equal_numpy_in_the_cell(cell, human_xy, qpos, occlu
     humans = cell.index.human_geoms
     with RayCastDepthCamera(cell.model, cell.index.camera, CameraIntrinsics()) as cam:
         scene = cam._primitives
+        fused = cam.human_hits(data, humans)  # scene_kernels' set-up (cam.fused)
+        cam.fused = False  # the nearest_hits formulation, compiled and then numpy
         seen = []
         nearest_hits = scene.nearest_hits
         scene.nearest_hits = lambda *a, **k: seen.append(nearest_hits(*a, **k)) or seen[-1]
@@ -206,10 +208,11 @@ def test_compiled_human_hits_equal_numpy_in_the_cell(cell, human_xy, qpos, occlu
         slow = cam.human_hits(data, humans)
     _same_primitive_hits(*seen)  # the cast mask too, not only the hits it leads to
     assert seen[0].cast_mask.any() == occluded  # rays that may meet a link are cast
-    np.testing.assert_array_equal(fast.pixel_index, slow.pixel_index)
-    np.testing.assert_array_equal(fast.dist_m, slow.dist_m)
-    np.testing.assert_array_equal(fast.geom_id, slow.geom_id)
-    assert fast.n_cast == slow.n_cast
+    for hits in (fast, fused):
+        np.testing.assert_array_equal(hits.pixel_index, slow.pixel_index)
+        np.testing.assert_array_equal(hits.dist_m, slow.dist_m)
+        np.testing.assert_array_equal(hits.geom_id, slow.geom_id)
+        assert hits.n_cast == slow.n_cast
 
 
 def test_hull_kernel_finds_the_qhull_vertices():

@@ -43,7 +43,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from safety_sim.sensing import kernels
+from safety_sim.sensing import kernels, scene_kernels
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -532,6 +532,113 @@ class PrimitiveRayScene:
         self._half_len = np.where(gtype == int(_GEOM.mjGEOM_CAPSULE), size[:, 1], 0.0)
         self._rbound = np.asarray(model.geom_rbound[ids], dtype=np.float64)
         self._cutoff_culled = model.body_bvhadr[model.geom_bodyid[ids]] != -1
+        # mask_hits' constants: the scene of capsules and spheres only, in three kernels.
+        self._all_round = bool(np.all(self._is_round))
+        self._prim_consts = (
+            np.ascontiguousarray(ids, dtype=np.int64),
+            np.ascontiguousarray(self._rbound),
+            np.ascontiguousarray(self._cutoff_culled),
+            np.ascontiguousarray(self._half_len, dtype=np.float64),
+            np.ascontiguousarray(self._radius, dtype=np.float64),
+        )
+        others = self.other_geoms
+        self._other_consts = (
+            np.ascontiguousarray(others, dtype=np.int64),
+            np.asarray(model.geom_rbound[others], dtype=np.float64),
+            np.ascontiguousarray(model.body_bvhadr[model.geom_bodyid[others]] != -1),
+        )
+        self._row_of_geom = np.full(model.ngeom, -1, dtype=np.int64)
+        self._row_of_geom[self.geoms] = np.arange(self.geoms.size)
+        self._no_boxes = (np.empty((0, 3, 3)), np.empty((0, 3)), np.empty((0, 6)))
+
+    @property
+    def fused(self) -> bool:
+        """:meth:`mask_hits` applies: compiled, and every primitive a capsule or sphere."""
+        return self.compiled and self._all_round
+
+    def mask_hits(
+        self,
+        data: mujoco.MjData,
+        camera_pos_m: FloatArray,
+        camera_rot: FloatArray,
+        grid_xy: tuple[FloatArray, FloatArray],
+        box: IntArray,
+        cutoff_m: float,
+        base: tuple[FloatArray, npt.NDArray[np.int32]] | None,
+        bounds: IntArray,
+        in_box: npt.NDArray[np.bool_],
+    ) -> tuple[IntArray, FloatArray, npt.NDArray[np.int32], IntArray, IntArray]:
+        """:meth:`nearest_hits` over ``box`` followed by ``kernels.gather_mask`` of ``in_box``,
+        for a :attr:`fused` scene, with the Python and element-wise numpy glue in
+        :mod:`~safety_sim.sensing.scene_kernels` (the same hits, bit for bit).
+
+        Args:
+            data, camera_pos_m, camera_rot, cutoff_m, base: As :meth:`nearest_hits`.
+            grid_xy: The pixel grid's ``(x_n, y_n)``.
+            box: The pixels worked on, half-open (v0, v1, u0, u1), int64 (4,).
+            bounds: ``depth_camera.geom_pixel_rects`` of :attr:`geoms` (>= 1 px inflation),
+                the ``known_rects`` of :meth:`nearest_hits` as one array.
+            in_box: The mask over ``box``.
+
+        Returns:
+            ``gather_mask``'s pixels, distances (+inf: no hit), geom ids and cast positions, and
+            the fallback geoms (``PrimitiveHits.fallback_geoms``).
+        """
+        if base is None:
+            shape = (int(box[1] - box[0]), int(box[3] - box[2]))
+            dist = np.full(shape, np.inf)
+            geom = np.full(shape, -1, dtype=np.int32)
+        else:
+            dist, geom = base[0].copy(), base[1].copy()
+        # The reductions stay numpy's (same calls on the same arrays as nearest_hits).
+        ids = self.primitive_geoms
+        xpos = np.asarray(data.geom_xpos[ids], dtype=np.float64)
+        offset = xpos - camera_pos_m
+        centers = offset @ camera_rot
+        axes = np.einsum("ji,kjl->kil", camera_rot, data.geom_xmat[ids].reshape(-1, 3, 3))
+        off_sq = np.einsum("ij,ij->i", offset, offset)
+        local = np.einsum("kj,kji->ki", -centers, axes)
+        others = self.other_geoms
+        gap = (
+            np.linalg.norm(data.geom_xpos[others] - camera_pos_m, axis=1)
+            if others.size
+            else np.empty(0)
+        )
+        ks, subs, wev, fallback, fb_sel, fb_subs = scene_kernels.scene_setup(
+            centers,
+            axes,
+            (off_sq, local, gap),
+            self._prim_consts,
+            self._other_consts,
+            float(cutoff_m),
+            box,
+            bounds,
+            self._row_of_geom,
+        )
+        if ks.size:
+            w, e, wxe, w_top, w_bottom = wev
+            sums = (
+                np.einsum("ij,ij->i", w, e),
+                np.einsum("ij,ij->i", wxe, wxe),
+                np.einsum("ij,ij->i", w_top, w_top),
+                np.einsum("ij,ij->i", w_bottom, w_bottom),
+                np.einsum("ij,ij->i", w, w),
+            )
+            scene_kernels.capsules_into(
+                dist, geom, box, grid_xy, subs, ks, self._prim_consts, wev, sums
+            )
+        frame = self._no_boxes
+        if fb_sel.size:
+            aabb = self.model.geom_aabb[fb_sel]
+            xmat = data.geom_xmat[fb_sel].reshape(-1, 3, 3)
+            box_axes = np.einsum("ji,kjl->kil", camera_rot, xmat)
+            box_pos = data.geom_xpos[fb_sel] + np.einsum("kij,kj->ki", xmat, aabb[:, :3])
+            lp = -np.einsum("kj,kji->ki", (box_pos - camera_pos_m) @ camera_rot, box_axes)
+            frame = (box_axes, lp, aabb)
+        pixels, dist_px, geom_px, cast = scene_kernels.boxes_and_gather(
+            dist, geom, box, grid_xy, fb_subs, frame, in_box, grid_xy[0].shape[0]
+        )
+        return pixels, dist_px, geom_px, cast, fallback
 
     def nearest_hits(
         self,

@@ -54,7 +54,7 @@ import numpy as np
 import numpy.typing as npt
 
 from safety_sim.errors import ResourceError, ScenarioError
-from safety_sim.sensing import kernels, rect_kernels
+from safety_sim.sensing import kernels, rect_kernels, scene_kernels
 from safety_sim.sensing.analytic_rays import PrimitiveRayScene, half_open, pixel_grid
 
 FloatArray = npt.NDArray[np.float64]
@@ -603,30 +603,65 @@ def geom_pixel_rects(
 ) -> npt.NDArray[np.int64]:
     """Conservative pixel rectangle of each geom, inclusive ``(u0, u1, v0, v1)``, shape (K, 4).
 
-    :func:`geom_pixel_rects_reference` (see there) with its element-wise arithmetic in two
-    kernels around the numpy transcendental functions: the same rectangles, bit for bit.
+    :func:`geom_pixel_rects_reference` (see there) with its element-wise arithmetic in kernels
+    around the numpy transcendental functions: the same rectangles, bit for bit.
     """
     ids = np.asarray(geom_ids, dtype=np.int64).reshape(-1)
     k = ids.size
     if k == 0:
         return np.empty((0, 4), dtype=np.int64)
+    pad = np.broadcast_to(np.asarray(inflate_px, dtype=np.float64), (k,))
+    return _geom_rects(
+        model,
+        data,
+        ids,
+        np.asarray(camera_pos_m, dtype=np.float64),
+        np.asarray(camera_rot, dtype=np.float64),
+        model.geom_type == int(mujoco.mjtGeom.mjGEOM_CAPSULE),
+        _camera_row(intrinsics),
+        np.ascontiguousarray(pad),
+    )
+
+
+def _camera_row(intrinsics: CameraIntrinsics) -> FloatArray:
+    """(fx, fy, cx, cy, width, height) [px], the intrinsics as ``rect_kernels`` take them."""
+    i = intrinsics
+    return np.array([i.fx_px, i.fy_px, i.cx_px, i.cy_px, i.width_px, i.height_px], dtype=np.float64)
+
+
+def _geom_rects(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    ids: IntArray,
+    camera_pos_m: FloatArray,
+    camera_rot: FloatArray,
+    is_capsule: npt.NDArray[np.bool_],
+    camera: FloatArray,
+    pad_px: FloatArray,
+) -> npt.NDArray[np.int64]:
+    """:func:`geom_pixel_rects` of k >= 1 geoms with its constants prepared: the capsule flag
+    per geom id, :func:`_camera_row` and the inflation per geom (k,) float64.
+
+    :func:`_sphere_tangents` with its element-wise steps compiled: numpy's hypot, arctan2,
+    arcsin and tan see arrays of the same shapes and layouts as there.
+    """
     centers, radii = rect_kernels.bounding_spheres(
         data.geom_xpos,
         data.geom_xmat,
         ids,
-        np.asarray(camera_pos_m, dtype=np.float64),
-        np.asarray(camera_rot, dtype=np.float64),
+        camera_pos_m,
+        camera_rot,
         model.geom_size,
         model.geom_rbound,
-        model.geom_type == int(mujoco.mjtGeom.mjGEOM_CAPSULE),
+        is_capsule,
     )
-    t_lo, t_hi, visible = _sphere_tangents(centers, radii, intrinsics)
-    i = intrinsics
-    camera = np.array(
-        [i.fx_px, i.fy_px, i.cx_px, i.cy_px, i.width_px, i.height_px], dtype=np.float64
-    )
-    pad = np.broadcast_to(np.asarray(inflate_px, dtype=np.float64), (k,))
-    return rect_kernels.rects_from_tangents(t_lo, t_hi, visible, camera, np.ascontiguousarray(pad))
+    fwd = -centers[:, 2:3]
+    lateral = centers[:, :2]
+    d = np.hypot(lateral, fwd)
+    alpha = np.arctan2(lateral, fwd)
+    beta = np.arcsin(rect_kernels.arcsin_argument(d, radii))
+    lo, hi, visible = rect_kernels.tangent_angles(d, alpha, beta, radii)
+    return rect_kernels.rects_from_tan(np.tan(lo), np.tan(hi), visible, camera, pad_px)
 
 
 def geom_pixel_rects_reference(
@@ -844,6 +879,23 @@ class RayCastDepthCamera:
         self._grid = pixel_grid(i.width_px, i.height_px, i.fx_px, i.fy_px, i.cx_px, i.cy_px)
         self._project = functools.partial(sphere_pixel_bounds, intrinsics=i, inflate_px=1)
         self._fallback_casters: dict[tuple[int, ...], RayCaster] = {}
+        # Per-frame constants of the human-only capture (see _analytic_human_hits).
+        self._camera_body = camera_body
+        self._fixed_camera = int(model.cam_mode[camera_id]) == int(
+            mujoco.mjtCamLight.mjCAMLIGHT_FIXED
+        )
+        self._pose_key: bytes | None = None
+        self._pose: tuple[FloatArray, FloatArray] = (np.zeros(3), np.eye(3))
+        self._rot_seen: FloatArray | None = None
+        self._is_capsule = np.ascontiguousarray(
+            model.geom_type == int(mujoco.mjtGeom.mjGEOM_CAPSULE)
+        )
+        self._camera_row = _camera_row(i)
+        self._grid_xy = (self._grid.x_n, self._grid.y_n)
+        self._rect_ids_key: tuple[bytes, object] | None = None
+        self._rect_ids = (np.empty(0, dtype=np.int64), np.empty(0))
+        #: The human-only capture's compiled set-up (False: the numpy/Python reference path).
+        self.fused = True
 
     def close(self) -> None:
         """Stop the worker threads (also done when the camera is garbage collected)."""
@@ -858,11 +910,26 @@ class RayCastDepthCamera:
         self.close()
 
     def pose(self, data: mujoco.MjData) -> tuple[FloatArray, FloatArray]:
-        """Camera origin [m] (3,) and world-from-camera rotation (3, 3) for ``data``."""
-        return camera_pose(self.model, data, self.camera_id)
+        """Camera origin [m] (3,) and world-from-camera rotation (3, 3) for ``data``
+        (:func:`camera_pose`; read-only arrays, the same objects while the pose is unchanged)."""
+        m, cid, body = self.model, self.camera_id, self._camera_body
+        if self._fixed_camera:
+            parts = (data.xpos[body], data.xmat[body], m.cam_pos[cid], m.cam_quat[cid])
+        else:
+            parts = (data.cam_xpos[cid], data.cam_xmat[cid])
+        key = b"".join([a.tobytes() for a in parts])
+        if key != self._pose_key:
+            pos, rot = camera_pose(m, data, cid)
+            pos.flags.writeable = False
+            rot.flags.writeable = False
+            self._pose, self._pose_key = (pos, rot), key
+        return self._pose
 
     def _world_rays(self, rot: FloatArray) -> None:
+        if rot is self._rot_seen:
+            return
         key = rot.tobytes()
+        self._rot_seen = rot
         if key != self._rot_key:
             self._vec_pixel = world_rays(self._rays_cam, rot)
             self._vec_full = self._vec_pixel[self._full_order]
@@ -1080,6 +1147,8 @@ class RayCastDepthCamera:
         intr = self.intrinsics
         # One projection for the mask (inflate_px) and for the scene's moving geoms (1 px).
         human = np.asarray(human_geom_ids, dtype=np.int64).reshape(-1)
+        if self.fused and self._primitives.fused:
+            return self._fused_human_hits(data, pos, rot, human, inflate_px)
         scene = self._primitives.geoms
         pads = np.concatenate([np.full(human.size, inflate_px), np.ones(scene.size, dtype=int)])
         bounds = geom_pixel_rects(
@@ -1119,6 +1188,53 @@ class RayCastDepthCamera:
         )
         if cast.size:
             self._cast_fallback(data, pos, hits.fallback_geoms, pixels[cast], cast, dist, geom)
+        np.putmask(dist, np.isinf(dist), np.nan)
+        return PixelHits(pixels, dist, geom, int(cast.size))
+
+    def _fused_human_hits(
+        self,
+        data: mujoco.MjData,
+        pos: FloatArray,
+        rot: FloatArray,
+        human: IntArray,
+        inflate_px: int,
+    ) -> PixelHits:
+        """:meth:`_analytic_human_hits` with the mask, the scene's set-up and the gather in
+        kernels (``scene_kernels``, ``PrimitiveRayScene.mask_hits``): the same hits."""
+        key = (human.tobytes(), inflate_px)
+        if key != self._rect_ids_key:
+            scene = self._primitives.geoms
+            ids = np.concatenate([human, scene]).astype(np.int64)
+            pads = np.concatenate([np.full(human.size, inflate_px), np.ones(scene.size, dtype=int)])
+            self._rect_ids = (ids, np.ascontiguousarray(pads, dtype=np.float64))
+            self._rect_ids_key = key
+        ids, pads = self._rect_ids
+        if ids.size == 0:
+            return PixelHits(np.empty(0, dtype=np.int64), np.empty(0), np.empty(0, dtype=np.int32))
+        bounds = _geom_rects(
+            self.model, data, ids, pos, rot, self._is_capsule, self._camera_row, pads
+        )
+        box, in_box = scene_kernels.mask_box(bounds, human.size)
+        if box[1] == box[0]:
+            return PixelHits(np.empty(0, dtype=np.int64), np.empty(0), np.empty(0, dtype=np.int32))
+        base = None
+        if self.cache_static:
+            static_dist, static_geom = self._static_image(data, pos, rot)
+            v0, v1, u0, u1 = box.tolist()
+            base = (static_dist[v0:v1, u0:u1], static_geom[v0:v1, u0:u1])
+        pixels, dist, geom, cast, fallback = self._primitives.mask_hits(
+            data,
+            pos,
+            rot,
+            self._grid_xy,
+            box,
+            self._caster.cutoff_m,
+            base,
+            bounds[human.size :],
+            in_box,
+        )
+        if cast.size:
+            self._cast_fallback(data, pos, fallback, pixels[cast], cast, dist, geom)
         np.putmask(dist, np.isinf(dist), np.nan)
         return PixelHits(pixels, dist, geom, int(cast.size))
 

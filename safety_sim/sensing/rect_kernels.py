@@ -122,3 +122,57 @@ def rects_from_tangents(
         out[i, 2] = np.int64(_nan_min(_nan_max(np.ceil(v_lo) - pad, 0.0), h))
         out[i, 3] = np.int64(_nan_min(_nan_max(np.floor(v_hi) + pad, -1.0), h - 1.0))
     return out
+
+
+# The element-wise steps of ``depth_camera._sphere_tangents`` between numpy's hypot / arctan2,
+# arcsin and tan (which stay numpy calls on arrays of the same shape and layout).
+
+
+@numba.njit(cache=True, nogil=True)
+def arcsin_argument(d: FloatArray, radii_m: FloatArray) -> FloatArray:
+    """``clip(r / maximum(d, 1e-300), 0, 1)`` of ``_sphere_tangents`` (d (K, 2), r (K,))."""
+    out = np.empty(d.shape)
+    for i in range(d.shape[0]):
+        for j in range(2):
+            q = radii_m[i] / _nan_max(d[i, j], 1e-300)
+            out[i, j] = _nan_min(_nan_max(q, 0.0), 1.0)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def tangent_angles(
+    d: FloatArray, alpha: FloatArray, beta: FloatArray, radii_m: FloatArray
+) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
+    """``_sphere_tangents``' angular extents ``lo``, ``hi`` (K, 2) and visibility (K, 2)."""
+    half_pi = np.pi / 2.0
+    lo = np.empty(d.shape)
+    hi = np.empty(d.shape)
+    visible = np.empty(d.shape, dtype=np.bool_)
+    for i in range(d.shape[0]):
+        for j in range(2):
+            a, b = alpha[i, j], beta[i, j]
+            inside = d[i, j] <= radii_m[i]
+            visible[i, j] = inside or abs(a) - b < half_pi
+            lo[i, j] = -half_pi if inside else _nan_max(a - b, -half_pi)
+            hi[i, j] = half_pi if inside else _nan_min(a + b, half_pi)
+    return lo, hi, visible
+
+
+@numba.njit(cache=True, nogil=True)
+def rects_from_tan(
+    tan_lo: FloatArray,
+    tan_hi: FloatArray,
+    visible: npt.NDArray[np.bool_],
+    camera: FloatArray,
+    pad_px: FloatArray,
+) -> IntArray:
+    """:func:`rects_from_tangents` of the tangents clipped to ``+-4 (width + height)`` (as
+    ``_sphere_tangents`` clips numpy's tan)."""
+    big = 4.0 * (camera[4] + camera[5])
+    t_lo = np.empty(tan_lo.shape)
+    t_hi = np.empty(tan_hi.shape)
+    for i in range(tan_lo.shape[0]):
+        for j in range(2):
+            t_lo[i, j] = _nan_min(_nan_max(tan_lo[i, j], -big), big)
+            t_hi[i, j] = _nan_min(_nan_max(tan_hi[i, j], -big), big)
+    return rects_from_tangents(t_lo, t_hi, visible, camera, pad_px)
