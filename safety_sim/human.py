@@ -701,8 +701,8 @@ class HumanTimeline:
             k = 0
         return None if self._same[k] else self._blocks[k]
 
-    def _compute(self, start: int) -> None:
-        steps = np.arange(start, start + self.chunk_steps)
+    def _compute(self, start: int, n_steps: int | None = None) -> None:
+        steps = np.arange(start, start + (n_steps or self.chunk_steps))
         t_s = steps * self.dt_s  # the floats of the runner's i * dt
         blocks = np.concatenate([m.pose_blocks(t_s) for _, m in self.humans], axis=1)
         same = np.zeros(len(blocks), dtype=bool)
@@ -710,3 +710,14 @@ class HumanTimeline:
         if len(self._blocks) and start == self._start + len(self._blocks):
             same[0] = bool(np.array_equal(blocks[0], self._blocks[-1]))
         self._start, self._blocks, self._same = start, blocks, same
+
+    def window(self, first: int, last: int) -> tuple[FloatArray, NDArray[np.bool_]]:
+        """Rows of steps ``first``..``last`` (inclusive) [m, -], shape (k, bodies, 7), and per
+        row whether it equals the previous step's (as :meth:`block` returns ``None``): views
+        for a compiled loop. Steps are asked for in increasing order."""
+        k = first - self._start
+        if self._start < 0 or k < 0 or last - self._start >= len(self._blocks):
+            self._compute(first, max(self.chunk_steps, last - first + 1))
+            k = 0
+        stop = k + last - first + 1
+        return self._blocks[k:stop], self._same[k:stop]

@@ -81,6 +81,18 @@ class StepLog:
             self.derive({k: v[start:stop] for k, v in self.columns.items()})
         self._written = stop
 
+    def extend(self, columns: dict[str, FloatArray], n_rows: int) -> None:
+        """Append ``n_rows`` rows given as columns (a compiled loop's chunk), after the rows
+        appended one by one so far; derived columns are filled as for those."""
+        self._materialise()
+        start, stop = self._written, self._written + n_rows
+        for k, v in columns.items():
+            self.columns[k][start:stop] = v
+        if self.derive is not None:
+            self.derive({k: v[start:stop] for k, v in self.columns.items()})
+        self._written = stop
+        self.n = stop
+
     def view(self, start: int = 0, stop: int | None = None) -> dict[str, FloatArray]:
         self._materialise()
         stop = self.n if stop is None else stop

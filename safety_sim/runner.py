@@ -21,6 +21,14 @@ from typing import Any, TextIO
 import numpy as np
 
 from safety_sim.braking import PANDA_LIMITS, brake_velocity, joint_stopping_times
+from safety_sim.compiled_loop import (
+    EV_ENTRY,
+    EV_FALLBACK,
+    EV_RECOVERED,
+    EV_STALE,
+    CompiledSteps,
+    compiled_form,
+)
 from safety_sim.control import (
     BrakingVelocityLimit,
     JointPositionLimit,
@@ -77,6 +85,7 @@ PROFILE_SECTIONS = (
     "logging",
     "recording",
     "sensing_worker",  # the captures' own time, on the worker thread when threaded
+    "compiled_steps",  # everything between frames, in the compiled loop (when it runs)
 )
 
 
@@ -354,8 +363,13 @@ def run_scenario(
     loop: ClosedLoop | None = None,
     threaded_sensing: bool = False,
     warm: bool = True,
+    compiled: bool = True,
 ) -> dict[str, Any]:
     """Run one scenario; returns the summary (also written to ``out_dir/summary.json``).
+
+    ``compiled`` runs the steps between frames in one compiled kernel
+    (:mod:`safety_sim.compiled_loop`) when the configuration has a compiled form (the summary's
+    ``loop`` says which loop ran, and why not compiled); the run is the same either way.
 
     ``warm`` first loads the compiled kernels outside the timed loop (:func:`warm_up`); the
     summary's ``warm_up_s`` says how long that took (it is part of ``wall_time_s``, not of
@@ -401,8 +415,6 @@ def run_scenario(
         learn(data, loop.rng)
     bar = Progress(scenario.duration_s, enabled=progress)
     period_steps = max(1, int(round(1.0 / (scenario.sensing.rate_hz * dt))))
-    human_truth = HumanGroundTruth(model, ix.human_geoms, loop.workspace, dt)
-    timeline = HumanTimeline(loop.humans, dt)
     min_sep = np.inf
     flushed = 0
     was_stale = True  # the bring-up before the first frame is not a stale-sensor event
@@ -422,21 +434,87 @@ def run_scenario(
         loop.source, loop.rng, model, t_acq, dt, threaded=threaded_sensing and _cores() > 1
     )
     threaded = isinstance(capture, ThreadedCapture)
+    human_truth = HumanGroundTruth(model, ix.human_geoms, loop.workspace, dt)
+    timeline = HumanTimeline(loop.humans, dt)
+    why_python = "not asked for" if not compiled else compiled_form(loop, threaded)
+    engine = None
+    if why_python is None:
+        engine = CompiledSteps(
+            loop, timeline, human_truth, n_steps, n_steps // period_steps + 2,
+            CONTACT_NEAR_M, EXACT_DISTANCE_EVERY,
+        )  # fmt: skip
+    push = loop.monitor.push if engine is None else engine.push
 
     def deliver(got: Captured) -> float:
         """Hand a capture to the monitor and the observers; returns the observers' time [s]."""
         if threaded:  # in line, the capture's time is the loop's "sensing" already
             prof["sensing_worker"] += got.cost_s
         if not got.reading.dropped:
-            loop.monitor.push(got.reading)
+            push(got.reading)
         c = clock()
         for ob in observers:
             ob.on_frame(got.record)
         return clock() - c
 
+    def capture_at(i: int) -> float:
+        """The frame step's capture (after its physics and ground truth); returns the
+        observers' time [s]."""
+        c_rec = 0.0
+        got = capture.collect(i, final=True)  # the previous frame, if still in flight
+        if got is not None:
+            c_rec += deliver(got)
+        capture.submit(i, i * dt, data)
+        got = capture.collect(i)
+        if got is not None:
+            c_rec += deliver(got)
+        return c_rec
+
+    def emit_compiled(rows: np.ndarray) -> None:
+        for step, code, a, b in rows.tolist():
+            t_ev = int(step) * dt
+            if code in (EV_STALE, EV_RECOVERED):
+                kind = "stale_sensor" if code == EV_STALE else "sensor_recovered"
+                emit(Event(t_ev, kind, f"frame age {a:.3f} s"))
+            elif code == EV_FALLBACK:
+                status = f"boxqp rank {int(a)}, {int(b)} restarts"
+                emit(Event(t_ev, "qp_fallback", f"solver status {status}"))
+            else:
+                kind = "workspace_entry" if code == EV_ENTRY else "contact"
+                emit(Event(t_ev, kind, f"max |qd| {a:.4f} rad/s"))
+
     wall_loop0 = time.perf_counter()
     try:
-        for i in range(n_steps):
+        i, start_b = 0, False
+        while engine is not None and i < n_steps:
+            if stop_requested:
+                raise KeyboardInterrupt
+            if not start_b and i % period_steps == 0:
+                i1 = i  # only the frame step's physics and ground truth, then its capture
+            else:
+                i1 = min((i // period_steps + 1) * period_steps, n_steps)
+            end_a = i1 < n_steps
+            c0 = clock()
+            n_rows = engine.run(i, i1, start_b, end_a)
+            c1 = clock()
+            prof["compiled_steps"] += c1 - c0
+            if n_rows:
+                log.extend(engine.columns(), n_rows)
+            emit_compiled(engine.events)
+            c2 = clock()
+            c_rec = capture_at(i1) if end_a else 0.0
+            c3 = clock()
+            prof["sensing"] += c3 - c2 - c_rec
+            if log.n - flushed >= OBSERVER_BATCH:
+                view = log.view(flushed, log.n)
+                for ob in observers:
+                    ob.on_steps(view)
+                flushed = log.n
+            c4 = clock()
+            prof["logging"] += c2 - c1
+            prof["recording"] += c_rec + (c4 - c3)
+            bar.update(log.n * dt)
+            i, start_b = i1, end_a
+        for i in range(0 if engine is None else n_steps, n_steps):
             if stop_requested:
                 raise KeyboardInterrupt
             t = i * dt
@@ -550,6 +628,9 @@ def run_scenario(
     finally:
         if previous_handler is not None:
             signal.signal(signal.SIGINT, previous_handler)
+        if engine is not None:
+            engine.sync()
+            min_sep = engine.min_sep_m
         if error is None and not interrupted:
             last = capture.collect(n_steps, final=True)  # delivered in line as well
             if last is not None:
@@ -566,6 +647,7 @@ def run_scenario(
         summary = summarise(loop, log, events, wall_loop, time.perf_counter() - wall0, min_sep)
         summary["profile_s"] = {k: round(v, 4) for k, v in prof.items()}
         summary["warm_up_s"] = warm_up_s
+        summary["loop"] = "compiled" if engine is not None else f"python ({why_python})"
         summary["interrupted"] = interrupted
         if error:
             summary["error"] = error

@@ -1,0 +1,152 @@
+"""The compiled loop runs the Python loop's steps: every logged column, event and summary figure
+is the same, bit for bit (the update time aside: it is a measurement)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from safety_sim import compiled_loop as cl
+from safety_sim import runner
+from safety_sim.braking import PANDA_LIMITS
+from safety_sim.control import kernels as kn
+from safety_sim.control.controller import fallback_command
+from safety_sim.control.fast import solve_eq10
+from safety_sim.scenario import load_scenario
+from tests.helpers import ColumnGrabber
+
+pytestmark = pytest.mark.skipif(not cl.mjc.AVAILABLE, reason="libmujoco not found")
+
+TIMING = {
+    "wall_time_s",
+    "loop_wall_time_s",
+    "real_time_factor",
+    "profile_s",
+    "warm_up_s",
+    "controller_update_us",
+    "loop",
+}
+
+
+def _run(scenario, compiled: bool):
+    grab = ColumnGrabber()
+    summary = runner.run_scenario(scenario, observers=[grab], compiled=compiled)
+    return summary, grab.columns, [(e.t_s, e.kind, e.detail) for e in grab.events]
+
+
+def _untimed(summary: dict) -> dict:
+    out = {k: v for k, v in summary.items() if k not in TIMING}
+    if "sensing" in out:
+        out["sensing"] = {k: v for k, v in out["sensing"].items() if k != "sensing_cost_ms"}
+    return out
+
+
+def _differing(a: dict, b: dict) -> list[str]:
+    return [k for k in a if k != "update_us" and not np.array_equal(a[k], b[k], equal_nan=True)]
+
+
+def _variant(name: str, duration_s: float, **controller) -> object:
+    s = load_scenario(name)
+    s = dataclasses.replace(s, duration_s=min(s.duration_s, duration_s))
+    if controller:
+        s = dataclasses.replace(s, controller=dataclasses.replace(s.controller, **controller))
+    return s
+
+
+CASES = [
+    ("paper_fig6_work_nearby", 3.0, {}),  # the camera, the held rule
+    ("walk_into_robot", 6.0, {}),  # workspace entry and contact events
+    ("sensor_dropout", 5.0, {}),  # stale-sensor and recovery events
+    ("two_humans", 3.0, {}),  # two timelines, one ellipse each
+    ("pick_place_cycle", 3.0, {}),  # the waypoint reference
+    ("paper_fig5_approach", 4.0, {"timing_rule": "paper"}),
+    ("approach_front", 4.0, {"timing_rule": "conservative", "modulate_trajectory": False}),
+]
+
+
+@pytest.mark.parametrize(("name", "duration_s", "controller"), CASES, ids=[c[0] for c in CASES])
+def test_compiled_loop_is_the_python_loop(name, duration_s, controller):
+    s = _variant(name, duration_s, **controller)
+    py, py_cols, py_events = _run(s, compiled=False)
+    co, co_cols, co_events = _run(s, compiled=True)
+    assert co["loop"] == "compiled" and py["loop"].startswith("python")
+    assert _differing(py_cols, co_cols) == []
+    assert co_events == py_events
+    assert _untimed(co) == _untimed(py)
+    assert np.all(co_cols["update_us"] > 0.0)
+
+
+def test_the_comparison_sees_a_tiny_change():
+    """Negative twin: the same comparison on runs whose assumed human speed differs by 1e-9."""
+    s = _variant("paper_fig6_work_nearby", 2.0)
+    other = dataclasses.replace(s, controller=dataclasses.replace(s.controller, v_h_m_s=1.6 + 1e-9))
+    _, a, _ = _run(s, compiled=False)
+    _, b, _ = _run(other, compiled=True)
+    assert "t_col_s" in _differing(a, b)
+
+
+@pytest.mark.parametrize(
+    ("change", "reason"),
+    [
+        ({"task": "teleop"}, "reference without a compiled form"),
+        ({"mode": "none"}, "policy"),
+        ({"robot": "ideal"}, "robot mode ideal"),
+        ({"implementation": "reference"}, "controller without a compiled form"),
+    ],
+)
+def test_configurations_without_a_compiled_form_run_in_python(change, reason):
+    s = _variant("paper_fig5_approach", 0.2)
+    if "task" in change:
+        s = _variant("teleop_nearby", 0.2)
+    elif "robot" in change:
+        s = dataclasses.replace(s, robot=dataclasses.replace(s.robot, mode=change["robot"]))
+    else:
+        s = dataclasses.replace(s, controller=dataclasses.replace(s.controller, **change))
+    summary = runner.run_scenario(s)
+    assert summary["loop"].startswith("python (") and reason in summary["loop"]
+
+
+def test_threaded_capture_runs_in_python():
+    s = _variant("paper_fig6_work_nearby", 0.2)
+    loop = runner.ClosedLoop(s)
+    assert cl.compiled_form(loop, threaded=True) == "threaded capture"
+    assert cl.compiled_form(loop, threaded=False) is None
+
+
+def test_fallback_command_kernel_equals_numpy():
+    rng = np.random.default_rng(11)
+    out = np.empty(7)
+    for _ in range(500):
+        last = rng.normal(size=7) * rng.choice([0.0, 1e-4, 1.0], size=7)
+        lower, upper = -rng.uniform(-0.2, 1.0, 7), rng.uniform(-0.2, 1.0, 7)
+        lower[rng.random(7) < 0.1] = np.nan
+        upper[rng.random(7) < 0.1] = np.nan
+        cl._fallback_command(last, lower, upper, PANDA_LIMITS.qdd_max_rad_s2, 1e-3, out)
+        ref = fallback_command(last, lower, upper, PANDA_LIMITS, 1e-3)
+        assert np.array_equal(out, ref, equal_nan=True)
+
+
+def test_solve_eq10_kernel_equals_the_python_one_on_the_stalls():
+    """The problems where mju_boxQP stops short (tests/data/boxqp_stalls.npz): the same
+    restarts and the same answer, called from the kernel as from Python."""
+    data = np.load(Path(__file__).parent / "data" / "boxqp_stalls.npz")
+    restarted = 0
+    for i in range(len(data["P"])):
+        answers = []
+        for compiled in (False, True):
+            W = np.zeros((kn.N_ROWS, 7))
+            W[kn.C], W[kn.LO], W[kn.HI_QP] = data["c"][i], data["lower"][i], data["upper"][i]
+            W[kn.X] = data["x0"][i]
+            P, R = data["P"][i].copy(), np.zeros((7, 14))
+            if compiled:
+                rank, restarts = cl._solve_eq10(W, P, R, 7)
+            else:
+                rank, restarts = solve_eq10(W, P, R, W[kn.X], W[kn.C], W[kn.LO], W[kn.HI_QP])
+            answers.append((rank, restarts, W.copy()))
+        (r1, n1, w1), (r2, n2, w2) = answers
+        assert (r1, n1) == (r2, n2) and np.array_equal(w1, w2)
+        restarted += n1 > 0
+    assert restarted > 0
