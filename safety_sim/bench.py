@@ -185,13 +185,16 @@ def bench_loop(duration_s: float) -> dict[str, Any]:
 
     base = dc.replace(load_scenario("paper_fig6_work_nearby"), duration_s=duration_s)
     out: dict[str, Any] = {}
-    settings = {  # scenario, record, threaded sensing
-        "camera_512x424_record": (base, True, False),
-        "camera_512x424_record_threaded": (base, True, True),
-        "camera_512x424_no_record": (base, False, False),
-        "camera_off_no_record": (_ground_truth(base, duration_s), False, False),
+    gt = _ground_truth(base, duration_s)
+    settings = {  # scenario, record, threaded sensing, compiled loop
+        "camera_512x424_record": (base, True, False, True),
+        "camera_512x424_record_python_loop": (base, True, False, False),
+        "camera_512x424_record_threaded": (base, True, True, False),
+        "camera_512x424_no_record": (base, False, False, True),
+        "camera_off_no_record": (gt, False, False, True),
+        "camera_off_no_record_python_loop": (gt, False, False, False),
     }
-    for name, (s, record, threaded) in settings.items():
+    for name, (s, record, threaded, compiled) in settings.items():
         observers: list[Any] = []
         tmp = None
         if record:
@@ -203,12 +206,13 @@ def bench_loop(duration_s: float) -> dict[str, Any]:
                     human_stride=RECORD_HUMAN_STRIDE,
                 )
             )
-        summary = run_scenario(s, observers=observers, threaded_sensing=threaded)
+        summary = run_scenario(s, observers=observers, threaded_sensing=threaded, compiled=compiled)
         out[name] = {
             "real_time_factor": summary["real_time_factor"],
             "controller_update_us": summary["controller_update_us"],
             "profile_s": summary["profile_s"],
             "sensing_cost_ms": summary.get("sensing", {}).get("sensing_cost_ms"),
+            "loop": summary["loop"],
         }
         if tmp is not None:
             tmp.cleanup()
@@ -248,6 +252,7 @@ def run_bench(duration_s: float, repeats: int, every: int) -> dict[str, Any]:
             ),
             "profile_s": loop_runs[-1][k]["profile_s"],
             "sensing_cost_ms": loop_runs[-1][k]["sensing_cost_ms"],
+            "loop": loop_runs[-1][k]["loop"],
         }
         for k in loop_runs[0]
     }
@@ -287,10 +292,21 @@ def format_report(r: dict[str, Any]) -> str:
     )
     lines.append("closed loop on paper_fig6_work_nearby, real-time factor (min / median / max)")
     for k, v in r["closed_loop"].items():
-        lines.append(f"  {k:<32}{mmm(v['real_time_factor'], '{:.2f}')}")
+        loop = v.get("loop", "")
+        lines.append(f"  {k:<36}{mmm(v['real_time_factor'], '{:.2f}')}   {loop}")
+    ratio_lines = []
+    for a, b in (
+        ("camera_512x424_record", "camera_512x424_record_python_loop"),
+        ("camera_off_no_record", "camera_off_no_record_python_loop"),
+    ):
+        if a in r["closed_loop"] and b in r["closed_loop"]:
+            ra = r["closed_loop"][a]["real_time_factor"]["median"]
+            rb = r["closed_loop"][b]["real_time_factor"]["median"]
+            ratio_lines.append(f"  compiled / python loop, {a}: {ra / rb:.2f}")
+    lines.extend(ratio_lines)
     lines.append("controller update inside those loops, medians [us] (min / median / max)")
     for k, v in r["closed_loop"].items():
-        lines.append(f"  {k:<32}{mmm(v['controller_update_median_us'])}")
+        lines.append(f"  {k:<36}{mmm(v['controller_update_median_us'])}")
     lines.append(
         "where the time goes (last repeat, camera + recording): the loop's thread [s of wall"
         " time]; the sensor thread's own time apart"

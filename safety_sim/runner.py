@@ -326,14 +326,14 @@ _WARM: set[tuple[Any, ...]] = set()
 WARM_UP_S = 0.1  # simulated time of the throwaway run that loads the kernels [s]
 
 
-def _warm_key(scenario: Scenario) -> tuple[Any, ...]:
+def _warm_key(scenario: Scenario, compiled: bool = True) -> tuple[Any, ...]:
     """What decides which kernels a run calls (and so has to load)."""
     sn, c = scenario.sensing, scenario.controller
-    return (sn.source, sn.classifier, sn.capture, c.implementation, c.mode, c.timing_rule,
+    return (compiled, sn.source, sn.classifier, sn.capture, c.implementation, c.mode, c.timing_rule,
             scenario.robot.mode, scenario.task.kind, len(scenario.other_humans) > 0)  # fmt: skip
 
 
-def warm_up(scenario: Scenario) -> float:
+def warm_up(scenario: Scenario, compiled: bool = True) -> float:
     """Load the compiled kernels a run of ``scenario`` calls; returns the time it took [s].
 
     numba loads a cached kernel from ``__pycache__`` at its first call (~0.3 s for a camera run
@@ -342,13 +342,13 @@ def warm_up(scenario: Scenario) -> float:
     ``ClosedLoop`` (the scene is cached) makes those calls; once per process and configuration.
     It records nothing; if it fails, the real run reports the failure.
     """
-    key = _warm_key(scenario)
+    key = _warm_key(scenario, compiled)
     if key in _WARM:
         return 0.0
     t0 = time.perf_counter()
     short = dc_replace(scenario, duration_s=min(WARM_UP_S, scenario.duration_s))
     try:
-        run_scenario(short, warm=False)
+        run_scenario(short, warm=False, compiled=compiled)
     except Exception:  # noqa: BLE001 - the real run raises it again, with its summary
         return time.perf_counter() - t0
     _WARM.add(key)
@@ -384,7 +384,7 @@ def run_scenario(
     """
     observers = observers or []
     wall0 = time.perf_counter()
-    warm_up_s = warm_up(scenario) if warm else 0.0
+    warm_up_s = warm_up(scenario, compiled) if warm else 0.0
     loop = loop or ClosedLoop(scenario)
     sim, model, ix = loop.sim, loop.scene.model, loop.scene.index
     data = sim.data

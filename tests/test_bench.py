@@ -17,15 +17,20 @@ def test_bench_prints_and_writes_every_figure(tmp_path, capsys):
     loops = r["closed_loop"]
     assert set(loops) == {
         "camera_512x424_record",
+        "camera_512x424_record_python_loop",
         "camera_512x424_record_threaded",
         "camera_512x424_no_record",
         "camera_off_no_record",
+        "camera_off_no_record_python_loop",
     }
-    for v in loops.values():
+    for k, v in loops.items():
         assert v["real_time_factor"]["median"] > 0
         assert {"physics", "controller", "sensing", "recording"} <= set(v["profile_s"])
+        python = k.endswith("python_loop") or k.endswith("threaded")
+        assert v["loop"].startswith("python") == python, (k, v["loop"])
     text = capsys.readouterr().out
     assert "mink / fast" in text and "where the time goes" in text and "targets" in text
+    assert "compiled / python loop" in text
 
 
 def test_bench_rejects_bad_arguments(capsys):
