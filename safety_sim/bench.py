@@ -117,11 +117,12 @@ def _set_state(m: mujoco.MjModel, d: mujoco.MjData, cols: dict[str, np.ndarray],
 
 def bench_controller(states: list[tuple[Scenario, dict[str, np.ndarray]]]) -> dict[str, Any]:
     """Per-update wall times [µs] of the fast and reference controllers and of mink."""
+    from safety_sim.compiled_loop import CompiledUpdate
     from safety_sim.control.controller import VelocityQpController
     from safety_sim.control.fast import FastVelocityQpController
 
-    times: dict[str, list[float]] = {"fast": [], "reference": [], "mink": []}
-    max_diff = 0.0
+    times: dict[str, list[float]] = {"fast": [], "compiled": [], "reference": [], "mink": []}
+    max_diff = compiled_diff = 0.0
     for s, cols in states:
         loop = ClosedLoop(s)
         ix, m, d = loop.scene.index, loop.scene.model, loop.sim.data
@@ -142,6 +143,14 @@ def bench_controller(states: list[tuple[Scenario, dict[str, np.ndarray]]]) -> di
         }
         mink_solve = _mink_solver(loop)
         n = len(cols["t_s"])
+        compiled = CompiledUpdate(
+            FastVelocityQpController(
+                *args,
+                TimeScaledReference(loop.reference.trajectory),
+                loop.limits,
+                loop.controller.velocity_limits,
+            )
+        )
 
         # One pass over the states per implementation (as in a loop, where one controller
         # runs every step), so that one's working set does not evict the other's; the update
@@ -157,6 +166,16 @@ def bench_controller(states: list[tuple[Scenario, dict[str, np.ndarray]]]) -> di
                 out = c.update(d, q, qd, bound, 0.001)
                 times[name].append((time.perf_counter() - t0) * 1e6)
                 cmds[name].append(out.qd_cmd_rad_s)
+        cmds["compiled"] = []
+        cc = compiled.controller
+        for i in range(n):  # timed inside the kernel, as the compiled loop times its updates
+            _set_state(m, d, cols, i)
+            cc.reference.seek(float(cols["t_s"][i]))
+            cc.last_cmd_rad_s = cols["qd_cmd_rad_s"][i].copy()
+            q, qd, bound = cols["q_rad"][i], cols["qd_meas_rad_s"][i], cols["qd_bound_rad_s"][i]
+            cmd, us = compiled.update(d, q, qd, bound, 0.001)
+            times["compiled"].append(us)
+            cmds["compiled"].append(cmd)
         ref_traj = ctrls["reference"].reference
         for i in range(n):
             _set_state(m, d, cols, i)
@@ -167,13 +186,17 @@ def bench_controller(states: list[tuple[Scenario, dict[str, np.ndarray]]]) -> di
             times["mink"].append((time.perf_counter() - t0) * 1e6)
         diff = np.abs(np.array(cmds["fast"]) - np.array(cmds["reference"]))
         max_diff = max(max_diff, float(diff.max()))
+        same = np.abs(np.array(cmds["compiled"]) - np.array(cmds["fast"]))
+        compiled_diff = max(compiled_diff, float(same.max()))
     res: dict[str, Any] = {
         k: {"median_us": float(np.median(v)), "p99_us": float(np.percentile(v, 99))}
         for k, v in times.items()
     }
     res["states"] = len(times["fast"])
     res["fast_vs_reference_max_cmd_diff_rad_s"] = max_diff
+    res["compiled_vs_fast_max_cmd_diff_rad_s"] = compiled_diff
     res["mink_over_fast"] = res["mink"]["median_us"] / res["fast"]["median_us"]
+    res["mink_over_compiled"] = res["mink"]["median_us"] / res["compiled"]["median_us"]
     return res
 
 
@@ -237,9 +260,13 @@ def run_bench(duration_s: float, repeats: int, every: int) -> dict[str, Any]:
             "median_us": _stats([r[k]["median_us"] for r in ctrl_runs]),
             "p99_us": _stats([r[k]["p99_us"] for r in ctrl_runs]),
         }
-        for k in ("fast", "reference", "mink")
+        for k in ("fast", "compiled", "reference", "mink")
     }
     ctrl["mink_over_fast"] = _stats([r["mink_over_fast"] for r in ctrl_runs])
+    ctrl["mink_over_compiled"] = _stats([r["mink_over_compiled"] for r in ctrl_runs])
+    ctrl["compiled_vs_fast_max_cmd_diff_rad_s"] = max(
+        r["compiled_vs_fast_max_cmd_diff_rad_s"] for r in ctrl_runs
+    )
     ctrl["states"] = ctrl_runs[0]["states"]
     ctrl["fast_vs_reference_max_cmd_diff_rad_s"] = max(
         r["fast_vs_reference_max_cmd_diff_rad_s"] for r in ctrl_runs
@@ -283,9 +310,18 @@ def format_report(r: dict[str, Any]) -> str:
         f"controller update over {c['states']} recorded states (min / median / max of the repeats)",
         f"  {'':<12}{'median [us]':>26}{'p99 [us]':>26}",
     ]
-    for k in ("fast", "reference", "mink"):
+    for k in ("fast", "compiled", "reference", "mink"):
         lines.append(f"  {k:<12}{mmm(c[k]['median_us']):>26}{mmm(c[k]['p99_us']):>26}")
+    lines.append(
+        "  (fast: FastVelocityQpController.update from Python, the Python loop's update;"
+        " compiled: the compiled loop's update, timed inside the kernel)"
+    )
     lines.append(f"  mink / fast median ratio: {mmm(c['mink_over_fast'], '{:.2f}')}")
+    lines.append(f"  mink / compiled median ratio: {mmm(c['mink_over_compiled'], '{:.2f}')}")
+    lines.append(
+        "  compiled vs fast commands: max |diff|"
+        f" {c['compiled_vs_fast_max_cmd_diff_rad_s']:.1e} rad/s"
+    )
     lines.append(
         f"  fast vs reference commands: max |diff| {c['fast_vs_reference_max_cmd_diff_rad_s']:.1e}"
         " rad/s"
@@ -319,9 +355,12 @@ def format_report(r: dict[str, Any]) -> str:
     lines.append(f"  {'(sensor thread: captures)':<30}{worker:8.3f}")
     lines.append("targets (issue 6), medians")
     fast, ratio = c["fast"]["median_us"]["median"], c["mink_over_fast"]["median"]
+    comp, ratio_c = c["compiled"]["median_us"]["median"], c["mink_over_compiled"]["median"]
     rtf = r["closed_loop"]["camera_512x424_record"]["real_time_factor"]["median"]
     for label, value, target, ok in (
-        ("controller update [us]", fast, "<= 30", fast <= 30.0),
+        ("controller update, compiled loop [us]", comp, "<= 30", comp <= 30.0),
+        ("controller update, Python loop [us]", fast, "<= 30", fast <= 30.0),
+        ("mink / compiled", ratio_c, ">= 4", ratio_c >= 4.0),
         ("mink / fast", ratio, ">= 4", ratio >= 4.0),
         ("closed loop, camera + recording [x real time]", rtf, ">= 10", rtf >= 10.0),
     ):

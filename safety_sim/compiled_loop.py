@@ -378,7 +378,7 @@ def _run_steps(  # type: ignore[no-untyped-def]
     event rows written."""
     m, d, dt, mocap_pos, mocap_quat, mocap_rows, qpos, qvel, qpos_adr, dof = sim
     xpos, xmat, gsize, hgeoms, centre, circle_r, prev_ends = gt
-    site, site_xpos, site_xmat, jac, JJ, P, R, W, K, cdof, mode, qdd_max = ctrl
+    W = ctrl[7]
     lim3, rdt, h2, kv, nv_vec, nv_res, bias, tau_max, act, data_ctrl = robot
     consts, lag = policy
     n = len(dof)
@@ -473,30 +473,13 @@ def _run_steps(  # type: ignore[no-untyped-def]
                 bound[j] = b[j]
         else:
             bound[:] = 0.0
-        t0 = _now_us(clock)
-        mjc.mj_jacSite(
-            mjc.ptr(m), mjc.ptr(d), mjc.ptr(jac[0:3].ctypes.data),
-            mjc.ptr(jac[3:6].ctypes.data), site,
+        cmd, lower, upper, alpha, err_m, fallback, rank, restarts, update_us = _control_step(
+            m, d, dt, ctrl, packed, ref_state, peek_twist, peek_pos, quat_des, pos_des, twist,
+            q, qd, bound, have, last_cmd, clock,
         )  # fmt: skip
-        alpha = kn.jacobian_and_scaling(jac, cdof, peek_twist, bound, JJ, mode if have else kn.HOLD)
-        advance_into(packed, ref_state, alpha, dt, pos_des, twist)
-        sample_into(packed, ref_state[0], peek_pos, peek_twist)  # peek(): the unscaled sample
-        err_m = kn.qp_setup(
-            JJ, site_xpos, site_xmat, site, pos_des, quat_des, twist, q, qd, bound, last_cmd,
-            K, P, W, True,
-        )  # fmt: skip
-        rank, restarts = _solve_eq10(W, P, R, n)
         S[S_RESTARTS] += restarts
-        dev = W[kn.NORMS, kn.OUT_OF_BOX] if rank >= 0 else np.inf
-        fallback = not (rank >= 0 and dev <= BOUND_TOL_RAD_S)
-        cmd = W[kn.CMD, :n].copy()
-        lower, upper = W[kn.LO, :n].copy(), W[kn.HI, :n].copy()
         if fallback:
             S[S_FALLBACKS] += 1.0
-            _fallback_command(last_cmd, lower, upper, qdd_max, dt, cmd)
-        for j in range(n):
-            last_cmd[j] = cmd[j]
-        update_us = _now_us(clock) - t0
         S[S_EE_SPEED] = W[kn.NORMS, kn.EE_SPEED]
         # ---- the robot interface (FrankaVelocityInterface.apply, torque mode)
         v, a, limited = _rate_limit_kernel(cmd, rl_qd, rl_qdd, lim3, rdt, h2, kv, qvel, dof, nv_vec)
@@ -550,6 +533,89 @@ def _run_steps(  # type: ignore[no-untyped-def]
         out[C_CONTACT] = 1.0 if in_contact else 0.0
         mjc.mj_step2(mjc.ptr(m), mjc.ptr(d))
     return n_ev
+
+
+@njit(cache=True)
+def _control_step(  # type: ignore[no-untyped-def]
+    m, d, dt, ctrl, packed, ref_state, peek_twist, peek_pos, quat_des, pos_des, twist, q, qd,
+    bound, have, last_cmd, clock,
+):  # fmt: skip
+    """FastVelocityQpController.update with the standard limits inline: the Jacobian, the time
+    scaling α, the reference advanced by α·Δt, Eqs. (7)-(10) by mju_boxQP with the optimality
+    check, the braking-stop fallback. Returns (command, lower, upper [rad/s] (n,), α, tracking
+    error [m], fallback, rank, restarts, the update's time [µs]); ``pos_des``/``twist`` get the
+    reference, ``last_cmd`` the command."""
+    site, site_xpos, site_xmat, jac, JJ, P, R, W, K, cdof, mode, qdd_max = ctrl
+    n = len(q)
+    t0 = _now_us(clock)
+    mjc.mj_jacSite(
+        mjc.ptr(m), mjc.ptr(d), mjc.ptr(jac[0:3].ctypes.data), mjc.ptr(jac[3:6].ctypes.data), site
+    )
+    alpha = kn.jacobian_and_scaling(jac, cdof, peek_twist, bound, JJ, mode if have else kn.HOLD)
+    advance_into(packed, ref_state, alpha, dt, pos_des, twist)
+    sample_into(packed, ref_state[0], peek_pos, peek_twist)  # peek(): the unscaled sample
+    err_m = kn.qp_setup(
+        JJ, site_xpos, site_xmat, site, pos_des, quat_des, twist, q, qd, bound, last_cmd,
+        K, P, W, True,
+    )  # fmt: skip
+    rank, restarts = _solve_eq10(W, P, R, n)
+    dev = W[kn.NORMS, kn.OUT_OF_BOX] if rank >= 0 else np.inf
+    fallback = not (rank >= 0 and dev <= BOUND_TOL_RAD_S)
+    cmd = W[kn.CMD, :n].copy()
+    lower, upper = W[kn.LO, :n].copy(), W[kn.HI, :n].copy()
+    if fallback:
+        _fallback_command(last_cmd, lower, upper, qdd_max, dt, cmd)
+    for j in range(n):
+        last_cmd[j] = cmd[j]
+    return cmd, lower, upper, alpha, err_m, fallback, rank, restarts, _now_us(clock) - t0
+
+
+@njit(cache=True)
+def _update_once(  # type: ignore[no-untyped-def]
+    m, d, dt, ctrl, packed, ref_state, peek_twist, quat_des, q, qd, bound, last_cmd, clock,
+):  # fmt: skip
+    """One :func:`_control_step` from Python (the bench): the command and the update's time [µs],
+    timed inside the kernel as the compiled loop times it."""
+    pos, twist, peek_pos = np.empty(3), np.empty(6), np.empty(3)
+    out = _control_step(
+        m, d, dt, ctrl, packed, ref_state, peek_twist, peek_pos, quat_des, pos, twist, q, qd,
+        bound, True, last_cmd, clock,
+    )  # fmt: skip
+    return out[0], out[8]
+
+
+class CompiledUpdate:
+    """The compiled loop's controller update for one state at a time (the bench's figure a):
+    ``update(data, q, qd, bound)`` advances ``controller``'s reference and last command as
+    ``FastVelocityQpController.update`` does and returns (command [rad/s] (n,), time [µs])."""
+
+    def __init__(self, controller: FastVelocityQpController) -> None:
+        c = controller
+        model = c.model
+        self.controller, self.model = c, model
+        mode = kn.MODULATE if c.modulate else kn.FULL_SPEED
+        self._packed = packed_reference(c.reference)
+        self._quat = np.array(c.reference.peek().rot.wxyz, dtype=float)
+        self._clock = np.zeros(2, dtype=np.int64)
+        self._mode, self._qdd = mode, np.ascontiguousarray(c.limits.qdd_max_rad_s2, dtype=float)
+
+    def update(self, data: Any, q: FloatArray, qd: FloatArray, bound: FloatArray, dt_s: float):
+        c = self.controller
+        ctrl = (
+            int(c.site_id), data.site_xpos, data.site_xmat, c._jac, c._JJ, c._P, c._R, c._W,
+            c._K, c.dof_adr, self._mode, self._qdd,
+        )  # fmt: skip
+        state = c.reference.state_array()
+        peek = np.array(c.reference.peek().twist, dtype=float)
+        last = np.array(c.last_cmd_rad_s, dtype=float)
+        cmd, us = _update_once(
+            self.model._address, data._address, float(dt_s), ctrl, self._packed, state, peek,
+            self._quat, np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(qd, dtype=float),
+            np.ascontiguousarray(bound, dtype=float), last, self._clock,
+        )  # fmt: skip
+        c.reference.load_state(state)
+        c.last_cmd_rad_s = last
+        return cmd, us
 
 
 @njit(cache=True)

@@ -10,9 +10,10 @@ def test_bench_prints_and_writes_every_figure(tmp_path, capsys):
     assert main(["--duration", "0.4", "--repeats", "1", "--stride", "40", "--out", str(out)]) == 0
     r = json.loads(out.read_text())
     c = r["controller"]
-    for k in ("fast", "reference", "mink"):
+    for k in ("fast", "compiled", "reference", "mink"):
         assert c[k]["median_us"]["median"] > 0 and c[k]["p99_us"]["median"] > 0
-    assert c["mink_over_fast"]["median"] > 0
+    assert c["mink_over_fast"]["median"] > 0 and c["mink_over_compiled"]["median"] > 0
+    assert c["compiled_vs_fast_max_cmd_diff_rad_s"] == 0.0  # the same update
     assert c["fast_vs_reference_max_cmd_diff_rad_s"] < 1e-4  # same commands
     loops = r["closed_loop"]
     assert set(loops) == {
