@@ -64,24 +64,32 @@ def ellipse_separation(
     d_s and ellipse up to rounding; inputs off the fit's main path (degenerate, invalid or not
     converging) go to the reference itself, so its errors and warnings are unchanged.
     """
-    try:
-        pts = np.ascontiguousarray(points_xy_m, dtype=np.float64)
-    except (TypeError, ValueError):
-        return ellipse_separation_reference(points_xy_m, circle)  # raises GeometryError
-    cx, cy = float(circle.center_xy_m[0]), float(circle.center_xy_m[1])
-    radius = float(circle.radius_m)
+    pts = points_xy_m
+    if not (
+        type(pts) is np.ndarray
+        and pts.dtype == np.float64
+        and pts.ndim == 2
+        and pts.flags.c_contiguous
+    ):
+        try:
+            pts = np.ascontiguousarray(points_xy_m, dtype=np.float64)
+        except (TypeError, ValueError):
+            return ellipse_separation_reference(points_xy_m, circle)  # raises GeometryError
+    center = circle.center_xy_m
+    cx, cy, radius = float(center[0]), float(center[1]), float(circle.radius_m)
     valid_circle = math.isfinite(cx) and math.isfinite(cy) and math.isfinite(radius)
     if pts.ndim == 2 and pts.shape[1] == 2 and valid_circle and radius >= 0.0:
-        fit = frame_kernels.fit_axes(pts, _FIT_TOL, _FIT_MAX_ITER)
+        fit = frame_kernels.fit_axes(pts, _FIT_TOL, _FIT_MAX_ITER).tolist()
         if fit[0] == frame_kernels.FIT_OK and fit[4] > 0.0:
-            angle = normalised_angle(float(fit[5]))
+            angle = normalised_angle(fit[5])
             shape = np.array([fit[1], fit[2], math.cos(angle), math.sin(angle), fit[3], fit[4]])
             res = frame_kernels.enclose_distance(pts, shape, np.array([cx, cy, radius]))
             if res[0] == frame_kernels.FIT_OK:
-                ellipse = Ellipse2D(fit[1:3], res[1:3], angle)
+                _, a, b, d_s = res[:4].tolist()
+                ellipse = Ellipse2D._checked_floats(fit[1], fit[2], a, b, angle)
                 nearest = res[4:6]
                 nearest.setflags(write=False)
-                return float(res[3]), ellipse, nearest
+                return d_s, ellipse, nearest
     return ellipse_separation_reference(points_xy_m, circle)
 
 

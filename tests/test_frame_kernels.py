@@ -112,6 +112,13 @@ def test_world_points_kernel_equals_select_then_to_world_on_random_hits():
         # Machine-independent: the kernel rounds as an exact FMA chain (what to_world's BLAS
         # does on this host, checked above).
         np.testing.assert_array_equal(points[:50], _exact_fma_chain(p_cam[:50], rot, pos))
+        # Pixels in any order (the kernel steps rows for ascending ones, else divides).
+        order = rng.permutation(pixels.size)
+        args = (pixels[order], depth[order], geom[order], owner_of_geom, grid)
+        p_cam, owner = select_human_points(*args)
+        points, _, owner_k = frame_kernels.human_points_world(*args, rot, pos)
+        _assert_points_equal_to_world(points, to_world(p_cam, rot, pos))
+        np.testing.assert_array_equal(owner_k, owner)
 
 
 @pytest.mark.parametrize(

@@ -18,7 +18,7 @@ at v_h, so a dead sensor brings the robot to a stop.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
@@ -179,7 +179,7 @@ class CameraSource:
     def capture(self, data: mujoco.MjData, rng: np.random.Generator) -> SeparationReading:
         t = float(data.time)
         cfg = self.config
-        if self._in_outage(t):
+        if cfg.outages_s and self._in_outage(t):
             self.stats.outage += 1
             return SeparationReading(t, self.latency_s, False, np.inf, dropped=True)
         t0 = time.perf_counter()
@@ -221,18 +221,18 @@ class CameraSource:
                 owner = np.zeros(len(points), dtype=int)
         self.last_frame = frame
         if len(points) == 0:
-            reading = SeparationReading(t, latency, False, cfg.unseen_distance_m)
+            cost = time.perf_counter() - t0
+            reading = SeparationReading(t, latency, False, cfg.unseen_distance_m, cost_s=cost)
         else:
             one = self._one_person or cfg.classifier != "ideal"
             if one:
                 d, ellipse, nearest = ellipse_separation(xy, self.circle)
             else:
                 d, ellipse, nearest = grouped_separation(split_by_owner(xy, owner), self.circle)
+            cost = time.perf_counter() - t0
             reading = SeparationReading(
-                t, latency, True, d, ellipse=ellipse, nearest_xy_m=nearest, points_m=points
+                t, latency, True, d, ellipse, nearest_xy_m=nearest, points_m=points, cost_s=cost
             )
-        cost = time.perf_counter() - t0
-        reading = replace(reading, cost_s=cost)
         self.stats.t_s.append(t)
         self.stats.sensed_m.append(reading.distance_m)
         self.stats.true_m.append(self._true_distance(data))

@@ -255,6 +255,51 @@ class DepthFrame:
         for array in (self.depth_m, self.geom_id, self.camera_pos_m, self.camera_rot):
             array.flags.writeable = False
 
+    @classmethod
+    def from_pixels(
+        cls,
+        intrinsics: CameraIntrinsics,
+        t_s: float,
+        pos: FloatArray,
+        rot: FloatArray,
+        hits: PixelHits,
+        latency_s: float,
+    ) -> DepthFrame:
+        """A human-only frame holding the values of some pixels (``hits``: depth, NaN for no
+        return, and geom id, -1 there); its (H, W) ``depth_m`` and ``geom_id`` are filled on
+        first read (``kernels.scatter_pixels``, ~0.1 ms at 512 x 424), not when nobody reads
+        them. The hits' arrays are made read-only: they are the frame's content."""
+        frame = object.__new__(cls)
+        values = {
+            "t_capture_s": t_s,
+            "camera_pos_m": pos,
+            "camera_rot": rot,
+            "dropped": False,
+            "latency_s": latency_s,
+            "intrinsics": intrinsics,
+            "human_only": True,
+        }
+        for array in (pos, rot, hits.pixel_index, hits.dist_m, hits.geom_id):
+            array.flags.writeable = False
+        for name, value in values.items():
+            object.__setattr__(frame, name, value)
+        object.__setattr__(frame, "_pixels", (hits.pixel_index, hits.dist_m, hits.geom_id))
+        return frame
+
+    def __getattr__(self, name: str) -> object:
+        # Only reached for attributes not set: the image arrays of a from_pixels frame.
+        pixels = self.__dict__.get("_pixels")
+        if pixels is None or name not in ("depth_m", "geom_id"):
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        i = self.intrinsics
+        depth, geom = kernels.scatter_pixels(i.n_pixels, *pixels)
+        shape = (i.height_px, i.width_px)
+        for key, array in (("depth_m", depth), ("geom_id", geom)):
+            array = array.reshape(shape)
+            array.flags.writeable = False
+            object.__setattr__(self, key, array)
+        return self.__dict__[name]
+
 
 @dataclass(frozen=True)
 class PixelHits:
@@ -1318,7 +1363,33 @@ def _frame_from_hits(
 
     The faults see the hit pixels in ascending pixel order, as :func:`_make_frame` sees the
     non-NaN pixels of a full-size array, so they draw the same numbers for the same pixels.
+    Without depth noise and dropout no fault work is done (``_apply_faults`` would draw
+    nothing): the range gate and the labels in one kernel; the frame's (H, W) arrays are filled
+    when first read (:meth:`DepthFrame.from_pixels`).
     """
+    depth = hits.dist_m
+    per_pixel = faults.depth_noise_std_at_1m_m > 0.0 or faults.pixel_dropout_prob > 0.0
+    if rng is not None and per_pixel:  # else _apply_faults would draw nothing
+        depth = _apply_faults(depth.copy(), intrinsics, rng, faults)
+    depth_c, geom_c = kernels.range_gate(
+        depth, hits.geom_id, intrinsics.min_range_m, intrinsics.max_range_m
+    )
+    final = PixelHits(hits.pixel_index, depth_c, geom_c, hits.n_cast)
+    return DepthFrame.from_pixels(intrinsics, t_s, pos, rot, final, latency_s), final
+
+
+def _frame_from_hits_reference(
+    intrinsics: CameraIntrinsics,
+    t_s: float,
+    pos: FloatArray,
+    rot: FloatArray,
+    hits: PixelHits,
+    rng: np.random.Generator | None,
+    faults: SensorFaults,
+    latency_s: float,
+) -> tuple[DepthFrame, PixelHits]:
+    """:func:`_frame_from_hits` as numpy calls and an eager full-size frame (the tests'
+    reference): the same frame, hits and random draws."""
     depth_c = _apply_faults(hits.dist_m.copy(), intrinsics, rng, faults)
     geom_c = hits.geom_id.copy()
     depth, geom = kernels.scatter_frame(intrinsics.n_pixels, hits.pixel_index, depth_c, geom_c)

@@ -144,6 +144,26 @@ class Ellipse2D:
         object.__setattr__(self, "_cos", math.cos(angle))
         object.__setattr__(self, "_sin", math.sin(angle))
 
+    @classmethod
+    def _checked_floats(cls, cx: float, cy: float, a: float, b: float, angle: float) -> Ellipse2D:
+        """``Ellipse2D((cx, cy), (a, b), angle)`` from Python floats (the fit kernels' output)
+        without the array conversions: the same checks, the same stored values."""
+        finite = math.isfinite(cx) and math.isfinite(cy) and math.isfinite(a)
+        if not (finite and math.isfinite(b) and math.isfinite(angle) and a >= b >= 0.0):
+            return cls(np.array([cx, cy]), np.array([a, b]), angle)  # raises as documented
+        angle = normalised_angle(angle)
+        ellipse = object.__new__(cls)
+        values = (
+            ("center_m", _readonly(np.array([cx, cy]))),
+            ("semi_axes_m", _readonly(np.array([a, b]))),
+            ("angle_rad", angle),
+            ("_cos", math.cos(angle)),
+            ("_sin", math.sin(angle)),
+        )
+        for name, value in values:
+            object.__setattr__(ellipse, name, value)
+        return ellipse
+
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Ellipse2D):
             return NotImplemented

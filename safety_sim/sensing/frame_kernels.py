@@ -96,10 +96,19 @@ def human_points_world(
     points = np.empty((m, 3))
     xy = np.empty((m, 2))
     owner = np.empty(m, dtype=np.int64)
+    row, row_start = 0, 0  # (v, v * W) of the last point: ascending pixels need no division
     for k in range(m):
         i = keep[k]
         z = np.float64(np.float32(depth_m[i]))
-        v, u = divmod(pixel_index[i], width)
+        p = pixel_index[i]
+        if row_start <= p < row_start + 4 * width:
+            while p >= row_start + width:
+                row += 1
+                row_start += width
+        else:
+            row = p // width
+            row_start = row * width
+        v, u = row, p - row_start
         p0, p1, p2 = x_n[u] * z, y_n[v] * z, -1.0 * z
         for j in range(3):
             w = _fma(p2, rot[j, 2], _fma(p1, rot[j, 1], p0 * rot[j, 0])) + pos_m[j]

@@ -802,6 +802,41 @@ def scatter_frame(
     return depth, geom
 
 
+@numba.njit(cache=True, nogil=True)
+def range_gate(
+    depth_m: FloatArray, geom_id: npt.NDArray[np.int32], min_m: float, max_m: float
+) -> tuple[FloatArray, npt.NDArray[np.int32]]:
+    """Copies of some pixels' depth [m] and geom ids with ``_apply_faults``' range gate (NaN
+    outside ``[min_m, max_m]``) and ``scatter_frame``'s label rule (-1 where the depth is NaN).
+
+    The gate is idempotent, so it may follow ``_apply_faults`` (which already applied it)."""
+    n = depth_m.shape[0]
+    depth = np.empty(n)
+    geom = np.empty(n, dtype=np.int32)
+    for i in range(n):
+        d = depth_m[i]
+        if d < min_m or d > max_m:
+            d = np.nan
+        depth[i] = d
+        geom[i] = geom_id[i] if np.isfinite(d) else -1
+    return depth, geom
+
+
+@numba.njit(cache=True, nogil=True)
+def scatter_pixels(
+    n_px: int, pixel_index: IntArray, depth_m: FloatArray, geom_id: npt.NDArray[np.int32]
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int32]]:
+    """``scatter_frame`` of pixels whose geom ids already hold -1 where the depth is NaN
+    (:func:`range_gate`'s output; nothing is written to the inputs)."""
+    depth = np.full(n_px, np.nan, dtype=np.float32)
+    geom = np.full(n_px, -1, dtype=np.int32)
+    for i in range(pixel_index.shape[0]):
+        p = pixel_index[i]
+        depth[p] = np.float32(depth_m[i])
+        geom[p] = geom_id[i]
+    return depth, geom
+
+
 # ------------------------------------------------------------------------ point-ellipse distance
 
 
