@@ -19,6 +19,8 @@ WALL_TIME_KEYS = {
     "controller_update_us",
     "profile_s",
     "sensing_cost_ms",
+    "warm_up_s",
+    "loop",  # the threaded run is the Python loop, the inline one the compiled loop
 }
 
 
