@@ -504,11 +504,11 @@ def run_scenario(
             c_rec = capture_at(i1) if end_a else 0.0
             c3 = clock()
             prof["sensing"] += c3 - c2 - c_rec
-            if log.n - flushed >= OBSERVER_BATCH:
-                view = log.view(flushed, log.n)
+            while log.n - flushed >= OBSERVER_BATCH:  # the Python loop's batches of 100 steps
+                view = log.view(flushed, flushed + OBSERVER_BATCH)
                 for ob in observers:
                     ob.on_steps(view)
-                flushed = log.n
+                flushed += OBSERVER_BATCH
             c4 = clock()
             prof["logging"] += c2 - c1
             prof["recording"] += c_rec + (c4 - c3)

@@ -34,7 +34,10 @@ TIMING = {
 def _run(scenario, compiled: bool):
     grab = ColumnGrabber()
     summary = runner.run_scenario(scenario, observers=[grab], compiled=compiled)
-    return summary, grab.columns, [(e.t_s, e.kind, e.detail) for e in grab.events]
+    events = [(e.t_s, e.kind, e.detail) for e in grab.events]
+    batches = [len(c["t_s"]) for c in grab.chunks]  # what observers were handed, step-wise
+    frames = [f.t_s for f in grab.frames]
+    return summary, grab.columns, (events, batches, frames)
 
 
 def _untimed(summary: dict) -> dict:
