@@ -57,7 +57,7 @@ def frame_record(t_s: float, data: mujoco.MjData, source: Any, reading: Separati
         body_pos_m=data.xpos.copy(),
         body_quat_wxyz=data.xquat.copy(),
         human_points_m=reading.points_m,
-        depth_m=None if frame is None else frame.depth_m,
+        depth_frame=frame,  # its depth image is assembled only if an observer reads it
         ellipse_xy_m=None if reading.ellipse is None else reading.ellipse.boundary(64),
         nearest_xy_m=reading.nearest_xy_m,
     )

@@ -122,6 +122,19 @@ class FrameRecord:
     ellipse_xy_m: FloatArray | None = None  # (K, 2) outline
     nearest_xy_m: FloatArray | None = None  # (2,)
     extra: dict[str, Any] = field(default_factory=dict)
+    # Instead of depth_m: the camera frame itself, whose full-size depth image [m] (H, W) is
+    # assembled only when read (a recorder keeps one frame in ten; ~0.1 ms each otherwise).
+    depth_frame: Any = None
+
+    @property
+    def has_depth(self) -> bool:
+        return self.depth_m is not None or self.depth_frame is not None
+
+    def depth(self) -> FloatArray | None:
+        """The depth image [m] (H, W), or None."""
+        if self.depth_m is not None:
+            return self.depth_m
+        return None if self.depth_frame is None else self.depth_frame.depth_m
 
 
 @dataclass(frozen=True)

@@ -84,8 +84,10 @@ def test_threaded_capture_gives_the_inline_run(sensing, two_cores):
     assert [f.t_s for f in a.frames] == [f.t_s for f in b.frames]
     for fa, fb in zip(a.frames, b.frames, strict=True):
         np.testing.assert_array_equal(fa.body_pos_m, fb.body_pos_m)
-        for name in ("human_points_m", "ellipse_xy_m", "nearest_xy_m", "depth_m"):
+        assert fa.has_depth == fb.has_depth
+        for name in ("human_points_m", "ellipse_xy_m", "nearest_xy_m", "depth"):
             va, vb = getattr(fa, name), getattr(fb, name)
+            va, vb = (va(), vb()) if name == "depth" else (va, vb)
             assert (va is None) == (vb is None), name
             if va is not None:
                 np.testing.assert_array_equal(va, vb, err_msg=name)

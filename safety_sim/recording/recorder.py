@@ -186,9 +186,11 @@ class RerunRecorder:
                 frame.nearest_xy_m,
             )
         )
-        if frame.depth_m is not None:
+        if frame.has_depth:
             if self._depth_frames % self.depth_every == 0:
-                self._log_depth(frame.t_s, frame.depth_m)
+                depth = frame.depth()
+                if depth is not None:
+                    self._log_depth(frame.t_s, depth)
             self._depth_frames += 1
 
     def on_event(self, event: Event) -> None:
