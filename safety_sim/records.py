@@ -63,33 +63,35 @@ class StepLog:
             for k, w in STEP_FIELDS.items()
         }
         self._pending: list[dict[str, Any]] = []
-        self._written = 0
+        self._written = 0  # rows copied into the columns
+        self._derived = 0  # rows whose derived columns are filled
 
     def append(self, row: dict[str, Any]) -> None:
         self._pending.append(row)
         self.n += 1
 
     def _materialise(self) -> None:
-        if not self._pending:
-            return
-        start, stop = self._written, self._written + len(self._pending)
-        given = self._pending[0].keys()
-        for k in given:
-            self.columns[k][start:stop] = [row[k] for row in self._pending]
-        self._pending.clear()
-        if self.derive is not None:
-            self.derive({k: v[start:stop] for k, v in self.columns.items()})
-        self._written = stop
+        if self._pending:
+            start, stop = self._written, self._written + len(self._pending)
+            given = self._pending[0].keys()
+            for k in given:
+                self.columns[k][start:stop] = [row[k] for row in self._pending]
+            self._pending.clear()
+            self._written = stop
+        if self.derive is not None and self._derived < self._written:
+            lo, hi = self._derived, self._written
+            self.derive({k: v[lo:hi] for k, v in self.columns.items()})
+        self._derived = self._written
 
     def extend(self, columns: dict[str, FloatArray], n_rows: int) -> None:
         """Append ``n_rows`` rows given as columns (a compiled loop's chunk), after the rows
-        appended one by one so far; derived columns are filled as for those."""
-        self._materialise()
+        appended one by one so far; derived columns are filled when a view asks for them, as
+        for those."""
+        if self._pending:
+            self._materialise()
         start, stop = self._written, self._written + n_rows
         for k, v in columns.items():
             self.columns[k][start:stop] = v
-        if self.derive is not None:
-            self.derive({k: v[start:stop] for k, v in self.columns.items()})
         self._written = stop
         self.n = stop
 
