@@ -187,13 +187,14 @@ def _summary_rows(summary: dict[str, Any]) -> list[tuple[str, str]]:
 
 
 def _note_first_compile() -> None:
-    """Say why the first run on a machine sits still: numba compiles the kernels (about 30 s
-    here) and caches them in the package's ``__pycache__`` folders. (After an edit of a kernel
-    module numba recompiles that module's kernels without this note.)"""
+    """Say why the first run on a machine sits still: numba compiles the kernels (about a
+    minute here, the compiled loop's ~16 s of it) and caches them in the package's
+    ``__pycache__`` folders. (After an edit of a kernel module numba recompiles that module's
+    kernels without this note.)"""
     package = Path(__file__).parent
     if not any(package.rglob("__pycache__/*.nbi")):
         sys.stderr.write(
-            "safety_sim: compiling the numba kernels for this machine (first run, ~30 s)\n"
+            "safety_sim: compiling the numba kernels for this machine (first run, ~1 min)\n"
         )
 
 
