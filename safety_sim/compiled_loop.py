@@ -29,6 +29,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from safety_sim import mjc
+from safety_sim.braking import ConstantBrakingModel
 from safety_sim.control import kernels as kn
 from safety_sim.control.controller import BOUND_TOL_RAD_S
 from safety_sim.control.fast import MAX_RESTARTS, FastVelocityQpController
@@ -112,7 +113,7 @@ def compiled_form(loop: Any, threaded: bool) -> str | None:
     if type(c) is not FastVelocityQpController or not c._inline:
         return "controller without a compiled form"
     p = loop.policy
-    if type(p) is not BrakingQpPolicy or type(p.model).__name__ != "ConstantBrakingModel":
+    if type(p) is not BrakingQpPolicy or type(p.model) is not ConstantBrakingModel:
         return f"policy {getattr(p, 'name', type(p).__name__)}"
     if not isinstance(c.reference, TimeScaledReference) or packed_reference(c.reference) is None:
         return "reference without a compiled form"
