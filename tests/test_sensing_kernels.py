@@ -215,6 +215,74 @@ def test_compiled_human_hits_equal_numpy_in_the_cell(cell, human_xy, qpos, occlu
         assert hits.n_cast == slow.n_cast
 
 
+def _capsule_params(center, axis, half_len, radius):
+    """``kernels.CAPSULE_PARAMS`` rows of capsules in the camera frame (as ``_merge_compiled``)."""
+    w, e = -center, axis
+    h, r = half_len, radius
+    w_top, w_bottom = w - h[:, None] * e, w + h[:, None] * e
+    wxe = np.cross(w, e)
+    bound = (h + r) * (1.0 + kernels.MISS_PAD_REL) + kernels.MISS_PAD_M
+    cols = [
+        *e.T,
+        *w.T,
+        np.einsum("ij,ij->i", w, e),
+        np.einsum("ij,ij->i", wxe, wxe) - r * r,
+        np.einsum("ij,ij->i", w_top, w_top) - r * r,
+        np.einsum("ij,ij->i", w_bottom, w_bottom) - r * r,
+        h,
+        np.einsum("ij,ij->i", w, w) - bound * bound,
+    ]
+    return np.ascontiguousarray(np.stack(cols, axis=1))
+
+
+def test_simd_capsule_kernel_equals_the_scalar_kernel_bit_for_bit():
+    # Capsules and spheres in front of, around and behind the camera, one axis along a pixel
+    # ray (the cross-product branch of |d x e|^2), rectangles of every width (the vector loop's
+    # remainders), a base image with nearer and farther hits: the same distances and geom ids
+    # as the branching kernel, for both check_behind.
+    intr = CameraIntrinsics().scaled(96, 80)
+    grid = pixel_grid(intr.width_px, intr.height_px, intr.fx_px, intr.fy_px, intr.cx_px, intr.cy_px)
+    grid_xy = (grid.x_n, grid.y_n)
+    rng = np.random.default_rng(11)
+    origin = np.array([3, 77, 2, 93], dtype=np.int64)
+    shape = (origin[1] - origin[0], origin[3] - origin[2])
+    n_hits = n_axis = 0
+    for trial in range(40):
+        k = int(rng.integers(1, 7))
+        center = rng.uniform([-0.6, -0.5, -2.5], [0.6, 0.5, 0.3], size=(k, 3))
+        axis = rng.normal(size=(k, 3))
+        if trial % 4 == 1:  # the first axis along the ray of a pixel, the capsule on that ray
+            u, v = int(rng.integers(10, 80)), int(rng.integers(10, 70))
+            ray = np.array([grid.x_n[u], grid.y_n[v], -1.0])
+            axis[0] = ray
+            center[0] = 1.7 * ray
+            n_axis += 1
+        axis /= np.linalg.norm(axis, axis=1)[:, None]
+        half_len = np.where(rng.random(k) < 0.3, 0.0, rng.uniform(0.02, 0.4, k))
+        radius = rng.uniform(0.01, 0.15, k)
+        params = _capsule_params(center, axis, half_len, radius)
+        rects = np.empty((k, 4), dtype=np.int64)
+        for i in range(k):
+            v0 = int(rng.integers(origin[0], origin[1]))
+            u0 = int(rng.integers(origin[2], origin[3]))
+            rects[i] = (v0, int(rng.integers(v0 + 1, origin[1] + 1)), u0, 0)
+            rects[i, 3] = int(rng.integers(u0 + 1, origin[3] + 1))
+        base = np.where(rng.random(shape) < 0.5, np.inf, rng.uniform(0.5, 3.0, shape))
+        base_geom = np.where(np.isinf(base), -1, 7).astype(np.int32)
+        ids = rng.integers(0, 30, k).astype(np.int64)
+        for check_behind in (False, True):
+            results = []
+            for kernel in (kernels.capsule_hits_into_scalar, kernels.capsule_hits_into):
+                dist, geom = base.copy(), base_geom.copy()
+                kernel(dist, geom, origin, grid_xy, rects, params, ids, check_behind)
+                results.append((dist, geom))
+            (d_ref, g_ref), (d_new, g_new) = results
+            assert np.array_equal(d_ref.view(np.int64), d_new.view(np.int64))
+            np.testing.assert_array_equal(g_ref, g_new)
+            n_hits += int(np.sum(g_ref != base_geom))
+    assert n_hits > 1000 and n_axis >= 5
+
+
 def test_hull_kernel_finds_the_qhull_vertices():
     rng = np.random.default_rng(3)
     for trial in range(90):

@@ -379,7 +379,7 @@ MISS_PAD_REL, MISS_PAD_M = 1e-6, 1e-9
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def capsule_hits_into(
+def capsule_hits_into_scalar(
     dist: FloatArray,
     geom: npt.NDArray[np.int32],
     origin: IntArray,
@@ -390,6 +390,9 @@ def capsule_hits_into(
     check_behind: bool,
 ) -> None:
     """Intersect capsules (spheres: h = 0) with the pixel rays of their rectangles, in place.
+
+    One pixel at a time with branches: the readable form of :func:`capsule_hits_into` (which
+    the frames use and the tests compare with this, bit for bit).
 
     Args:
         dist: Nearest hit so far per pixel of the rectangle ``origin`` (ray units; +inf: none),
@@ -453,6 +456,78 @@ def capsule_hits_into(
                 if t < dist[row, col]:
                     dist[row, col] = t
                     geom[row, col] = g_id
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def capsule_hits_into(
+    dist: FloatArray,
+    geom: npt.NDArray[np.int32],
+    origin: IntArray,
+    grid_xy: tuple[FloatArray, FloatArray],
+    rects: IntArray,
+    params: FloatArray,
+    geom_ids: IntArray,
+    check_behind: bool,
+) -> None:
+    """:func:`capsule_hits_into_scalar` without branches in the pixel loop, so LLVM runs it on
+    SIMD lanes (4 pixels per AVX2 instruction; the square roots and divisions dominate).
+
+    Every pixel's arithmetic is the scalar kernel's, operation for operation (IEEE square root
+    and division are correctly rounded in a vector lane as in a scalar register; no fastmath, so
+    nothing is fused or reordered): both branches of ``|d x e|^2`` are formed and one selected,
+    the bounding-sphere miss yields NaN instead of a skip (NaN never replaces a hit), and the
+    merge writes ``dist``/``geom`` back unchanged where the hit is not strictly nearer. The
+    same distances and geom ids, bit for bit (``tests/test_sensing_kernels.py``); arguments as
+    :func:`capsule_hits_into_scalar`.
+    """
+    x_n, y_n = grid_xy
+    for k in range(rects.shape[0]):
+        e0, e1, e2 = params[k, 0], params[k, 1], params[k, 2]
+        w0, w1, w2 = params[k, 3], params[k, 4], params[k, 5]
+        wa, cp, c_top, c_bottom, h = (
+            params[k, 6],
+            params[k, 7],
+            params[k, 8],
+            params[k, 9],
+            params[k, 10],
+        )
+        miss_sq = params[k, 11]
+        g_id = np.int32(geom_ids[k])
+        u0, u1 = rects[k, 2], rects[k, 3]
+        xs = x_n[u0:u1]
+        col0 = u0 - origin[2]
+        for v in range(rects[k, 0], rects[k, 1]):
+            y = y_n[v]
+            col_e = y * e1 - e2
+            col_w = y * w1 - w2
+            col_d = y * y + 1.0
+            c0 = y * e2 - -1.0 * e1  # the cross product d x e, its row-constant component
+            c0_sq = c0 * c0
+            y_e0 = y * e0
+            row = v - origin[0]
+            d_row = dist[row, col0 : col0 + xs.shape[0]]
+            g_row = geom[row, col0 : col0 + xs.shape[0]]
+            for j in range(xs.shape[0]):
+                x = xs[j]
+                da = col_e + x * e0
+                dw = col_w + x * w0
+                dd = col_d + x * x
+                a = dd - da * da  # |d x e|^2; where it cancels, the cross product (as numpy)
+                c1 = -1.0 * e0 - x * e2
+                c2 = x * e1 - y_e0
+                a_cross = c0_sq + c1 * c1 + c2 * c2
+                a = a_cross if a < 1e-6 * dd else a
+                b = dw - wa * da
+                x0n = (np.sqrt(b * b - a * cp) + b) / a
+                zs = wa - (0.0 if not x0n < 0.0 else x0n) * da  # fmin(x0n, 0): NaN -> 0
+                bc = dw - np.copysign(h, zs) * da
+                xcn = (np.sqrt(bc * bc - (c_top if zs > 0.0 else c_bottom) * dd) + bc) / dd
+                t = -(x0n if abs(zs) <= h else xcn)
+                t = np.nan if dw * dw < dd * miss_sq else t  # misses the (padded) sphere
+                old = d_row[j]
+                nearer = t < old and not (check_behind and t < 0.0)
+                d_row[j] = t if nearer else old
+                g_row[j] = g_id if nearer else g_row[j]
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
