@@ -27,12 +27,17 @@ IntArray = NDArray[np.int32]
 _VEC3 = rr.components.Position3DBatch(np.zeros((1, 3))).as_arrow_array().type
 _QUAT = rr.components.RotationQuatBatch([rr.Quaternion(xyzw=[0, 0, 0, 1])]).as_arrow_array().type
 _STRIP = rr.components.LineStrip3DBatch([np.zeros((2, 3))]).as_arrow_array().type
+_BLOB = rr.components.ImageBufferBatch(np.zeros(1, dtype=np.uint8)).as_arrow_array().type
 
 _SCALARS = rr.Scalars.descriptor_scalars()
 _TRANSLATION = rr.Transform3D.descriptor_translation()
 _QUATERNION = rr.Transform3D.descriptor_quaternion()
 _POSITIONS = rr.Points3D.descriptor_positions()
 _STRIPS = rr.LineStrips3D.descriptor_strips()
+_DEPTH_BUFFER = rr.DepthImage.descriptor_buffer()
+_DEPTH_FORMAT = rr.DepthImage.descriptor_format()
+_DEPTH_METER = rr.DepthImage.descriptor_meter()
+_formats: dict[tuple[int, int], pa.Array] = {}
 
 
 class _Arrow:
@@ -76,9 +81,14 @@ def scalars(values: FloatArray) -> rr.ComponentColumn:
     )
 
 
+def _rows(n: int) -> IntArray:
+    """Offsets of ``n`` one-element rows."""
+    return np.arange(n + 1, dtype=np.int32)
+
+
 def transforms(translation_m: FloatArray, quat_xyzw: FloatArray) -> list[rr.ComponentColumn]:
     """``Transform3D`` translation (n, 3) and quaternion (n, 4, x y z w) columns, one per row."""
-    rows = np.arange(len(translation_m) + 1, dtype=np.int32)
+    rows = _rows(len(translation_m))
     return [
         rr.ComponentColumn(_TRANSLATION, _Arrow(_fixed(translation_m, _VEC3)), offsets=rows),
         rr.ComponentColumn(_QUATERNION, _Arrow(_fixed(quat_xyzw, _QUAT)), offsets=rows),
@@ -100,3 +110,56 @@ def strips(
     """
     inner = pa.ListArray.from_arrays(pa.array(strip_offsets), _fixed(points_m, _VEC3), type=_STRIP)
     return rr.ComponentColumn(_STRIPS, _Arrow(inner), offsets=row_offsets)
+
+
+def body_transforms(
+    translation_m: FloatArray, quat_xyzw: FloatArray
+) -> list[list[rr.ComponentColumn]]:
+    """``transforms`` of several bodies at once: translations (n_bodies, n, 3), quaternions
+    (n_bodies, n, 4); one float32 conversion and arrow array for all, sliced per body."""
+    n_bodies, n = translation_m.shape[:2]
+    p = _fixed(translation_m, _VEC3)
+    q = _fixed(quat_xyzw, _QUAT)
+    rows = _rows(n)
+    return [
+        [
+            rr.ComponentColumn(_TRANSLATION, _Arrow(p.slice(k * n, n)), offsets=rows),
+            rr.ComponentColumn(_QUATERNION, _Arrow(q.slice(k * n, n)), offsets=rows),
+        ]
+        for k in range(n_bodies)
+    ]
+
+
+def _depth_format(width: int, height: int) -> pa.Array:
+    """rerun's ``ImageFormat`` of a (height, width) uint16 depth image, as one arrow struct."""
+    key = (width, height)
+    if key not in _formats:
+        sample = rr.DepthImage(np.zeros((height, width), dtype=np.uint16))
+        _formats[key] = sample.format.as_arrow_array()
+    return _formats[key]
+
+
+def depth_images(
+    images_mm: NDArray[np.uint16], width: int, height: int, meter: float
+) -> list[rr.ComponentColumn]:
+    """``DepthImage`` buffer, format and meter columns of ``k`` uint16 images (k, height * width),
+    one image per row; the buffer wraps ``images_mm``'s memory (no copy)."""
+    k = len(images_mm)
+    flat = np.ascontiguousarray(images_mm).reshape(-1).view(np.uint8)
+    blobs = pa.ListArray.from_arrays(
+        pa.array(np.arange(k + 1, dtype=np.int32) * (2 * width * height)),
+        pa.array(flat),
+        type=_BLOB,
+    )
+    rows = _rows(k)
+    return [
+        rr.ComponentColumn(_DEPTH_BUFFER, _Arrow(blobs), offsets=rows),
+        rr.ComponentColumn(
+            _DEPTH_FORMAT,
+            _Arrow(pa.concat_arrays([_depth_format(width, height)] * k)),
+            offsets=rows,
+        ),
+        rr.ComponentColumn(
+            _DEPTH_METER, _Arrow(pa.array(np.full(k, meter, dtype=np.float32))), offsets=rows
+        ),
+    ]

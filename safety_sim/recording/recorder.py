@@ -5,14 +5,21 @@ buffered and sent columnar (``send_columns``) every ``flush_interval_s`` of simu
 ``send_columns`` call has a fixed cost whatever its length (≈ 0.1 ms in rerun's native code, as
 much again to build its arrow columns), so a flush makes as few as it can: one per scalar entity
 (8 series, and one per joint holding q̇ and its ±|q̇_brake| envelope), per posed body and per
-3D overlay, about 33 in all, with columns built straight from numpy (``columns.py``). Per
-simulated second of ``paper_fig6_work_nearby`` (6 s, depth every 10th frame, every 4th human
-point; on this 2-core host, whose speed drifts 2x) the recorder spent 17-26 ms in flushes and
-14 ms in depth images before (36-40 µs per step), 4 ms in flushes, 7 ms in depth images and
-2 ms in the rest of ``on_frame`` after (14 µs per step): the flushes were ≈ 50 sends a second,
-with rerun's archetype converters costing more than the sends themselves. The one exception
-is the depth image, logged as it comes (one large array per frame anyway; batching the ≈ 3 a
-second would save ≈ 0.3 ms each).
+3D overlay, about 33 in all, with columns built straight from numpy (``columns.py``).
+
+Depth images are buffered too: a logged frame's depth [m] is converted to uint16 mm in one
+compiled pass straight into a block of images (``depth.py``; the numpy conversion took ≈ 1.5 ms
+an image, ``rr.log(rr.DepthImage)`` ≈ 1 ms more), and a flush sends each block of up to 8 with
+one ``send_columns`` (same ``DepthImage`` buffer, format and meter per row, same values). Human
+points go straight into one float32 buffer per flush (``points.py``), outlines are closed and
+lifted for all frames at once, body poses converted for all bodies at once.
+
+Per simulated step of ``paper_fig6_work_nearby`` (6 s, depth every 10th frame, every 4th human
+point; ``run_scenario``'s ``profile_s["recording"]`` on this 2-core host, whose speed drifts
+2x): 36-40 µs before the columnar flushes, 17-23 µs with them and depth logged per frame,
+≈ 10 µs now (old and new side by side in one process). What is left is mostly rerun's own
+per-chunk and per-row cost of the ≈ 40 chunks a flush, and the camera assembling the depth
+images the recorder reads (``FrameRecord.depth()``, ≈ 0.4 ms each).
 
 Lifecycle: ``on_finish`` sends what is buffered, flushes the stream and closes the file. If it
 is never called (a crash outside the runner's ``finally``), an ``atexit`` hook does the same,
@@ -27,7 +34,7 @@ import uuid
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import rerun as rr
@@ -36,6 +43,8 @@ from numpy.typing import NDArray
 from safety_sim.recording import columns, paths
 from safety_sim.recording.blueprint import default_blueprint
 from safety_sim.recording.columns import time_column
+from safety_sim.recording.depth import DEPTH_METER, DepthBlock, DepthBlocks
+from safety_sim.recording.points import PointRows
 from safety_sim.recording.poses import FloatArray, xyzw
 from safety_sim.recording.series import SCALAR_SERIES, SeriesSpec
 from safety_sim.recording.static_scene import FLOOR_Z_M, SceneLayout, log_static_scene
@@ -43,7 +52,7 @@ from safety_sim.records import Event, FrameRecord, RunInfo
 
 FILE_FLUSH_INTERVAL_S = 2.0  # replaying a run: 1 → 2 s took 16 → 13 µs per step, 5 s 10.5
 SPAWN_FLUSH_INTERVAL_S = 0.2
-DEPTH_METER = 1000.0  # depth images are stored as uint16 millimetres (half the bytes of float32)
+_POINTS_CAPACITY = 1 << 16  # human points buffered per flush at first (grows as needed)
 _WARN_EVENTS = {"qp_fallback", "stale_sensor", "workspace_entry", "interrupted"}
 _ERROR_EVENTS = {"contact", "error"}
 _SERIES_KEYS = sorted({c for s in SCALAR_SERIES for c in s.columns})
@@ -135,7 +144,8 @@ class RerunRecorder:
             )
         self.layout: SceneLayout | None = None
         self._steps: list[dict[str, FloatArray]] = []
-        self._frames: list[_Frame] = []
+        self._frames = _Frames(_POINTS_CAPACITY)
+        self._depth = DepthBlocks()
         self._body_ids: NDArray[np.intp] = np.zeros(0, dtype=np.intp)
         self._events: list[Event] = []
         self._ee_last: dict[str, FloatArray] = {}
@@ -170,27 +180,17 @@ class RerunRecorder:
             self.flush()
 
     def on_frame(self, frame: FrameRecord) -> None:
-        """Buffer a frame (poses, points, ellipse); log its depth image now if it has one.
+        """Buffer a frame (poses, points, ellipse) and, one frame in ``depth_every``, its depth
+        image (as uint16 mm: its float image is read only for those frames).
 
         Only what is recorded is kept (the posed bodies, every n-th point), not the frame.
         """
-        ids = self._body_ids  # the layout's posed bodies; none before on_start
-        self._frames.append(
-            _Frame(
-                frame.t_s,
-                frame.body_pos_m[ids],
-                frame.body_quat_wxyz[ids],
-                _every(frame.human_points_m, self.human_stride),
-                _every(frame.cloud_points_m, self.cloud_stride),
-                frame.ellipse_xy_m,
-                frame.nearest_xy_m,
-            )
-        )
+        self._frames.add(frame, self._body_ids, self.human_stride, self.cloud_stride)
         if frame.has_depth:
             if self._depth_frames % self.depth_every == 0:
                 depth = frame.depth()
                 if depth is not None:
-                    self._log_depth(frame.t_s, depth)
+                    self._buffer_depth(frame.t_s, depth)
             self._depth_frames += 1
 
     def on_event(self, event: Event) -> None:
@@ -218,12 +218,16 @@ class RerunRecorder:
         if self._closed:
             return
         steps, self._steps = self._steps, []
-        frames, self._frames = self._frames, []
+        frames = self._frames  # the next buffer is as large as this one had to grow
+        self._frames = _Frames(frames.human.capacity)
+        depth = self._depth.take()
         events, self._events = self._events, []
         if steps:
             self._send_steps(steps)
-        if frames:
+        if frames.t_s:
             self._send_frames(frames)
+        for block in depth:
+            self._send_depth(block)
         if events:
             self._send_events(events)
 
@@ -307,42 +311,54 @@ class RerunRecorder:
                 ],
             )
 
-    def _send_frames(self, frames: list[_Frame]) -> None:
+    def _send_frames(self, frames: _Frames) -> None:
         layout = self.layout
-        tc = time_column([f.t_s for f in frames])
+        tc = time_column(frames.t_s)
         n_bodies = 0 if layout is None else len(layout.posed_bodies)
-        posed = [f for f in frames if len(f.body_pos_m) == n_bodies > 0]  # after on_start
-        if layout is not None and posed:
-            ptc = tc if len(posed) == len(frames) else time_column([f.t_s for f in posed])
-            pos = np.stack([f.body_pos_m for f in posed])  # (n_frames, n_bodies, 3)
-            quat = np.stack([f.body_quat_wxyz for f in posed])
+        posed = [k for k, p in enumerate(frames.body_pos_m) if len(p) == n_bodies > 0]
+        if layout is not None and posed:  # frames after on_start
+            all_posed = len(posed) == len(frames.t_s)
+            ptc = tc if all_posed else time_column([frames.t_s[k] for k in posed])
+            # (n_bodies, n_frames, 3 | 4): one conversion for all bodies, sliced per body
+            pos = np.stack([frames.body_pos_m[k] for k in posed], axis=1)
+            quat = np.stack([frames.body_quat_wxyz[k] for k in posed], axis=1)
             cam = layout.camera
             for k, body in enumerate(layout.posed_bodies):
-                p, q = pos[:, k], quat[:, k]
                 if body.path == paths.CAMERA and cam is not None:
-                    p, q = cam.world_pose(p, q)
-                self._send(body.path, ptc, columns.transforms(p, xyzw(q)))
-        self._send_point_rows(paths.HUMAN_POINTS, tc, [f.human_points_m for f in frames])
-        self._send_point_rows(paths.CLOUD_POINTS, tc, [f.cloud_points_m for f in frames])
-        ellipses = [f.ellipse_xy_m for f in frames]
+                    pos[k], quat[k] = cam.world_pose(pos[k], quat[k])
+            for body, cols in zip(
+                layout.posed_bodies, columns.body_transforms(pos, xyzw(quat)), strict=True
+            ):
+                self._send(body.path, ptc, cols)
+        self._send_points(paths.HUMAN_POINTS, tc, frames.human)
+        self._send_points(paths.CLOUD_POINTS, tc, frames.cloud)
+        ellipses = frames.ellipse_xy_m
         if self._has_rows(paths.ELLIPSE, ellipses):
-            outlines = [_closed(e) for e in ellipses if e is not None]
+            outlines, lengths = _closed_outlines(ellipses)
             self._send(
                 paths.ELLIPSE,
                 tc,
                 [
                     columns.strips(
-                        _on_floor(outlines),
-                        columns.offsets([len(o) for o in outlines]),
+                        outlines,
+                        columns.offsets(lengths),
                         columns.offsets([e is not None for e in ellipses]),
                     )
                 ],
             )
-        self._send_point_rows(
-            paths.NEAREST_POINT,
-            tc,
-            [None if f.nearest_xy_m is None else f.nearest_xy_m.reshape(1, 2) for f in frames],
-        )
+        nearest = frames.nearest_xy_m
+        if self._has_rows(paths.NEAREST_POINT, nearest):
+            present = [p for p in nearest if p is not None]
+            xy = np.array(present, dtype=float).reshape(-1, 2) if present else np.zeros((0, 2))
+            self._send(
+                paths.NEAREST_POINT,
+                tc,
+                [
+                    columns.points(
+                        _on_floor([xy]), columns.offsets([p is not None for p in nearest])
+                    )
+                ],
+            )
 
     def _has_rows(self, path: str, rows: Sequence[Any]) -> bool:
         """Whether ``path`` needs sending: it has data now, or had some that must be cleared."""
@@ -350,21 +366,13 @@ class RerunRecorder:
             self._had_rows.add(path)
         return path in self._had_rows
 
-    def _send_point_rows(
-        self, path: str, tc: rr.TimeColumn, rows: Sequence[NDArray[Any] | None]
-    ) -> None:
-        """One row of points per frame (3D, or 2D on the floor); no points clears the previous."""
-        if not self._has_rows(path, rows):
+    def _send_points(self, path: str, tc: rr.TimeColumn, rows: PointRows) -> None:
+        """One row of points per frame; a frame without points clears the previous ones."""
+        if rows.present:
+            self._had_rows.add(path)
+        if path not in self._had_rows:
             return
-        present = [r for r in rows if r is not None]
-        flat = np.concatenate(present) if present else np.zeros((0, 3))
-        if flat.shape[1] == 2:
-            flat = _on_floor([flat])
-        self._send(
-            path,
-            tc,
-            [columns.points(flat, columns.offsets([0 if r is None else len(r) for r in rows]))],
-        )
+        self._send(path, tc, [columns.points(rows.points(), columns.offsets(rows.lengths))])
 
     def _send_events(self, events: list[Event]) -> None:
         self._send(
@@ -389,42 +397,74 @@ class RerunRecorder:
                 )
             self._send(path, time_column(times), rr.Scalars.columns(scalars=np.ones(len(times))))
 
-    def _log_depth(self, t_s: float, depth_m: FloatArray) -> None:
-        image = _depth_mm(depth_m)
-        shape = (int(image.shape[1]), int(image.shape[0]))
+    def _buffer_depth(self, t_s: float, depth_m: FloatArray) -> None:
+        height, width = depth_m.shape[:2]
+        shape = (int(width), int(height))
         cam = self.layout.camera if self.layout is not None else None
         if cam is not None and shape != self._depth_shape and shape != cam.resolution_px:
             self.stream.log(paths.CAMERA, cam.pinhole(shape), static=True)
         self._depth_shape = shape
-        self.stream.set_time(paths.TIMELINE, duration=t_s)
-        self.stream.log(paths.CAMERA, rr.DepthImage(image, meter=DEPTH_METER))
+        self._depth.add(t_s, depth_m)
+
+    def _send_depth(self, block: DepthBlock) -> None:
+        """A block's depth images, one row each, in one ``send_columns``."""
+        k = len(block.times_s)
+        self._send(
+            paths.CAMERA,
+            time_column(block.times_s),
+            columns.depth_images(block.images[:k], block.width, block.height, DEPTH_METER),
+        )
 
 
-class _Frame(NamedTuple):
-    """What the recorder keeps of a ``FrameRecord`` until the next flush (see ``on_frame``)."""
+class _Frames:
+    """What the recorder keeps of the ``FrameRecord``s until the next flush (see ``on_frame``).
 
-    t_s: float
-    body_pos_m: FloatArray  # (n_posed, 3): the layout's posed bodies, in its order
-    body_quat_wxyz: FloatArray  # (n_posed, 4)
-    human_points_m: NDArray[np.float32] | None  # every human_stride-th point, (N, 3)
-    cloud_points_m: NDArray[np.float32] | None  # every cloud_stride-th point, (M, 3)
-    ellipse_xy_m: FloatArray | None  # (K, 2)
-    nearest_xy_m: FloatArray | None  # (2,)
+    Every field has one entry per frame: the layout's posed bodies in its order, every
+    ``human_stride``-th human point and ``cloud_stride``-th cloud point, the outline and the
+    nearest point (``None`` when the frame had none).
+    """
+
+    def __init__(self, human_capacity: int) -> None:
+        self.t_s: list[float] = []
+        self.body_pos_m: list[FloatArray] = []  # (n_posed, 3) each
+        self.body_quat_wxyz: list[FloatArray] = []  # (n_posed, 4) each
+        self.human = PointRows(human_capacity)
+        self.cloud = PointRows(0)
+        self.ellipse_xy_m: list[FloatArray | None] = []  # (K, 2) each
+        self.nearest_xy_m: list[FloatArray | None] = []  # (2,) each
+
+    def add(
+        self, frame: FrameRecord, body_ids: NDArray[np.intp], human_stride: int, cloud_stride: int
+    ) -> None:
+        self.t_s.append(frame.t_s)
+        self.body_pos_m.append(frame.body_pos_m[body_ids])
+        self.body_quat_wxyz.append(frame.body_quat_wxyz[body_ids])
+        self.human.add(frame.human_points_m, human_stride)
+        self.cloud.add(frame.cloud_points_m, cloud_stride)
+        self.ellipse_xy_m.append(frame.ellipse_xy_m)
+        self.nearest_xy_m.append(frame.nearest_xy_m)
 
 
-def _every(points_m: FloatArray | None, stride: int) -> NDArray[np.float32] | None:
-    """Every ``stride``-th point, as the float32 copy rerun stores (the frame is not kept)."""
-    if points_m is None:
-        return None
-    return np.asarray(points_m).reshape(-1, 3)[::stride].astype(np.float32)
-
-
-def _closed(xy_m: FloatArray) -> FloatArray:
-    """A 2D outline (K, 2) with its first point repeated at the end, if it is not already."""
-    xy = np.asarray(xy_m, dtype=float).reshape(-1, 2)
-    if len(xy) > 1 and (xy[0] != xy[-1]).any():
-        return np.vstack([xy, xy[:1]])
-    return xy
+def _closed_outlines(outlines_xy_m: Sequence[FloatArray | None]) -> tuple[FloatArray, list[int]]:
+    """The frames' 2D outlines (K, 2), each closed (its first point repeated at the end if it
+    is not already), lifted to the floor and stacked: (points (N, 3), points per outline)."""
+    present = [np.asarray(o, dtype=float).reshape(-1, 2) for o in outlines_xy_m if o is not None]
+    if not present:
+        return np.zeros((0, 3)), []
+    sizes = {len(o) for o in present}
+    if len(sizes) == 1 and (k := sizes.pop()) > 1:  # the usual case: one size, stacked at once
+        xy = np.stack(present)  # (m, K, 2)
+        open_ = (xy[:, 0] != xy[:, -1]).any(axis=1)
+        if open_.all():
+            out = np.empty((len(xy), k + 1, 3))
+            out[:, :k, :2] = xy
+            out[:, k, :2] = xy[:, 0]
+            out[:, :, 2] = FLOOR_Z_M
+            return out.reshape(-1, 3), [k + 1] * len(xy)
+        if not open_.any():
+            return _on_floor([xy.reshape(-1, 2)]), [k] * len(xy)
+    closed = [np.vstack([o, o[:1]]) if len(o) > 1 and (o[0] != o[-1]).any() else o for o in present]
+    return _on_floor(closed), [len(o) for o in closed]
 
 
 def _on_floor(xy_m: list[FloatArray]) -> FloatArray:
@@ -434,15 +474,3 @@ def _on_floor(xy_m: list[FloatArray]) -> FloatArray:
     out[:, :2] = xy
     out[:, 2] = FLOOR_Z_M
     return out
-
-
-def _depth_mm(depth_m: FloatArray) -> NDArray[np.uint16]:
-    """Depth [m] → uint16 millimetres; no return (nan, ±inf) is 0, beyond 65.535 m saturates.
-
-    In one float64 buffer, changed in place: half the time of ``nan_to_num`` + ``clip`` (which
-    allocate three more) on a 512x424 image, with the same values.
-    """
-    mm = np.multiply(depth_m, DEPTH_METER, dtype=np.float64)
-    mm[~np.isfinite(mm)] = 0.0
-    np.clip(mm, 0.0, np.iinfo(np.uint16).max, out=mm)
-    return mm.astype(np.uint16)
