@@ -34,6 +34,7 @@ from safety_sim.control import kernels as kn
 from safety_sim.control.controller import BOUND_TOL_RAD_S
 from safety_sim.control.fast import MAX_RESTARTS, FastVelocityQpController
 from safety_sim.ground_truth import (
+    CLOSING_M_PER_CALL,
     ContactMonitor,
     HumanGroundTruth,
     _candidates_kernel,
@@ -324,14 +325,14 @@ def _now_us(buf: NDArray[np.int64]) -> float:
 
 @njit(cache=True)
 def _capped_distance(m, d, xpos, xmat, contact, S, cap_m):  # type: ignore[no-untyped-def]
-    """ContactMonitor.capped_distance (closing 8 mm per call), its skip counter in S."""
+    """ContactMonitor.capped_distance (CLOSING_M_PER_CALL), its skip counter in S."""
     hg, rg, rhr = contact[0], contact[1], contact[2]
     if S[S_SKIP] > 0:
         S[S_SKIP] -= 1
         return cap_m
     lb, lb_min = _sphere_bounds_kernel(xpos, hg, rg, rhr)
     if lb_min >= cap_m:
-        S[S_SKIP] = float(int((lb_min - cap_m) / 0.008))
+        S[S_SKIP] = float(int((lb_min - cap_m) / CLOSING_M_PER_CALL))
         return cap_m
     return _exact(m, d, xpos, xmat, contact, lb, cap_m)
 
@@ -415,7 +416,7 @@ def _run_steps(  # type: ignore[no-untyped-def]
                 lb, _ = _sphere_bounds_kernel(xpos, contact[0], contact[1], contact[2])
                 d_far = _exact(m, d, xpos, xmat, contact, lb, cap)
                 S[S_MIN_SEP] = min(S[S_MIN_SEP], d_far)
-                v = float(int((d_far - near_m) / 0.008))  # note_lower_bound
+                v = float(int((d_far - near_m) / CLOSING_M_PER_CALL))  # note_lower_bound
                 S[S_SKIP] = v if v > S[S_SKIP] else S[S_SKIP]
             if d3 < near_m:
                 S[S_MIN_SEP] = min(S[S_MIN_SEP], d3)

@@ -16,6 +16,9 @@ from numpy.typing import NDArray
 from safety_sim.workspace import WorkspaceCircle
 
 FloatArray = NDArray[np.float64]
+# How much nearer the human and the robot can get per 1 ms step [m]: 4 m/s each, above anything
+# the scenarios script (fast intrusions included); ContactMonitor skips provably far steps by it.
+CLOSING_M_PER_CALL = 0.008
 
 
 class Capsules(NamedTuple):
@@ -355,7 +358,7 @@ class ContactMonitor:
         return float(best)
 
     def capped_distance(
-        self, data: mujoco.MjData, cap_m: float, closing_m_per_call: float = 0.008
+        self, data: mujoco.MjData, cap_m: float, closing_m_per_call: float = CLOSING_M_PER_CALL
     ) -> float:
         """``distance(data, cap_m)`` for a call every step, skipping provably-far steps.
 
@@ -374,7 +377,10 @@ class ContactMonitor:
         return self._exact(data, lb, cap_m)
 
     def note_lower_bound(
-        self, distance_m: float, cap_m: float, closing_m_per_call: float = 0.008
+        self,
+        distance_m: float,
+        cap_m: float,
+        closing_m_per_call: float = CLOSING_M_PER_CALL,
     ) -> None:
         """A known lower bound of the true distance lets ``capped_distance`` skip more calls."""
         self._skip = max(self._skip, int((distance_m - cap_m) / closing_m_per_call))
