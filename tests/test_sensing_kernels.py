@@ -306,6 +306,53 @@ def test_hull_kernel_finds_the_qhull_vertices():
     np.testing.assert_array_equal(kernels.convex_hull(collinear), np.arange(7))
 
 
+def _pixel_blob(rng, n_rows=120):
+    """A frame-like cloud: rows of a rounded body's surface seen from above at an angle, in
+    row-major order (dense hull, most points deep inside)."""
+    rows = []
+    for v in range(n_rows):
+        s = -1.0 + 2.0 * v / (n_rows - 1)
+        half = np.sqrt(max(1.0 - s * s, 0.0)) * (0.25 + 0.05 * np.sin(3.0 * s))
+        u = np.linspace(-half, half, int(rng.integers(20, 90)))
+        rows.append(np.stack([u + 0.1 * s * s, 0.3 * s + 0.02 * u * u], axis=1))
+    pts = np.concatenate(rows) + rng.normal(scale=1e-4, size=(sum(map(len, rows)), 2))
+    return pts @ np.array([[0.8, 0.6], [-0.6, 0.8]]) + np.array([1.2, 0.4])
+
+
+def test_pruned_hull_returns_the_full_hull_indices_exactly():
+    rng = np.random.default_rng(8)
+    pruned = 0
+    for trial in range(60):
+        kind = trial % 4
+        if kind == 0:
+            pts = _pixel_blob(rng)
+        elif kind == 1:  # pixel-like grid: ties, duplicates, collinear runs
+            pts = rng.integers(0, 60, size=(int(rng.integers(300, 6000)), 2)) * 0.01
+        elif kind == 2:
+            pts = rng.normal(size=(int(rng.integers(300, 6000)), 2)) * [1.0, 0.05]
+        else:  # every point a vertex, then the interior
+            t = rng.uniform(0.0, 2.0 * np.pi, 400)
+            ring = np.stack([np.cos(t), 0.3 * np.sin(t)], axis=1)
+            pts = np.concatenate([ring, 0.9 * ring[rng.permutation(400)] * rng.random((400, 1))])
+        pts = np.ascontiguousarray(pts)
+        np.testing.assert_array_equal(kernels.convex_hull_pruned(pts), kernels.convex_hull(pts))
+        keep, witness, m, extent = kernels._hull_prune(pts)
+        if witness.shape[0]:
+            pruned += 1
+            assert keep.size < 0.75 * len(pts)
+            sub = np.ascontiguousarray(pts[keep])
+            hull, certified = kernels._quickhull(sub, witness, m, extent)
+            assert certified
+            np.testing.assert_array_equal(keep[hull], kernels.convex_hull(pts))
+    assert pruned >= 30
+    # The certificate is not a formality: with a pruning margin claimed far larger than the
+    # octagon allows, some task's farthest point could be a pruned one and the run is refused.
+    pts = np.ascontiguousarray(_pixel_blob(rng))
+    keep, witness, m, extent = kernels._hull_prune(pts)
+    sub = np.ascontiguousarray(pts[keep])
+    assert not kernels._quickhull(sub, witness, -extent, extent)[1]
+
+
 def test_enclose_kernel_equals_numpy_rescaling():
     # The exact containment step: same semi-axes to the bit, for ellipses too small, too large
     # and touching (points on the boundary, where rounding decides).

@@ -24,7 +24,7 @@ from numba import types
 from numba.extending import intrinsic
 
 from safety_sim.sensing.kernels import (
-    convex_hull,
+    convex_hull_pruned,
     enclose_scale,
     mvee_weights,
     nearest_first_quadrant,
@@ -172,7 +172,7 @@ def fit_axes(pts: FloatArray, tol: float, max_iter: int) -> FloatArray:
     ext0, ext1 = frame[8], frame[9]
     if min(ext0, ext1) <= _COLLINEAR_REL * max(ext0, ext1):
         return out
-    hull = convex_hull(pts)
+    hull = convex_hull_pruned(pts)  # convex_hull's indices, from fewer points
     k = hull.shape[0]
     verts = np.empty((2, k))
     for c in range(k):

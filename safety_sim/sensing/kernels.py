@@ -721,7 +721,7 @@ def _cross(pts: FloatArray, a: int, b: int, i: int) -> float:
     )
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True)
 def convex_hull(pts: FloatArray) -> IntArray:
     """Indices of the convex hull's vertices of points (N, 2), counter-clockwise (quickhull).
 
@@ -731,7 +731,65 @@ def convex_hull(pts: FloatArray) -> IntArray:
     rounding of the line through its neighbours, which the exact containment pass after the
     fit covers. Fewer than 3 vertices (all points on a line): every index.
     """
+    return _quickhull(pts, np.empty((0, 2)), 0.0, 0.0)[0]
+
+
+# Pruning the interior before the hull. A point P of the input is left out when it lies inside
+# the octagon of 8 input points (``_hull_prune``) with a disc of radius m around it: for every
+# line, some octagon vertex is then farther than P by m (the support function of a convex set
+# exceeds that of a disc inside it), while quickhull's crosses err by far less (~1e-16 of the
+# extent). quickhull's output depends on a point only through the tasks whose farthest point it
+# is, so without such points it does the same partitions in the same order and returns the same
+# vertices (the surviving points keep their relative order). ``_quickhull`` checks that
+# argument on the reduced run, task by task, with the octagon and m (``_witness_check``), and
+# reports a task it cannot certify: the caller then runs the full hull.
+
+_UNIT_ROUNDOFF = 2.0**-53
+#: Margin of the pruning octagon, relative to the points' extent (1 um per metre: far above
+#: rounding, far below the pixel spacing, so it costs no pruning).
+_PRUNE_MARGIN_REL = 2.0**-20
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _witness_check(
+    pts: FloatArray, p: int, q: int, sign: float, best: float, witness: FloatArray, geo: FloatArray
+) -> int:
+    """Can a pruned point be the farthest point of the task p -> q (or be in its set)?
+
+    The task's set is the points with ``sign * _cross(pts, p, q, i) > 0`` and ``best`` the
+    largest such value (0 for an empty set). ``geo`` = (m, extent): the pruned points' disc
+    radius [m] and an upper bound of every coordinate difference [m].
+
+    Returns:
+        2: no pruned point is in the set (nor in any set split from it); 1: pruned points may
+        be in the set but none can reach ``best``; 0: not certified.
+    """
+    ex, ey = pts[q, 0] - pts[p, 0], pts[q, 1] - pts[p, 1]
+    px, py = pts[p, 0], pts[p, 1]
+    top = -np.inf  # the octagon's farthest vertex, as _cross computes it
+    for j in range(witness.shape[0]):
+        c = sign * (ex * (witness[j, 1] - py) - ey * (witness[j, 0] - px))
+        top = max(top, c)
+    m, extent = geo[0], geo[1]
+    # _cross's error for any point of the extent (<= 3u (|ex| + |ey|) extent) and the rounding
+    # of these comparisons, with room to spare; the line's length is at least max(|ex|, |ey|).
+    err = 32.0 * _UNIT_ROUNDOFF * (abs(ex) + abs(ey)) * extent
+    reach = m * max(abs(ex), abs(ey))
+    if top + 2.0 * err - reach < 0.0:
+        return 2
+    if top + 2.0 * err < best + reach:
+        return 1
+    return 0
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _quickhull(
+    pts: FloatArray, witness: FloatArray, m: float, extent: float
+) -> tuple[IntArray, bool]:
+    """:func:`convex_hull` of ``pts``; with a ``witness`` octagon (see above) also whether the
+    run is certified to be that of the points before pruning (always True without one)."""
     n = pts.shape[0]
+    geo = np.array([m, extent])
     a = b = 0
     for i in range(1, n):  # leftmost (lowest on ties) and rightmost (highest on ties)
         if pts[i, 0] < pts[a, 0] or (pts[i, 0] == pts[a, 0] and pts[i, 1] < pts[a, 1]):
@@ -756,20 +814,27 @@ def convex_hull(pts: FloatArray) -> IntArray:
             buf[n - n_above] = i
             if c > best_above:
                 far_above, best_above = i, c
-    # Tasks (kind, p, q, start, stop, far): kind 0 = the hull between p and q among the points
-    # buf[start:stop] (all right of p -> q; far the farthest of them, found while they were
-    # sorted out), kind 1 = emit p. Popped in counter-clockwise order.
-    tasks = np.empty((256, 6), dtype=np.int64)  # grown on demand (a stack of segments)
-    tasks[0] = (0, b, a, n - n_above, n, far_above)
-    tasks[1] = (1, b, 0, 0, 0, 0)
-    tasks[2] = (0, a, b, 0, n_below, far_below)
-    tasks[3] = (1, a, 0, 0, 0, 0)
+    # Tasks (kind, p, q, start, stop, far, clean): kind 0 = the hull between p and q among the
+    # points buf[start:stop] (all right of p -> q; far the farthest of them, found while they
+    # were sorted out), kind 1 = emit p; clean: no pruned point can be in the task's set.
+    # Popped in counter-clockwise order.
+    clean_above = clean_below = 2  # _witness_check's verdicts
+    if witness.shape[0]:
+        clean_above = _witness_check(pts, a, b, 1.0, best_above, witness, geo)
+        clean_below = _witness_check(pts, a, b, -1.0, best_below, witness, geo)
+        if clean_above == 0 or clean_below == 0:
+            return np.empty(0, dtype=np.int64), False
+    tasks = np.empty((256, 7), dtype=np.int64)  # grown on demand (a stack of segments)
+    tasks[0] = (0, b, a, n - n_above, n, far_above, int(clean_above == 2))
+    tasks[1] = (1, b, 0, 0, 0, 0, 0)
+    tasks[2] = (0, a, b, 0, n_below, far_below, int(clean_below == 2))
+    tasks[3] = (1, a, 0, 0, 0, 0, 0)
     n_tasks = 4
     hull = np.empty(n, dtype=np.int64)
     k = 0
     while n_tasks > 0:
         n_tasks -= 1
-        kind, p, q, start, stop, far = tasks[n_tasks]
+        kind, p, q, start, stop, far, clean = tasks[n_tasks]
         if kind == 1:
             hull[k] = p
             k += 1
@@ -795,17 +860,135 @@ def convex_hull(pts: FloatArray) -> IntArray:
                 if -c > best2:
                     far2, best2 = i, -c
         buf[start + n1 : start + n1 + n2] = scratch[:n2]
+        clean1 = clean2 = clean
+        if not clean:
+            check1 = _witness_check(pts, p, far, -1.0, best1, witness, geo)
+            check2 = _witness_check(pts, far, q, -1.0, best2, witness, geo)
+            if check1 == 0 or check2 == 0:
+                return np.empty(0, dtype=np.int64), False
+            clean1, clean2 = int(check1 == 2), int(check2 == 2)
         if n_tasks + 3 > tasks.shape[0]:
-            grown = np.empty((2 * tasks.shape[0], 6), dtype=np.int64)
+            grown = np.empty((2 * tasks.shape[0], 7), dtype=np.int64)
             grown[:n_tasks] = tasks[:n_tasks]
             tasks = grown
-        tasks[n_tasks] = (0, far, q, start + n1, start + n1 + n2, far2)
-        tasks[n_tasks + 1] = (1, far, 0, 0, 0, 0)
-        tasks[n_tasks + 2] = (0, p, far, start, start + n1, far1)
+        tasks[n_tasks] = (0, far, q, start + n1, start + n1 + n2, far2, clean2)
+        tasks[n_tasks + 1] = (1, far, 0, 0, 0, 0, 0)
+        tasks[n_tasks + 2] = (0, p, far, start, start + n1, far1, clean1)
         n_tasks += 3
     if k < 3:
-        return np.arange(n)
-    return hull[:k].copy()
+        return np.arange(n), witness.shape[0] == 0
+    return hull[:k].copy(), True
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _hull_prune(pts: FloatArray) -> tuple[IntArray, FloatArray, float, float]:
+    """The points that may matter to :func:`convex_hull` (see above), in ascending order, the
+    octagon of input points they were tested against (8, 2) and (m, extent) for
+    :func:`_witness_check`; every index (and no octagon) when pruning does not pay or does not
+    apply (few points, non-finite ones, a degenerate octagon).
+
+    The octagon joins the points of largest x, x + y, y, y - x, -x, ... (in that, counter-
+    clockwise, order) of every 8th point. A point is pruned when it is left of each of its
+    edges by more than a margin R of the extent, tested as ``-ey x + ex y > threshold``; the
+    rounding of that test and of the thresholds (<= 16 u (|ex| + |ey|) C for coordinates up to
+    C) stays below R / 2 (checked), so each pruned point is at least R / 2 inside every edge:
+    its disc of radius m = R / 4 lies in the octagon (a point strictly left of every edge of a
+    closed polygon has a positive winding number, hence lies in its convex hull).
+    """
+    n = pts.shape[0]
+    every = np.arange(n)
+    none = np.empty((0, 2))
+    if n < 256:
+        return every, none, 0.0, 0.0
+    xs = np.empty(n)
+    ys = np.empty(n)
+    lo_x = hi_x = pts[0, 0]
+    lo_y = hi_y = pts[0, 1]
+    finite = True
+    for i in range(n):
+        x, y = pts[i, 0], pts[i, 1]
+        xs[i], ys[i] = x, y
+        finite = finite and np.isfinite(x) and np.isfinite(y)
+        lo_x, hi_x = min(lo_x, x), max(hi_x, x)
+        lo_y, hi_y = min(lo_y, y), max(hi_y, y)
+    if not finite:
+        return every, none, 0.0, 0.0
+    extent = max(hi_x - lo_x, hi_y - lo_y)
+    big = max(max(abs(lo_x), abs(hi_x)), max(abs(lo_y), abs(hi_y)))
+    margin = _PRUNE_MARGIN_REL * extent
+    if not (extent > 0.0 and 64.0 * _UNIT_ROUNDOFF * big < 0.25 * margin):
+        return every, none, 0.0, 0.0
+    best = np.full(8, -np.inf)
+    idx = np.zeros(8, dtype=np.int64)
+    for i in range(0, n, 8):
+        x, y = xs[i], ys[i]
+        s, d = x + y, y - x
+        for j, val in enumerate((x, s, y, d, -x, -s, -y, -d)):
+            if val > best[j]:
+                best[j], idx[j] = val, i
+    witness = np.empty((8, 2))
+    ea = np.zeros(8)  # -ey per edge (0 for a degenerate edge: always passed)
+    eb = np.zeros(8)  # ex
+    threshold = np.full(8, -np.inf)
+    n_edges = 0
+    for j in range(8):
+        v, w = idx[j], idx[(j + 1) % 8]
+        witness[j, 0], witness[j, 1] = xs[v], ys[v]
+        ex, ey = xs[w] - xs[v], ys[w] - ys[v]
+        if ex == 0.0 and ey == 0.0:
+            continue
+        ea[j], eb[j] = -ey, ex
+        threshold[j] = (-ey * xs[v] + ex * ys[v]) + margin * (abs(ex) + abs(ey))
+        n_edges += 1
+    if n_edges < 3:
+        return every, none, 0.0, 0.0
+    inside = np.empty(n, dtype=np.uint8)
+    a0, a1, a2, a3, a4, a5, a6, a7 = ea[0], ea[1], ea[2], ea[3], ea[4], ea[5], ea[6], ea[7]
+    b0, b1, b2, b3, b4, b5, b6, b7 = eb[0], eb[1], eb[2], eb[3], eb[4], eb[5], eb[6], eb[7]
+    t0, t1, t2, t3 = threshold[0], threshold[1], threshold[2], threshold[3]
+    t4, t5, t6, t7 = threshold[4], threshold[5], threshold[6], threshold[7]
+    for i in range(n):  # no branches: SIMD lanes
+        x, y = xs[i], ys[i]
+        inside[i] = (
+            (a0 * x + b0 * y > t0)
+            & (a1 * x + b1 * y > t1)
+            & (a2 * x + b2 * y > t2)
+            & (a3 * x + b3 * y > t3)
+            & (a4 * x + b4 * y > t4)
+            & (a5 * x + b5 * y > t5)
+            & (a6 * x + b6 * y > t6)
+            & (a7 * x + b7 * y > t7)
+        )
+    for j in range(8):
+        inside[idx[j]] = 0  # the octagon's vertices stay, whatever the rounding
+    keep = np.empty(n, dtype=np.int64)
+    n_keep = 0
+    for i in range(n):
+        keep[n_keep] = i
+        n_keep += 1 - inside[i]
+    if n_keep > (3 * n) // 4:
+        return every, none, 0.0, 0.0
+    return keep[:n_keep], witness, 0.25 * margin, extent
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def convex_hull_pruned(pts: FloatArray) -> IntArray:
+    """:func:`convex_hull` of ``pts``, the same indices in the same order, from the points that
+    may matter (``_hull_prune``): ~1/8 of a frame's sensed points. Falls back to the full hull
+    when the reduced run cannot be certified (not seen on real frames)."""
+    keep, witness, m, extent = _hull_prune(pts)
+    if witness.shape[0] == 0:
+        return convex_hull(pts)
+    sub = np.empty((keep.shape[0], 2))
+    for r in range(keep.shape[0]):
+        sub[r, 0], sub[r, 1] = pts[keep[r], 0], pts[keep[r], 1]
+    hull, certified = _quickhull(sub, witness, m, extent)
+    if not certified:
+        return convex_hull(pts)
+    out = np.empty(hull.shape[0], dtype=np.int64)
+    for r in range(hull.shape[0]):
+        out[r] = keep[hull[r]]
+    return out
 
 
 # ------------------------------------------------------------------------ human-only frame assembly

@@ -10,6 +10,10 @@ numpy's SIMD loops and the BLAS, which a kernel cannot promise to repeat on ever
 else is element-wise and done here in the same operations and order, so the hits are
 bit-identical to ``PrimitiveRayScene.nearest_hits`` + ``kernels.gather_mask``
 (``tests/test_scene_kernels.py``).
+
+Caching: numba's cache of a kernel here holds the ``kernels`` functions it calls as they were
+when it was compiled, and is only invalidated by a change of this file: after changing a kernel
+of ``kernels`` that these call, touch this file (or clear ``__pycache__``).
 """
 
 from __future__ import annotations
