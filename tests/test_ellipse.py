@@ -615,3 +615,19 @@ def test_human_robot_pipeline_is_conservative():
             g = ellipse_circle_distance(e, center, radius)
             true_gap = max(0.0, np.hypot(*(cloud - center).T).min() - radius)
             assert g.distance_m <= true_gap + 1e-12
+
+
+def test_boundary_kernel_equals_the_numpy_outline_bit_for_bit():
+    rng = np.random.default_rng(4)
+    for trial in range(50):
+        a = float(rng.uniform(0.01, 2.0))
+        b = a * float(rng.uniform(0.0, 1.0)) if trial % 7 else 0.0
+        ellipse = Ellipse2D(rng.normal(size=2) * 3.0, np.array([a, b]), float(rng.normal() * 3))
+        for n in (1, 2, 3, 64, 129):
+            for closed in (False, True):
+                fast = ellipse.boundary(n, closed)
+                again = ellipse.boundary(n, closed)  # from the cached angles
+                ref = ellipse._boundary_reference(n, closed)
+                assert fast.shape == (n, 2)
+                assert np.array_equal(fast.view(np.int64), ref.view(np.int64))
+                assert np.array_equal(again.view(np.int64), ref.view(np.int64))

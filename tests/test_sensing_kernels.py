@@ -3,6 +3,7 @@
 import functools
 
 import mujoco
+import numba
 import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
@@ -389,6 +390,72 @@ def test_principal_frame_kernel_matches_numpy():
         np.testing.assert_array_equal(frame[:3], [*origin, scale])
         np.testing.assert_allclose(frame[4:], [c, s, *mid, *ext, theta], rtol=0.0, atol=1e-12)
         np.testing.assert_allclose(y, (loc - mid[:, None]) / ext[:, None], rtol=0, atol=1e-11)
+
+
+@numba.njit(error_model="numpy")
+def _principal_frame_one_pass(pts):
+    """kernels.principal_frame as it was written before its loops were split for SIMD."""
+    n = pts.shape[0]
+    frame = np.zeros(11)
+    lo0, lo1 = pts[0, 0], pts[0, 1]
+    hi0, hi1 = lo0, lo1
+    for i in range(1, n):
+        lo0, hi0 = min(lo0, pts[i, 0]), max(hi0, pts[i, 0])
+        lo1, hi1 = min(lo1, pts[i, 1]), max(hi1, pts[i, 1])
+    o0, o1 = 0.5 * lo0 + 0.5 * hi0, 0.5 * lo1 + 0.5 * hi1
+    scale = max(0.5 * hi0 - 0.5 * lo0, 0.5 * hi1 - 0.5 * lo1)
+    frame[0], frame[1], frame[2] = o0, o1, scale
+    frame[3] = max(max(abs(lo0), abs(lo1)), max(abs(hi0), abs(hi1)))
+    y = np.empty((2, n))
+    if scale == 0.0:
+        return frame, y
+    s0 = s1 = s00 = s01 = s11 = 0.0
+    for i in range(n):
+        x0, x1 = (pts[i, 0] - o0) / scale, (pts[i, 1] - o1) / scale
+        y[0, i], y[1, i] = x0, x1
+        s0 += x0
+        s1 += x1
+        s00 += x0 * x0
+        s01 += x0 * x1
+        s11 += x1 * x1
+    m0, m1 = s0 / n, s1 / n
+    c00, c01, c11 = s00 - n * (m0 * m0), s01 - n * (m0 * m1), s11 - n * (m1 * m1)
+    theta = 0.5 * np.arctan2(2.0 * c01, c00 - c11)
+    c, s = np.cos(theta), np.sin(theta)
+    u_lo = v_lo = np.inf
+    u_hi = v_hi = -np.inf
+    for i in range(n):
+        x0, x1 = y[0, i], y[1, i]
+        u, v = c * x0 + s * x1, -s * x0 + c * x1
+        y[0, i], y[1, i] = u, v
+        u_lo, u_hi = min(u_lo, u), max(u_hi, u)
+        v_lo, v_hi = min(v_lo, v), max(v_hi, v)
+    mid_u, mid_v = 0.5 * (u_lo + u_hi), 0.5 * (v_lo + v_hi)
+    ext_u, ext_v = 0.5 * (u_hi - u_lo), 0.5 * (v_hi - v_lo)
+    frame[4:] = (c, s, mid_u, mid_v, ext_u, ext_v, theta)
+    for i in range(n):
+        y[0, i] = (y[0, i] - mid_u) / ext_u
+        y[1, i] = (y[1, i] - mid_v) / ext_v
+    return frame, y
+
+
+def test_split_principal_frame_equals_the_one_pass_kernel_bit_for_bit():
+    rng = np.random.default_rng(6)
+    for trial in range(40):
+        n = int(rng.integers(1, 5000))
+        pts = rng.normal(size=(n, 2)) @ rng.normal(size=(2, 2)) + rng.normal(size=2) * 3.0
+        if trial % 5 == 0:
+            pts = np.round(pts, 2)  # ties and repeated coordinates
+        pts = np.ascontiguousarray(pts)
+        ref_frame, ref_y = _principal_frame_one_pass(pts)
+        frame, y = kernels.principal_frame(pts)
+        assert np.array_equal(frame.view(np.int64), ref_frame.view(np.int64))
+        if ref_frame[2] != 0.0:
+            assert np.array_equal(y.view(np.int64), ref_y.view(np.int64))
+            frame_uv, uv = kernels.principal_uv(pts)  # fit_axes scales the hull's points
+            assert np.array_equal(frame_uv.view(np.int64), ref_frame.view(np.int64))
+            scaled = (uv - frame_uv[6:8, None]) / frame_uv[8:10, None]
+            assert np.array_equal(scaled.view(np.int64), ref_y.view(np.int64))
 
 
 def test_gather_and_scatter_kernels_equal_numpy_indexing():

@@ -79,6 +79,10 @@ def _as_xy(point: ArrayLike, name: str) -> FloatArray:
     return arr
 
 
+# cos and sin of boundary()'s parametric angles per (n, closed): the same values every call.
+_BOUNDARY_TRIG: dict[tuple[int, bool], tuple[FloatArray, FloatArray]] = {}
+
+
 def _readonly(arr: FloatArray) -> FloatArray:
     arr.setflags(write=False)
     return arr
@@ -251,6 +255,18 @@ class Ellipse2D:
         """
         if n < 1:
             raise GeometryError(f"n must be >= 1, got {n}")
+        key = (int(n), bool(closed))
+        trig = _BOUNDARY_TRIG.get(key)
+        if trig is None:
+            t = np.linspace(0.0, 2.0 * math.pi, n, endpoint=closed)
+            trig = _BOUNDARY_TRIG[key] = (_readonly(np.cos(t)), _readonly(np.sin(t)))
+        a, b = self.semi_axes_m.tolist()
+        cx, cy = self.center_m.tolist()
+        return kernels.ellipse_boundary(trig, cx, cy, a, b, self._cos, self._sin, closed)
+
+    def _boundary_reference(self, n: int = 128, closed: bool = False) -> FloatArray:
+        """:meth:`boundary` as numpy calls (the tests' reference: the same points, bit for
+        bit)."""
         t = np.linspace(0.0, 2.0 * math.pi, n, endpoint=closed)
         a, b = self.semi_axes_m
         u, v = a * np.cos(t), b * np.sin(t)

@@ -28,7 +28,7 @@ from safety_sim.sensing.kernels import (
     enclose_scale,
     mvee_weights,
     nearest_first_quadrant,
-    principal_frame,
+    principal_uv,
 )
 
 FloatArray = npt.NDArray[np.float64]
@@ -165,7 +165,7 @@ def fit_axes(pts: FloatArray, tol: float, max_iter: int) -> FloatArray:
     for i in range(n):
         if not (np.isfinite(pts[i, 0]) and np.isfinite(pts[i, 1])):
             return out
-    frame, y = principal_frame(pts)
+    frame, uv = principal_uv(pts)  # principal_frame's, scaled below for the hull alone
     scale = frame[2]
     if not frame[3] <= _MAX_COORD or scale == 0.0:
         return out
@@ -175,9 +175,10 @@ def fit_axes(pts: FloatArray, tol: float, max_iter: int) -> FloatArray:
     hull = convex_hull_pruned(pts)  # convex_hull's indices, from fewer points
     k = hull.shape[0]
     verts = np.empty((2, k))
-    for c in range(k):
-        verts[0, c] = y[0, hull[c]]
-        verts[1, c] = y[1, hull[c]]
+    mid_u, mid_v = frame[6], frame[7]
+    for c in range(k):  # principal_frame's y of the vertices
+        verts[0, c] = (uv[0, hull[c]] - mid_u) / ext0
+        verts[1, c] = (uv[1, hull[c]] - mid_v) / ext1
     u, _, converged = mvee_weights(verts, tol, max_iter)
     if not converged:
         return out

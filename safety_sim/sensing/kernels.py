@@ -610,6 +610,25 @@ def principal_frame(pts: FloatArray) -> tuple[FloatArray, FloatArray]:
         scale is 0 only the first four are set.
         ``y``: ``((u - mid_u) / ext_u, (v - mid_v) / ext_v)`` in rows, shape (2, N).
     """
+    frame, y = principal_uv(pts)
+    if frame[2] == 0.0:
+        return frame, y
+    mid_u, mid_v, ext_u, ext_v = frame[6], frame[7], frame[8], frame[9]
+    for i in range(pts.shape[0]):
+        y[0, i] = (y[0, i] - mid_u) / ext_u
+        y[1, i] = (y[1, i] - mid_v) / ext_v
+    return frame, y
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def principal_uv(pts: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """:func:`principal_frame` before its last step: the same ``frame`` and the points'
+    principal-frame coordinates (u, v) in rows (2, N), not yet centred and scaled (a caller
+    that needs few of them scales those alone, with the same operations).
+
+    The element-wise steps run in loops of their own, which LLVM puts on SIMD lanes (the
+    divisions dominate); the sums keep their plain order.
+    """
     n = pts.shape[0]
     frame = np.zeros(11)
     lo0, lo1 = pts[0, 0], pts[0, 1]
@@ -624,10 +643,13 @@ def principal_frame(pts: FloatArray) -> tuple[FloatArray, FloatArray]:
     y = np.empty((2, n))
     if scale == 0.0:
         return frame, y
+    y0, y1 = y[0], y[1]
+    for i in range(n):
+        y0[i] = (pts[i, 0] - o0) / scale
+        y1[i] = (pts[i, 1] - o1) / scale
     s0 = s1 = s00 = s01 = s11 = 0.0
     for i in range(n):
-        x0, x1 = (pts[i, 0] - o0) / scale, (pts[i, 1] - o1) / scale
-        y[0, i], y[1, i] = x0, x1
+        x0, x1 = y0[i], y1[i]
         s0 += x0
         s1 += x1
         s00 += x0 * x0
@@ -637,20 +659,18 @@ def principal_frame(pts: FloatArray) -> tuple[FloatArray, FloatArray]:
     c00, c01, c11 = s00 - n * (m0 * m0), s01 - n * (m0 * m1), s11 - n * (m1 * m1)
     theta = 0.5 * np.arctan2(2.0 * c01, c00 - c11)
     c, s = np.cos(theta), np.sin(theta)
+    for i in range(n):
+        x0, x1 = y0[i], y1[i]
+        y0[i], y1[i] = c * x0 + s * x1, -s * x0 + c * x1
     u_lo = v_lo = np.inf
     u_hi = v_hi = -np.inf
     for i in range(n):
-        x0, x1 = y[0, i], y[1, i]
-        u, v = c * x0 + s * x1, -s * x0 + c * x1
-        y[0, i], y[1, i] = u, v
+        u, v = y0[i], y1[i]
         u_lo, u_hi = min(u_lo, u), max(u_hi, u)
         v_lo, v_hi = min(v_lo, v), max(v_hi, v)
     mid_u, mid_v = 0.5 * (u_lo + u_hi), 0.5 * (v_lo + v_hi)
     ext_u, ext_v = 0.5 * (u_hi - u_lo), 0.5 * (v_hi - v_lo)
     frame[4:] = (c, s, mid_u, mid_v, ext_u, ext_v, theta)
-    for i in range(n):
-        y[0, i] = (y[0, i] - mid_u) / ext_u
-        y[1, i] = (y[1, i] - mid_v) / ext_v
     return frame, y
 
 
@@ -1093,6 +1113,35 @@ def scatter_pixels(
         depth[p] = np.float32(depth_m[i])
         geom[p] = geom_id[i]
     return depth, geom
+
+
+# ------------------------------------------------------------------------ ellipse outline
+
+
+@numba.njit(cache=True, nogil=True)
+def ellipse_boundary(
+    trig: tuple[FloatArray, FloatArray],
+    cx: float,
+    cy: float,
+    a: float,
+    b: float,
+    c: float,
+    s: float,
+    closed: bool,
+) -> FloatArray:
+    """``Ellipse2D.boundary``'s points (n, 2) [m] from the cosines and sines of its parametric
+    angles, with the numpy formulation's operations per element (``cx + c u - s v``,
+    ``cy + s u + c v``, u = a cos t, v = b sin t)."""
+    cos_t, sin_t = trig
+    n = cos_t.shape[0]
+    out = np.empty((n, 2))
+    for i in range(n):
+        u, v = a * cos_t[i], b * sin_t[i]
+        out[i, 0] = cx + c * u - s * v
+        out[i, 1] = cy + s * u + c * v
+    if closed and n > 1:
+        out[n - 1, 0], out[n - 1, 1] = out[0, 0], out[0, 1]
+    return out
 
 
 # ------------------------------------------------------------------------ point-ellipse distance
