@@ -22,6 +22,7 @@ loop, which stays the reference.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -41,6 +42,7 @@ from safety_sim.ground_truth import (
     _human_step_kernel,
     _sphere_bounds_kernel,
 )
+from safety_sim.kernel_cache import refresh_dependent_cache
 from safety_sim.policies.braking_qp import BrakingQpPolicy, _brake_bound_kernel
 from safety_sim.robot import _rate_limit_kernel, _torque_kernel
 from safety_sim.trajectory import (
@@ -51,6 +53,24 @@ from safety_sim.trajectory import (
 )
 
 FloatArray = NDArray[np.float64]
+
+# The kernels below inline kernels of these modules: their cache must follow those sources.
+_PACKAGE = Path(__file__).parent
+refresh_dependent_cache(
+    __file__,
+    [
+        _PACKAGE / rel
+        for rel in (
+            "control/kernels.py",
+            "control/fast.py",
+            "robot.py",
+            "ground_truth.py",
+            "trajectory.py",
+            "policies/braking_qp.py",
+            "mjc.py",
+        )
+    ],
+)
 
 # Columns of a chunk's rows, in order: (StepLog field, width). Derived fields are not here.
 ROW_FIELDS: tuple[tuple[str, int], ...] = (
