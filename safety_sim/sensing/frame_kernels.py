@@ -86,20 +86,33 @@ def human_points_world(
     x_n, y_n = grid_xy
     width = x_n.shape[0]
     n = pixel_index.shape[0]
-    keep = np.empty(n, dtype=np.int64)
+    # One pass to size the outputs, one to fill them: no index array between the passes (its
+    # stores and the dependent gathers through it cost more than re-testing each pixel), and
+    # the rotation's entries in locals (LLVM cannot keep them in registers itself: the stores
+    # to the outputs might alias ``rot``/``pos_m``).
     m = 0
     for i in range(n):
         g = geom_id[i]
         if g >= 0 and owner_of_geom[g] >= 0 and np.isfinite(np.float32(depth_m[i])):
-            keep[m] = i
             m += 1
     points = np.empty((m, 3))
     xy = np.empty((m, 2))
     owner = np.empty(m, dtype=np.int64)
+    r00, r01, r02 = rot[0, 0], rot[0, 1], rot[0, 2]
+    r10, r11, r12 = rot[1, 0], rot[1, 1], rot[1, 2]
+    r20, r21, r22 = rot[2, 0], rot[2, 1], rot[2, 2]
+    c0, c1, c2 = pos_m[0], pos_m[1], pos_m[2]
     row, row_start = 0, 0  # (v, v * W) of the last point: ascending pixels need no division
-    for k in range(m):
-        i = keep[k]
-        z = np.float64(np.float32(depth_m[i]))
+    k = 0
+    for i in range(n):
+        g = geom_id[i]
+        if g < 0:
+            continue
+        o = owner_of_geom[g]
+        z32 = np.float32(depth_m[i])
+        if o < 0 or not np.isfinite(z32):
+            continue
+        z = np.float64(z32)
         p = pixel_index[i]
         if row_start <= p < row_start + 4 * width:
             while p >= row_start + width:
@@ -110,12 +123,13 @@ def human_points_world(
             row_start = row * width
         v, u = row, p - row_start
         p0, p1, p2 = x_n[u] * z, y_n[v] * z, -1.0 * z
-        for j in range(3):
-            w = _fma(p2, rot[j, 2], _fma(p1, rot[j, 1], p0 * rot[j, 0])) + pos_m[j]
-            points[k, j] = w
-            if j < 2:
-                xy[k, j] = w
-        owner[k] = owner_of_geom[geom_id[i]]
+        w0 = _fma(p2, r02, _fma(p1, r01, p0 * r00)) + c0
+        w1 = _fma(p2, r12, _fma(p1, r11, p0 * r10)) + c1
+        w2 = _fma(p2, r22, _fma(p1, r21, p0 * r20)) + c2
+        points[k, 0], points[k, 1], points[k, 2] = w0, w1, w2
+        xy[k, 0], xy[k, 1] = w0, w1
+        owner[k] = o
+        k += 1
     return points, xy, owner
 
 
