@@ -93,6 +93,35 @@ def ellipse_separation(
     return ellipse_separation_reference(points_xy_m, circle)
 
 
+def ellipse_separation_distance(points_xy_m: FloatArray, circle: WorkspaceCircle) -> float:
+    """``ellipse_separation(points_xy_m, circle)[0]`` without building the ellipse and the
+    nearest point (the ground truth's d_s, every frame): the same kernels, checks and value;
+    any input off the main path goes to :func:`ellipse_separation` itself."""
+    pts = points_xy_m
+    if (
+        type(pts) is np.ndarray
+        and pts.dtype == np.float64
+        and pts.ndim == 2
+        and pts.shape[1] == 2
+        and pts.flags.c_contiguous
+    ):
+        center = circle.center_xy_m
+        cx, cy, radius = float(center[0]), float(center[1]), float(circle.radius_m)
+        if math.isfinite(cx) and math.isfinite(cy) and math.isfinite(radius) and radius >= 0.0:
+            fit = frame_kernels.fit_axes(pts, _FIT_TOL, _FIT_MAX_ITER).tolist()
+            if fit[0] == frame_kernels.FIT_OK and fit[4] > 0.0:
+                angle = normalised_angle(fit[5])
+                shape = np.array([fit[1], fit[2], math.cos(angle), math.sin(angle), fit[3], fit[4]])
+                res = frame_kernels.enclose_distance(pts, shape, np.array([cx, cy, radius]))
+                status, a, b, d_s = res[:4].tolist()
+                # Ellipse2D._checked_floats's conditions: where they fail the full path raises.
+                finite = math.isfinite(fit[1]) and math.isfinite(fit[2]) and math.isfinite(a)
+                finite = finite and math.isfinite(b) and math.isfinite(angle)
+                if status == frame_kernels.FIT_OK and finite and a >= b >= 0.0:
+                    return d_s
+    return ellipse_separation(points_xy_m, circle)[0]
+
+
 def ellipse_separation_reference(
     points_xy_m: FloatArray, circle: WorkspaceCircle
 ) -> tuple[float, Ellipse2D, FloatArray]:

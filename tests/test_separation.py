@@ -77,3 +77,34 @@ def test_ground_truth_source_is_conservative_wrt_footprint(scene):
         fp = footprint_distance(human_capsules(scene.model, d, scene.index.human_geoms), circle)
         assert 0.0 <= r.distance_m <= fp + 1e-9
         assert r.ellipse.contains(r.points_m[:, :2], 1e-9).all()
+
+
+def test_separation_distance_equals_full_separation_and_its_errors():
+    from safety_sim.errors import SafetySimError
+    from safety_sim.separation import ellipse_separation, ellipse_separation_distance
+    from safety_sim.workspace import WorkspaceCircle
+
+    rng = np.random.default_rng(11)
+    circle = WorkspaceCircle(np.array([0.2, -0.1]), 0.6, 0.5, 0.1)
+    for _ in range(200):
+        n = int(rng.integers(3, 400))
+        pts = rng.normal(size=(n, 2)) * rng.uniform(0.05, 0.5, 2) + rng.uniform(-3, 3, 2)
+        assert ellipse_separation_distance(pts, circle) == ellipse_separation(pts, circle)[0]
+    # Off the main path (a point, a segment, non-contiguous or lists): the same value or error.
+    cases = [
+        np.ones((5, 2)),
+        np.c_[np.arange(5.0), np.arange(5.0)],
+        rng.normal(size=(40, 3))[:, :2],
+        rng.normal(size=(30, 2)).tolist(),
+        np.array([[0.0, 0.0], [np.nan, 1.0], [1.0, 1.0]]),
+        np.zeros((0, 2)),
+    ]
+    for pts in cases:
+        try:
+            expected = ellipse_separation(pts, circle)[0]
+        except (SafetySimError, ValueError) as err:
+            with pytest.raises(type(err)):
+                ellipse_separation_distance(pts, circle)
+        else:
+            got = ellipse_separation_distance(pts, circle)
+            assert got == expected or (np.isnan(got) and np.isnan(expected))

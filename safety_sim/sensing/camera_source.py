@@ -43,6 +43,7 @@ from safety_sim.separation import (
     SeparationFn,
     SeparationReading,
     ellipse_separation,
+    ellipse_separation_distance,
     ellipse_separation_reference,
     grouped_separation,
     split_by_owner,
@@ -122,6 +123,8 @@ class CameraSource:
         zero = np.zeros((1, 3))
         unit = footprint_outline_xy(Capsules(zero, zero, np.ones(1)))  # the ring at a, then b
         self._ring = np.ascontiguousarray(unit[: len(unit) // 2])
+        # The person of each outline point (the a rings, then the b rings).
+        self._outline_owner = np.repeat(np.concatenate([self.owner, self.owner]), len(self._ring))
         self.latency_s = latency_s
         self.camera = RayCastDepthCamera(
             model, camera_id, config.intrinsics, n_threads=config.n_threads
@@ -156,7 +159,11 @@ class CameraSource:
         caps = human_capsules(self.model, data, self.human_geoms)
         ends = caps.ends_m if caps.ends_m is not None else caps.endpoints_m
         outline = footprint_outline(ends, caps.radius_m, self._ring)
-        return self._outline_distance(outline)
+        # grouped_separation's d_s (the first smallest), without building ellipses.
+        if self._one_person:
+            return ellipse_separation_distance(outline, self.circle)
+        groups = split_by_owner(outline, self._outline_owner)
+        return min(ellipse_separation_distance(g, self.circle) for g in groups if len(g))
 
     def _true_distance_reference(self, data: mujoco.MjData) -> float:
         """d_s [m] of ``footprint_outline_xy`` of the human's capsules, fitted by the public
