@@ -43,7 +43,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from safety_sim.sensing import kernels, scene_kernels
+from safety_sim.sensing import kernels, reduction_kernels, scene_kernels
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -550,6 +550,11 @@ class PrimitiveRayScene:
         self._row_of_geom = np.full(model.ngeom, -1, dtype=np.int64)
         self._row_of_geom[self.geoms] = np.arange(self.geoms.size)
         self._no_boxes = (np.empty((0, 3, 3)), np.empty((0, 3)), np.empty((0, 6)))
+        exact = self.fused and reduction_kernels.kernels_match(ids.size, others.size)
+        self._camera_frame = (
+            reduction_kernels.camera_frame if exact else reduction_kernels.camera_frame_numpy
+        )
+        self._row_sums = reduction_kernels.row_sums if exact else reduction_kernels.row_sums_numpy
 
     @property
     def fused(self) -> bool:
@@ -590,19 +595,15 @@ class PrimitiveRayScene:
             geom = np.full(shape, -1, dtype=np.int32)
         else:
             dist, geom = base[0].copy(), base[1].copy()
-        # The reductions stay numpy's (same calls on the same arrays as nearest_hits).
-        ids = self.primitive_geoms
-        xpos = np.asarray(data.geom_xpos[ids], dtype=np.float64)
-        offset = xpos - camera_pos_m
-        centers = offset @ camera_rot
-        axes = np.einsum("ji,kjl->kil", camera_rot, data.geom_xmat[ids].reshape(-1, 3, 3))
-        off_sq = np.einsum("ij,ij->i", offset, offset)
-        local = np.einsum("kj,kji->ki", -centers, axes)
-        others = self.other_geoms
-        gap = (
-            np.linalg.norm(data.geom_xpos[others] - camera_pos_m, axis=1)
-            if others.size
-            else np.empty(0)
+        # The reductions: numpy's (same calls on the same arrays as nearest_hits), or kernels
+        # probed equal to them on this host (reduction_kernels.kernels_match).
+        centers, axes, off_sq, local, gap = self._camera_frame(
+            data.geom_xpos,
+            data.geom_xmat,
+            self._prim_consts[0],
+            self._other_consts[0],
+            camera_pos_m,
+            camera_rot,
         )
         ks, subs, wev, fallback, fb_sel, fb_subs = scene_kernels.scene_setup(
             centers,
@@ -616,14 +617,7 @@ class PrimitiveRayScene:
             self._row_of_geom,
         )
         if ks.size:
-            w, e, wxe, w_top, w_bottom = wev
-            sums = (
-                np.einsum("ij,ij->i", w, e),
-                np.einsum("ij,ij->i", wxe, wxe),
-                np.einsum("ij,ij->i", w_top, w_top),
-                np.einsum("ij,ij->i", w_bottom, w_bottom),
-                np.einsum("ij,ij->i", w, w),
-            )
+            sums = self._row_sums(wev)
             scene_kernels.capsules_into(
                 dist, geom, box, grid_xy, subs, ks, self._prim_consts, wev, sums
             )

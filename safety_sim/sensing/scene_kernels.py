@@ -4,12 +4,12 @@ Why: around the two pixel kernels (``kernels.capsule_hits_into``, ``kernels.boxe
 a frame spent ~0.3 ms in Python and small numpy calls: the mask's bounding box, which geoms are
 live, cut off or around the camera, the rectangle intersections, the capsules' and the fallback
 boxes' parameter rows. Here that bookkeeping is three kernel calls. The few reductions among
-those steps (the camera-frame centres and axes, ``einsum`` dot products, ``linalg.norm``) stay
-numpy calls on the very arrays the numpy formulation passes them (their rounding depends on
-numpy's SIMD loops and the BLAS, which a kernel cannot promise to repeat on every CPU); everything
-else is element-wise and done here in the same operations and order, so the hits are
-bit-identical to ``PrimitiveRayScene.nearest_hits`` + ``kernels.gather_mask``
-(``tests/test_scene_kernels.py``).
+those steps (the camera-frame centres and axes, ``einsum`` dot products, ``linalg.norm``) are
+numpy's calls on the very arrays the numpy formulation passes them, or ``reduction_kernels``
+where a start-up probe found them equal on this host (their rounding depends on numpy's SIMD
+loops and the BLAS, which a kernel cannot promise to repeat on every CPU); everything else is
+element-wise and done here in the same operations and order, so the hits are bit-identical to
+``PrimitiveRayScene.nearest_hits`` + ``kernels.gather_mask`` (``tests/test_scene_kernels.py``).
 
 Caching: numba's cache of a kernel here holds the ``kernels`` functions it calls as they were
 when it was compiled, and is only invalidated by a change of this file: after changing a kernel
