@@ -16,6 +16,8 @@ runs the reference, which raises or warns as documented there.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numba
 import numpy as np
 import numpy.typing as npt
@@ -23,6 +25,7 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
+from safety_sim.kernel_cache import refresh_dependent_cache
 from safety_sim.sensing.kernels import (
     convex_hull_pruned,
     enclose_scale,
@@ -32,6 +35,9 @@ from safety_sim.sensing.kernels import (
 )
 
 FloatArray = npt.NDArray[np.float64]
+
+# Kernels here inline kernels of these modules: numba's cache must follow their sources too.
+refresh_dependent_cache(__file__, [Path(__file__).parent / d for d in ("kernels.py",)])
 IntArray = npt.NDArray[np.int64]
 
 #: ``fit_axes`` status: the main path's result is valid.

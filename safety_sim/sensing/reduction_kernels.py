@@ -13,14 +13,28 @@ where they agree bit for bit, numpy otherwise.
 from __future__ import annotations
 
 import functools
+from pathlib import Path
 
 import numba
 import numpy as np
 import numpy.typing as npt
 
+from safety_sim.kernel_cache import refresh_dependent_cache
 from safety_sim.sensing.frame_kernels import _fma
 
 FloatArray = npt.NDArray[np.float64]
+
+# Kernels here inline kernels of these modules: numba's cache must follow their sources too.
+refresh_dependent_cache(
+    __file__,
+    [
+        Path(__file__).parent / d
+        for d in (
+            "frame_kernels.py",
+            "kernels.py",
+        )
+    ],
+)
 IntArray = npt.NDArray[np.int64]
 
 CameraFrame = tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]

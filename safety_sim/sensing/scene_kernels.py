@@ -18,10 +18,13 @@ of ``kernels`` that these call, touch this file (or clear ``__pycache__``).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numba
 import numpy as np
 import numpy.typing as npt
 
+from safety_sim.kernel_cache import refresh_dependent_cache
 from safety_sim.sensing.kernels import (
     MISS_PAD_M,
     MISS_PAD_REL,
@@ -31,6 +34,9 @@ from safety_sim.sensing.kernels import (
 )
 
 FloatArray = npt.NDArray[np.float64]
+
+# Kernels here inline kernels of these modules: numba's cache must follow their sources too.
+refresh_dependent_cache(__file__, [Path(__file__).parent / d for d in ("kernels.py",)])
 IntArray = npt.NDArray[np.int64]
 
 _INSIDE_MARGIN_M = 1e-6  # analytic_rays._INSIDE_MARGIN_M
