@@ -279,6 +279,8 @@ class CompiledSteps:
         """Steps i0..i1 (part B only of i0 when ``start_b``; part A only of i1 when ``end_a``,
         else up to i1 - 1); their rows and events go to ``chunk_rows`` and ``events``.
         Returns the number of complete steps (rows)."""
+        if i1 < i0 or (start_b and end_a and i1 == i0):
+            raise ValueError(f"CompiledSteps.run({i0}, {i1}, {start_b}, {end_a}): no such chunk")
         last = i1 if end_a else i1 - 1
         blocks, same = self.timeline.window(i0, last)
         n_rows = last - i0 + 1 - (1 if end_a else 0)

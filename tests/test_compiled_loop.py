@@ -153,3 +153,18 @@ def test_solve_eq10_kernel_equals_the_python_one_on_the_stalls():
         assert (r1, n1) == (r2, n2) and np.array_equal(w1, w2)
         restarted += n1 > 0
     assert restarted > 0
+
+
+def test_a_chunk_that_does_not_exist_is_refused():
+    s = _variant("paper_fig6_work_nearby", 0.1)
+    loop = runner.ClosedLoop(s)
+    loop.sim.reset(loop.q0_rad, loop.human_poses(0.0))
+    from safety_sim.ground_truth import HumanGroundTruth
+    from safety_sim.human import HumanTimeline
+
+    ix = loop.scene.index
+    truth = HumanGroundTruth(loop.scene.model, ix.human_geoms, loop.workspace, loop.dt_s)
+    engine = cl.CompiledSteps(loop, HumanTimeline(loop.humans, loop.dt_s), truth, 100, 10, 0.05, 20)
+    for args in ((0, 0, True, True), (5, 3, False, False)):
+        with pytest.raises(ValueError, match="no such chunk"):
+            engine.run(*args)

@@ -69,9 +69,12 @@ def _reset_sigint() -> None:
 def test_sigint_ends_the_run_with_a_summary_and_a_readable_recording(tmp_path: Path) -> None:
     out = tmp_path / "run"
     rrd = out / "recording.rrd"
-    full_s = load_scenario(SCENARIO).duration_s
+    # Long enough that the 0.3 s polling cannot miss the window between the first flush and the
+    # end, at the compiled loop's 10-25x real time on any machine.
+    full_s = 120.0
+    args = ["run", SCENARIO, "--out", str(out), "--quiet", "--duration", str(full_s)]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "safety_sim", "run", SCENARIO, "--out", str(out), "--quiet"],
+        [sys.executable, "-m", "safety_sim", *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
