@@ -117,6 +117,17 @@ RULES = {"paper": 0, "conservative": 1, "held": 2}
 (S_MIN_SEP, S_EE_SPEED, S_ENTERED, S_TOUCHED, S_WAS_STALE, S_STALE_SEEN, S_DFP, S_HSPEED, S_D3,
  S_HAVE_PREV, S_SKIP, S_HEAD, S_CURRENT, S_FRAMES_USED, S_FALLBACKS, S_RESTARTS, S_LIMITED,
  S_SATURATED, N_STATE) = range(19)  # fmt: skip
+# Where the kernel's time goes [µs], accumulated in ``T``: the runner's profile sections.
+T_HUMAN, T_PHYSICS, T_GROUND_TRUTH, T_POLICY, T_CONTROLLER, T_ROBOT, T_LOG, N_TIMERS = range(8)
+TIMER_SECTIONS = (
+    "human",
+    "physics",
+    "ground_truth",
+    "safety_policy",
+    "controller",
+    "robot_interface_and_logging",
+    "logging",
+)
 # Monitor parameters ``M``: v_h, Δt, t_acq, frame period, stale timeout, rule code.
 M_VH, M_DT, M_TACQ, M_PERIOD, M_STALE, M_RULE = range(6)
 
@@ -264,6 +275,7 @@ class CompiledSteps:
         S[S_CURRENT] = -1.0
         self.state = S
         self._clock = np.zeros(2, dtype=np.int64)
+        self.timers_us = np.zeros(N_TIMERS)  # per TIMER_SECTIONS, over the run so far [µs]
         self.chunk_rows = np.zeros((0, ROW_WIDTH))
         self.events = np.zeros((0, 4))
 
@@ -291,7 +303,7 @@ class CompiledSteps:
             self.near_m, self.exact_every, self._mon_params, self._readings,
             len(self.readings), self._policy, self._packed, self._ref_state, self._peek_twist,
             self._quat_des, self._ctrl, self._last_cmd, self._rl_qd, self._rl_qdd,
-            self._robot, self._robot_out, self.state, rows, events, self._clock,
+            self._robot, self._robot_out, self.state, rows, events, self._clock, self.timers_us,
         )  # fmt: skip
         self.chunk_rows, self.events = rows, events[:n_ev]
         return n_rows
@@ -396,7 +408,7 @@ def _fallback_command(last_cmd, lower, upper, qdd_max, dt, out):  # type: ignore
 def _run_steps(  # type: ignore[no-untyped-def]
     i0, i1, start_b, end_a, blocks, same, sim, gt, contact, near_m, exact_every, mon,
     readings, n_readings, policy, packed, ref_state, peek_twist, quat_des, ctrl, last_cmd,
-    rl_qd, rl_qdd, robot, robot_out, S, rows, events, clock,
+    rl_qd, rl_qdd, robot, robot_out, S, rows, events, clock, T,
 ):  # fmt: skip
     """The runner's step for i0..i1 (see :meth:`CompiledSteps.run`); returns the number of
     event rows written."""
@@ -419,6 +431,7 @@ def _run_steps(  # type: ignore[no-untyped-def]
         t = i * dt
         if not (start_b and i == i0):
             # ---- part A: the human, mj_step1, the ground truth
+            c0 = _now_us(clock)
             k = i - i0
             if not same[k]:
                 for b in range(nb):
@@ -427,7 +440,9 @@ def _run_steps(  # type: ignore[no-untyped-def]
                         mocap_pos[r, c] = blocks[k, b, c]
                     for c in range(4):
                         mocap_quat[r, c] = blocks[k, b, 3 + c]
+            c1 = _now_us(clock)
             mjc.mj_step1(mjc.ptr(m), mjc.ptr(d))
+            c2 = _now_us(clock)
             d_fp, h_speed = _human_step_kernel(
                 xpos, xmat, gsize, hgeoms, centre, circle_r, prev_ends, S[S_HAVE_PREV] > 0.0, dt
             )
@@ -443,11 +458,16 @@ def _run_steps(  # type: ignore[no-untyped-def]
             if d3 < near_m:
                 S[S_MIN_SEP] = min(S[S_MIN_SEP], d3)
             S[S_DFP], S[S_HSPEED], S[S_D3] = d_fp, h_speed, d3
+            c3 = _now_us(clock)
+            T[T_HUMAN] += c1 - c0
+            T[T_PHYSICS] += c2 - c1
+            T[T_GROUND_TRUTH] += c3 - c2
             if end_a and i == i1:
                 break
         d_fp, h_speed, d3 = S[S_DFP], S[S_HSPEED], S[S_D3]
         in_contact = d3 <= 0.0
         # ---- the separation monitor (SeparationMonitor.state)
+        c4 = _now_us(clock)
         head = int(S[S_HEAD])
         newest = -1
         cur = int(S[S_CURRENT])
@@ -497,6 +517,8 @@ def _run_steps(  # type: ignore[no-untyped-def]
                 bound[j] = b[j]
         else:
             bound[:] = 0.0
+        c5 = _now_us(clock)
+        T[T_POLICY] += c5 - c4
         cmd, lower, upper, alpha, err_m, fallback, rank, restarts, update_us = _control_step(
             m, d, dt, ctrl, packed, ref_state, peek_twist, peek_pos, quat_des, pos_des, twist,
             q, qd, bound, have, last_cmd, clock,
@@ -506,6 +528,8 @@ def _run_steps(  # type: ignore[no-untyped-def]
             S[S_FALLBACKS] += 1.0
         S[S_EE_SPEED] = W[kn.NORMS, kn.EE_SPEED]
         # ---- the robot interface (FrankaVelocityInterface.apply, torque mode)
+        c6 = _now_us(clock)
+        T[T_CONTROLLER] += c6 - c5
         v, a, limited = _rate_limit_kernel(cmd, rl_qd, rl_qdd, lim3, rdt, h2, kv, qvel, dof, nv_vec)
         if limited:
             S[S_LIMITED] += 1.0
@@ -520,6 +544,8 @@ def _run_steps(  # type: ignore[no-untyped-def]
         for j in range(n):
             robot_out[0, j], robot_out[1, j], robot_out[2, j] = cmd[j], v[j], tau[j]
         # ---- events, in the Python loop's order
+        c7 = _now_us(clock)
+        T[T_ROBOT] += c7 - c6
         if fallback:
             events[n_ev, 0], events[n_ev, 1] = i, EV_FALLBACK
             events[n_ev, 2], events[n_ev, 3] = rank, restarts
@@ -555,7 +581,10 @@ def _run_steps(  # type: ignore[no-untyped-def]
         out[C_FB] = 1.0 if fallback else 0.0
         out[C_RL] = 1.0 if limited else 0.0
         out[C_CONTACT] = 1.0 if in_contact else 0.0
+        c8 = _now_us(clock)
         mjc.mj_step2(mjc.ptr(m), mjc.ptr(d))
+        T[T_LOG] += c8 - c7
+        T[T_PHYSICS] += _now_us(clock) - c8
     return n_ev
 
 

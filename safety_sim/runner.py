@@ -26,6 +26,7 @@ from safety_sim.compiled_loop import (
     EV_FALLBACK,
     EV_RECOVERED,
     EV_STALE,
+    TIMER_SECTIONS,
     CompiledSteps,
     compiled_form,
 )
@@ -85,7 +86,7 @@ PROFILE_SECTIONS = (
     "logging",
     "recording",
     "sensing_worker",  # the captures' own time, on the worker thread when threaded
-    "compiled_steps",  # everything between frames, in the compiled loop (when it runs)
+    "compiled_steps",  # the compiled loop's calls, beyond its kernel's own sections above
 )
 
 
@@ -631,6 +632,10 @@ def run_scenario(
         if engine is not None:
             engine.sync()
             min_sep = engine.min_sep_m
+            # the kernel's own section timers; what remains is its calls' overhead
+            for k, name in enumerate(TIMER_SECTIONS):
+                prof[name] += float(engine.timers_us[k]) * 1e-6
+                prof["compiled_steps"] -= float(engine.timers_us[k]) * 1e-6
         if error is None and not interrupted:
             last = capture.collect(n_steps, final=True)  # delivered in line as well
             if last is not None:

@@ -80,6 +80,9 @@ def test_compiled_loop_is_the_python_loop(name, duration_s, controller):
     assert co_events == py_events
     assert _untimed(co) == _untimed(py)
     assert np.all(co_cols["update_us"] > 0.0)
+    prof = co["profile_s"]  # the kernel's own section timers reach the profile
+    assert min(prof["physics"], prof["controller"], prof["ground_truth"]) > 0.0
+    assert prof["compiled_steps"] >= 0.0
 
 
 def test_the_comparison_sees_a_tiny_change():
