@@ -354,6 +354,132 @@ def test_pruned_hull_returns_the_full_hull_indices_exactly():
     assert not kernels._quickhull(sub, witness, -extent, extent)[1]
 
 
+@numba.njit(error_model="numpy")
+def _quickhull_one_cross_call(pts, witness, m, extent):
+    """kernels._quickhull as it was written before its crosses were hoisted."""
+    n = pts.shape[0]
+    geo = np.array([m, extent])
+    a = b = 0
+    for i in range(1, n):  # leftmost (lowest on ties) and rightmost (highest on ties)
+        if pts[i, 0] < pts[a, 0] or (pts[i, 0] == pts[a, 0] and pts[i, 1] < pts[a, 1]):
+            a = i
+        if pts[i, 0] > pts[b, 0] or (pts[i, 0] == pts[b, 0] and pts[i, 1] > pts[b, 1]):
+            b = i
+    buf = np.empty(n, dtype=np.int64)
+    scratch = np.empty(n, dtype=np.int64)
+    n_below = 0  # right of a -> b: buf[:n_below]; right of b -> a: from the end down
+    n_above = 0
+    far_below = far_above = -1  # the farthest point of each side (first of the farthest)
+    best_below = best_above = 0.0
+    for i in range(n):
+        c = kernels._cross(pts, a, b, i)
+        if c < 0.0:
+            buf[n_below] = i
+            n_below += 1
+            if -c > best_below:
+                far_below, best_below = i, -c
+        elif c > 0.0:
+            n_above += 1
+            buf[n - n_above] = i
+            if c > best_above:
+                far_above, best_above = i, c
+    # Tasks (kind, p, q, start, stop, far, clean): kind 0 = the hull between p and q among the
+    # points buf[start:stop] (all right of p -> q; far the farthest of them, found while they
+    # were sorted out), kind 1 = emit p; clean: no pruned point can be in the task's set.
+    # Popped in counter-clockwise order.
+    clean_above = clean_below = 2  # _witness_check's verdicts
+    if witness.shape[0]:
+        clean_above = kernels._witness_check(pts, a, b, 1.0, best_above, witness, geo)
+        clean_below = kernels._witness_check(pts, a, b, -1.0, best_below, witness, geo)
+        if clean_above == 0 or clean_below == 0:
+            return np.empty(0, dtype=np.int64), False
+    tasks = np.empty((256, 7), dtype=np.int64)  # grown on demand (a stack of segments)
+    tasks[0] = (0, b, a, n - n_above, n, far_above, int(clean_above == 2))
+    tasks[1] = (1, b, 0, 0, 0, 0, 0)
+    tasks[2] = (0, a, b, 0, n_below, far_below, int(clean_below == 2))
+    tasks[3] = (1, a, 0, 0, 0, 0, 0)
+    n_tasks = 4
+    hull = np.empty(n, dtype=np.int64)
+    k = 0
+    while n_tasks > 0:
+        n_tasks -= 1
+        kind, p, q, start, stop, far, clean = tasks[n_tasks]
+        if kind == 1:
+            hull[k] = p
+            k += 1
+            continue
+        if stop <= start:
+            continue
+        n1 = n2 = 0  # right of p -> far, then right of far -> q, compacted into the range
+        far1 = far2 = -1
+        best1 = best2 = 0.0
+        for r in range(start, stop):
+            i = buf[r]
+            c = kernels._cross(pts, p, far, i)
+            if c < 0.0:
+                buf[start + n1] = i
+                n1 += 1
+                if -c > best1:
+                    far1, best1 = i, -c
+                continue
+            c = kernels._cross(pts, far, q, i)
+            if c < 0.0:
+                scratch[n2] = i
+                n2 += 1
+                if -c > best2:
+                    far2, best2 = i, -c
+        buf[start + n1 : start + n1 + n2] = scratch[:n2]
+        clean1 = clean2 = clean
+        if not clean:
+            check1 = kernels._witness_check(pts, p, far, -1.0, best1, witness, geo)
+            check2 = kernels._witness_check(pts, far, q, -1.0, best2, witness, geo)
+            if check1 == 0 or check2 == 0:
+                return np.empty(0, dtype=np.int64), False
+            clean1, clean2 = int(check1 == 2), int(check2 == 2)
+        if n_tasks + 3 > tasks.shape[0]:
+            grown = np.empty((2 * tasks.shape[0], 7), dtype=np.int64)
+            grown[:n_tasks] = tasks[:n_tasks]
+            tasks = grown
+        tasks[n_tasks] = (0, far, q, start + n1, start + n1 + n2, far2, clean2)
+        tasks[n_tasks + 1] = (1, far, 0, 0, 0, 0, 0)
+        tasks[n_tasks + 2] = (0, p, far, start, start + n1, far1, clean1)
+        n_tasks += 3
+    if k < 3:
+        return np.arange(n), witness.shape[0] == 0
+    return hull[:k].copy(), True
+
+
+def test_hoisted_quickhull_equals_the_cross_call_kernel_bit_for_bit():
+    # The hull's partition passes with the edges in locals: the same crosses, so the same
+    # indices, order and certificate, with and without the pruning octagon.
+    rng = np.random.default_rng(12)
+    none = np.empty((0, 2))
+    for trial in range(40):
+        kind = trial % 4
+        if kind == 0:
+            pts = _pixel_blob(rng)
+        elif kind == 1:
+            pts = rng.integers(0, 60, size=(int(rng.integers(3, 6000)), 2)) * 0.01
+        elif kind == 2:
+            pts = rng.normal(size=(int(rng.integers(3, 6000)), 2)) * [1.0, 0.05]
+        else:
+            t = rng.uniform(0.0, 2.0 * np.pi, 400)
+            pts = np.stack([np.cos(t), 0.3 * np.sin(t)], axis=1)
+        pts = np.ascontiguousarray(pts)
+        hull, ok = kernels._quickhull(pts, none, 0.0, 0.0)
+        ref, ref_ok = _quickhull_one_cross_call(pts, none, 0.0, 0.0)
+        assert ok == ref_ok
+        np.testing.assert_array_equal(hull, ref)
+        keep, witness, m, extent = kernels._hull_prune(pts)
+        if witness.shape[0]:
+            sub = np.ascontiguousarray(pts[keep])
+            for margin in (m, -extent):  # certified, and refused
+                hull, ok = kernels._quickhull(sub, witness, margin, extent)
+                ref, ref_ok = _quickhull_one_cross_call(sub, witness, margin, extent)
+                assert ok == ref_ok
+                np.testing.assert_array_equal(hull, ref)
+
+
 def test_enclose_kernel_equals_numpy_rescaling():
     # The exact containment step: same semi-axes to the bit, for ellipses too small, too large
     # and touching (points on the boundary, where rounding decides).
@@ -456,6 +582,11 @@ def test_split_principal_frame_equals_the_one_pass_kernel_bit_for_bit():
             assert np.array_equal(frame_uv.view(np.int64), ref_frame.view(np.int64))
             scaled = (uv - frame_uv[6:8, None]) / frame_uv[8:10, None]
             assert np.array_equal(scaled.view(np.int64), ref_y.view(np.int64))
+            strided = np.zeros((n, 3))
+            strided[:, :2] = pts
+            frame_s, uv_s = kernels.principal_uv(strided[:, :2])  # copied to one run first
+            assert np.array_equal(frame_s.view(np.int64), ref_frame.view(np.int64))
+            assert np.array_equal(uv_s.view(np.int64), uv.view(np.int64))
 
 
 def test_gather_and_scatter_kernels_equal_numpy_indexing():

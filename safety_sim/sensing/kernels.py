@@ -631,11 +631,13 @@ def principal_uv(pts: FloatArray) -> tuple[FloatArray, FloatArray]:
     """
     n = pts.shape[0]
     frame = np.zeros(11)
-    lo0, lo1 = pts[0, 0], pts[0, 1]
+    flat = np.ascontiguousarray(pts).reshape(2 * n)  # read as one run: ~2x the speed
+    lo0, lo1 = flat[0], flat[1]
     hi0, hi1 = lo0, lo1
     for i in range(1, n):
-        lo0, hi0 = min(lo0, pts[i, 0]), max(hi0, pts[i, 0])
-        lo1, hi1 = min(lo1, pts[i, 1]), max(hi1, pts[i, 1])
+        x0, x1 = flat[2 * i], flat[2 * i + 1]
+        lo0, hi0 = min(lo0, x0), max(hi0, x0)
+        lo1, hi1 = min(lo1, x1), max(hi1, x1)
     o0, o1 = 0.5 * lo0 + 0.5 * hi0, 0.5 * lo1 + 0.5 * hi1
     scale = max(0.5 * hi0 - 0.5 * lo0, 0.5 * hi1 - 0.5 * lo1)
     frame[0], frame[1], frame[2] = o0, o1, scale
@@ -643,13 +645,13 @@ def principal_uv(pts: FloatArray) -> tuple[FloatArray, FloatArray]:
     y = np.empty((2, n))
     if scale == 0.0:
         return frame, y
-    y0, y1 = y[0], y[1]
+    yf = y.reshape(2 * n)
     for i in range(n):
-        y0[i] = (pts[i, 0] - o0) / scale
-        y1[i] = (pts[i, 1] - o1) / scale
+        yf[i] = (flat[2 * i] - o0) / scale
+        yf[n + i] = (flat[2 * i + 1] - o1) / scale
     s0 = s1 = s00 = s01 = s11 = 0.0
     for i in range(n):
-        x0, x1 = y0[i], y1[i]
+        x0, x1 = yf[i], yf[n + i]
         s0 += x0
         s1 += x1
         s00 += x0 * x0
@@ -660,12 +662,12 @@ def principal_uv(pts: FloatArray) -> tuple[FloatArray, FloatArray]:
     theta = 0.5 * np.arctan2(2.0 * c01, c00 - c11)
     c, s = np.cos(theta), np.sin(theta)
     for i in range(n):
-        x0, x1 = y0[i], y1[i]
-        y0[i], y1[i] = c * x0 + s * x1, -s * x0 + c * x1
+        x0, x1 = yf[i], yf[n + i]
+        yf[i], yf[n + i] = c * x0 + s * x1, -s * x0 + c * x1
     u_lo = v_lo = np.inf
     u_hi = v_hi = -np.inf
     for i in range(n):
-        u, v = y0[i], y1[i]
+        u, v = yf[i], yf[n + i]
         u_lo, u_hi = min(u_lo, u), max(u_hi, u)
         v_lo, v_hi = min(v_lo, v), max(v_hi, v)
     mid_u, mid_v = 0.5 * (u_lo + u_hi), 0.5 * (v_lo + v_hi)
@@ -822,8 +824,10 @@ def _quickhull(
     n_above = 0
     far_below = far_above = -1  # the farthest point of each side (first of the farthest)
     best_below = best_above = 0.0
+    ax, ay = pts[a, 0], pts[a, 1]
+    abx, aby = pts[b, 0] - ax, pts[b, 1] - ay
     for i in range(n):
-        c = _cross(pts, a, b, i)
+        c = abx * (pts[i, 1] - ay) - aby * (pts[i, 0] - ax)
         if c < 0.0:
             buf[n_below] = i
             n_below += 1
@@ -864,22 +868,28 @@ def _quickhull(
         n1 = n2 = 0  # right of p -> far, then right of far -> q, compacted into the range
         far1 = far2 = -1
         best1 = best2 = 0.0
+        px, py = pts[p, 0], pts[p, 1]
+        fx, fy = pts[far, 0], pts[far, 1]
+        e1x, e1y = fx - px, fy - py  # _cross(pts, p, far, i)'s and _cross(pts, far, q, i)'s
+        e2x, e2y = pts[q, 0] - fx, pts[q, 1] - fy
         for r in range(start, stop):
             i = buf[r]
-            c = _cross(pts, p, far, i)
+            x, y = pts[i, 0], pts[i, 1]
+            c = e1x * (y - py) - e1y * (x - px)
             if c < 0.0:
                 buf[start + n1] = i
                 n1 += 1
                 if -c > best1:
                     far1, best1 = i, -c
                 continue
-            c = _cross(pts, far, q, i)
+            c = e2x * (y - fy) - e2y * (x - fx)
             if c < 0.0:
                 scratch[n2] = i
                 n2 += 1
                 if -c > best2:
                     far2, best2 = i, -c
-        buf[start + n1 : start + n1 + n2] = scratch[:n2]
+        for r in range(n2):
+            buf[start + n1 + r] = scratch[r]
         clean1 = clean2 = clean
         if not clean:
             check1 = _witness_check(pts, p, far, -1.0, best1, witness, geo)
