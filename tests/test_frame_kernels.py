@@ -239,6 +239,23 @@ def test_fast_separation_defers_to_the_reference_off_the_main_path():
         ellipse_separation(np.eye(3)[:, :2], WorkspaceCircle(np.zeros(2), -1.0, 0.0, 0.0))
 
 
+def test_fit_axes_refuses_any_non_finite_coordinate():
+    # The finiteness check runs over the flat coordinates without branches: one nan or inf in
+    # either column, at any position (SIMD head, body and tail), still sends it to the reference.
+    pts = np.ascontiguousarray(_cloud(np.random.default_rng(6), "grid", 37))
+    ok = frame_kernels.fit_axes(pts, 1e-7, 1000)
+    assert ok[0] == frame_kernels.FIT_OK
+    for bad in (np.nan, np.inf, -np.inf):
+        for i in range(pts.shape[0]):
+            for j in (0, 1):
+                p = pts.copy()
+                p[i, j] = bad
+                assert frame_kernels.fit_axes(p, 1e-7, 1000)[0] == frame_kernels.FIT_USE_REFERENCE
+    strided = np.zeros((pts.shape[0], 3))
+    strided[:, :2] = pts
+    assert np.array_equal(frame_kernels.fit_axes(strided[:, :2], 1e-7, 1000), ok)
+
+
 def test_fit_axes_is_the_unscaled_reference_fit():
     """Before the containment pass the kernel's ellipse is the reference's up to rounding: the
     pass rescales it by less than the fit's tolerance."""

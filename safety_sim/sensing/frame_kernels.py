@@ -182,9 +182,12 @@ def fit_axes(pts: FloatArray, tol: float, max_iter: int) -> FloatArray:
     n = pts.shape[0]
     if n < 3 or not tol > 0.0:
         return out
-    for i in range(n):
-        if not (np.isfinite(pts[i, 0]) and np.isfinite(pts[i, 1])):
-            return out
+    flat = np.ascontiguousarray(pts).reshape(2 * n)  # one run, no branches: SIMD lanes
+    finite = True
+    for i in range(2 * n):
+        finite &= np.isfinite(flat[i])
+    if not finite:
+        return out
     frame, uv = principal_uv(pts)  # principal_frame's, scaled below for the hull alone
     scale = frame[2]
     if not frame[3] <= _MAX_COORD or scale == 0.0:
