@@ -718,7 +718,15 @@ def enclose_scale(pts: FloatArray, ellipse: FloatArray) -> tuple[float, float]:
     f = np.sqrt(q_max)
     a, b = a * f, b * f
     limit = q_max * (1.0 - 1e-9)  # only points this near the boundary can round outside
-    near = np.flatnonzero(q >= limit)
+    n_near = 0  # np.flatnonzero(q >= limit) without the mask array
+    for i in range(n):
+        n_near += q[i] >= limit
+    near = np.empty(n_near, dtype=np.int64)
+    k = 0
+    for i in range(n):
+        if q[i] >= limit:
+            near[k] = i
+            k += 1
     eps = np.finfo(np.float64).eps
     for attempt in range(1, 200):
         q_near = -np.inf
