@@ -353,7 +353,7 @@ class CompiledSteps:
 
 @njit(cache=True)
 def _now_us(buf: NDArray[np.int64]) -> float:
-    mjc.clock_gettime(mjc.CLOCK_MONOTONIC, mjc.ptr(buf.ctypes.data))
+    mjc.clock_gettime(mjc.CLOCK_MONOTONIC, mjc.ptr(buf.ctypes.data))  # type: ignore[call-overload, call-arg]
     return buf[0] * 1e6 + buf[1] * 1e-3
 
 

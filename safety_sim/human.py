@@ -703,7 +703,7 @@ class HumanTimeline:
 
     def _compute(self, start: int, n_steps: int | None = None) -> None:
         steps = np.arange(start, start + (n_steps or self.chunk_steps))
-        t_s = steps * self.dt_s  # the floats of the runner's i * dt
+        t_s = (steps * self.dt_s).astype(np.float64, copy=False)  # the runner's i * dt floats
         blocks = np.concatenate([m.pose_blocks(t_s) for _, m in self.humans], axis=1)
         same = np.zeros(len(blocks), dtype=bool)
         same[1:] = np.all(blocks[1:] == blocks[:-1], axis=(1, 2))

@@ -24,7 +24,7 @@ def _digest(paths: Iterable[Path]) -> str:
     return h.hexdigest()
 
 
-def refresh_dependent_cache(module_file: str, dependencies: Iterable[str]) -> bool:
+def refresh_dependent_cache(module_file: str, dependencies: Iterable[str | Path]) -> bool:
     """Delete the numba cache of ``module_file``'s kernels if ``dependencies`` (source files of
     the modules its kernels call) changed since the cache was stamped; returns whether it did.
 

@@ -59,7 +59,7 @@ def offsets(lengths: Sequence[int] | NDArray[np.integer]) -> IntArray:
     return out
 
 
-def _fixed(values: FloatArray, type_: pa.DataType) -> pa.Array:
+def _fixed(values: NDArray[np.floating], type_: pa.DataType) -> pa.Array:
     flat = np.ascontiguousarray(values, dtype=np.float32).reshape(-1)
     return pa.FixedSizeListArray.from_arrays(pa.array(flat), type=type_)
 
@@ -95,7 +95,7 @@ def transforms(translation_m: FloatArray, quat_xyzw: FloatArray) -> list[rr.Comp
     ]
 
 
-def points(positions_m: FloatArray, row_offsets: IntArray) -> rr.ComponentColumn:
+def points(positions_m: NDArray[np.floating], row_offsets: IntArray) -> rr.ComponentColumn:
     """``Points3D`` positions: all rows' points (N, 3) stacked, row ``i`` is ``[o[i]:o[i+1]]``."""
     return rr.ComponentColumn(_POSITIONS, _Arrow(_fixed(positions_m, _VEC3)), offsets=row_offsets)
 
@@ -135,7 +135,9 @@ def _depth_format(width: int, height: int) -> pa.Array:
     key = (width, height)
     if key not in _formats:
         sample = rr.DepthImage(np.zeros((height, width), dtype=np.uint16))
-        _formats[key] = sample.format.as_arrow_array()
+        fmt = sample.format
+        assert fmt is not None  # a DepthImage always has one
+        _formats[key] = fmt.as_arrow_array()
     return _formats[key]
 
 

@@ -961,7 +961,7 @@ class RayCastDepthCamera:
         if self._fixed_camera:
             parts = (data.xpos[body], data.xmat[body], m.cam_pos[cid], m.cam_quat[cid])
         else:
-            parts = (data.cam_xpos[cid], data.cam_xmat[cid])
+            parts = (data.cam_xpos[cid], data.cam_xmat[cid])  # type: ignore[assignment]
         key = b"".join([a.tobytes() for a in parts])
         if key != self._pose_key:
             pos, rot = camera_pose(m, data, cid)

@@ -129,7 +129,7 @@ def human_points_world(
             row_start = row * width
         v, u = row, p - row_start
         p0, p1, p2 = x_n[u] * z, y_n[v] * z, -1.0 * z
-        w0 = _fma(p2, r02, _fma(p1, r01, p0 * r00)) + c0
+        w0 = _fma(p2, r02, _fma(p1, r01, p0 * r00)) + c0  # type: ignore[call-arg]
         w1 = _fma(p2, r12, _fma(p1, r11, p0 * r10)) + c1
         w2 = _fma(p2, r22, _fma(p1, r21, p0 * r20)) + c2
         points[k, 0], points[k, 1], points[k, 2] = w0, w1, w2

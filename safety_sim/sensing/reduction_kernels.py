@@ -88,7 +88,7 @@ def camera_frame(
             xpos[g, 2] - camera_pos_m[2],
         )
         for i in range(3):
-            centers[a, i] = _fma(o2, r[2, i], _fma(o1, r[1, i], o0 * r[0, i]))
+            centers[a, i] = _fma(o2, r[2, i], _fma(o1, r[1, i], o0 * r[0, i]))  # type: ignore[call-arg]
         off_sq[a] = 0.0 + ((o0 * o0 + o2 * o2) + o1 * o1)
         for i in range(3):
             for c in range(3):
