@@ -22,6 +22,7 @@ loop, which stays the reference.
 
 from __future__ import annotations
 
+from itertools import accumulate
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +45,7 @@ from safety_sim.ground_truth import (
 )
 from safety_sim.kernel_cache import refresh_dependent_cache
 from safety_sim.policies.braking_qp import BrakingQpPolicy, _brake_bound_kernel
+from safety_sim.records import DERIVED_FIELDS, STEP_FIELDS
 from safety_sim.robot import _rate_limit_kernel, _torque_kernel
 from safety_sim.trajectory import (
     TimeScaledReference,
@@ -72,51 +74,32 @@ refresh_dependent_cache(
     ],
 )
 
-# Columns of a chunk's rows, in order: (StepLog field, width). Derived fields are not here.
-ROW_FIELDS: tuple[tuple[str, int], ...] = (
-    ("t_s", 1),
-    ("q_rad", 7),
-    ("qd_meas_rad_s", 7),
-    ("qd_cmd_rad_s", 7),
-    ("qd_lower_rad_s", 7),
-    ("qd_upper_rad_s", 7),
-    ("qd_bound_rad_s", 7),
-    ("d_sensed_m", 1),
-    ("d_footprint_m", 1),
-    ("d_robot_human_m", 1),
-    ("t_col_s", 1),
-    ("t_stop_available_s", 1),
-    ("frame_age_s", 1),
-    ("v_des_norm_m_s", 1),
-    ("tracking_error_m", 1),
-    ("ee_pos_m", 3),
-    ("ee_des_m", 3),
-    ("human_speed_m_s", 1),
-    ("alpha", 1),
-    ("update_us", 1),
-    ("fallback", 1),
-    ("rate_limited", 1),
-    ("contact", 1),
+# Columns of a chunk's rows, in order: the StepLog fields (records.STEP_FIELDS) the loop writes;
+# the derived ones are filled by the runner's derive_columns when a view asks for them.
+ROW_FIELDS: tuple[tuple[str, int], ...] = tuple(
+    (name, w) for name, w in STEP_FIELDS.items() if name not in DERIVED_FIELDS
 )
-_OFFSETS = {}
-_o = 0
-for _name, _w in ROW_FIELDS:
-    _OFFSETS[_name] = _o
-    _o += _w
-ROW_WIDTH = _o
-(C_T, C_Q, C_QD, C_CMD, C_LO, C_HI, C_BOUND, C_DS, C_DFP, C_D3, C_TCOL, C_TAV, C_AGE, C_VDES,
- C_ERR, C_EE, C_EED, C_HSPEED, C_ALPHA, C_US, C_FB, C_RL, C_CONTACT) = (
-    _OFFSETS[name] for name, _ in ROW_FIELDS
-)  # fmt: skip
+_STARTS = list(accumulate((w for _, w in ROW_FIELDS), initial=0))
+_OFFSETS = {name: _STARTS[k] for k, (name, _) in enumerate(ROW_FIELDS)}
+ROW_WIDTH = _STARTS[-1]
+C_T, C_Q, C_QD = _OFFSETS["t_s"], _OFFSETS["q_rad"], _OFFSETS["qd_meas_rad_s"]
+C_CMD, C_LO, C_HI = _OFFSETS["qd_cmd_rad_s"], _OFFSETS["qd_lower_rad_s"], _OFFSETS["qd_upper_rad_s"]
+C_BOUND, C_DS = _OFFSETS["qd_bound_rad_s"], _OFFSETS["d_sensed_m"]
+C_DFP, C_D3 = _OFFSETS["d_footprint_m"], _OFFSETS["d_robot_human_m"]
+C_TCOL, C_TAV, C_AGE = _OFFSETS["t_col_s"], _OFFSETS["t_stop_available_s"], _OFFSETS["frame_age_s"]
+C_VDES, C_ERR = _OFFSETS["v_des_norm_m_s"], _OFFSETS["tracking_error_m"]
+C_EE, C_EED, C_HSPEED = _OFFSETS["ee_pos_m"], _OFFSETS["ee_des_m"], _OFFSETS["human_speed_m_s"]
+C_ALPHA, C_US, C_FB = _OFFSETS["alpha"], _OFFSETS["update_us"], _OFFSETS["fallback"]
+C_RL, C_CONTACT = _OFFSETS["rate_limited"], _OFFSETS["contact"]
 
 # Event codes of the kernel's event rows (step, code, a, b).
 EV_STALE, EV_RECOVERED, EV_FALLBACK, EV_ENTRY, EV_CONTACT = range(5)
 # Timing rules (SeparationMonitor.rule).
 RULES = {"paper": 0, "conservative": 1, "held": 2}
 # Slots of the loop's scalar state ``S`` (float64).
-(S_MIN_SEP, S_EE_SPEED, S_ENTERED, S_TOUCHED, S_WAS_STALE, S_STALE_SEEN, S_DFP, S_HSPEED, S_D3,
+(S_MIN_SEP, S_ENTERED, S_TOUCHED, S_WAS_STALE, S_STALE_SEEN, S_DFP, S_HSPEED, S_D3,
  S_HAVE_PREV, S_SKIP, S_HEAD, S_CURRENT, S_FRAMES_USED, S_FALLBACKS, S_RESTARTS, S_LIMITED,
- S_SATURATED, N_STATE) = range(19)  # fmt: skip
+ S_SATURATED, N_STATE) = range(18)  # fmt: skip
 # Where the kernel's time goes [µs], accumulated in ``T``: the runner's profile sections.
 T_HUMAN, T_PHYSICS, T_GROUND_TRUTH, T_POLICY, T_CONTROLLER, T_ROBOT, T_LOG, N_TIMERS = range(8)
 TIMER_SECTIONS = (
@@ -526,7 +509,6 @@ def _run_steps(  # type: ignore[no-untyped-def]
         S[S_RESTARTS] += restarts
         if fallback:
             S[S_FALLBACKS] += 1.0
-        S[S_EE_SPEED] = W[kn.NORMS, kn.EE_SPEED]
         # ---- the robot interface (FrankaVelocityInterface.apply, torque mode)
         c6 = _now_us(clock)
         T[T_CONTROLLER] += c6 - c5

@@ -43,6 +43,8 @@ STEP_FIELDS: dict[str, int] = {
     "rate_limited": 1,
     "contact": 1,
 }
+# Fields computed from the others per batch (runner.derive_columns), not written per step.
+DERIVED_FIELDS = ("qd_brake_rad_s", "t_stop_required_s")
 
 
 class StepLog:
