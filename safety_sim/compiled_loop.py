@@ -51,7 +51,6 @@ from safety_sim.trajectory import (
     TimeScaledReference,
     advance_into,
     packed_reference,
-    sample_into,
 )
 
 FloatArray = NDArray[np.float64]
@@ -404,7 +403,6 @@ def _run_steps(  # type: ignore[no-untyped-def]
     nb = mocap_rows.shape[0]
     n_ev = 0
     pos_des = np.empty(3)
-    peek_pos = np.empty(3)
     twist = np.empty(6)
     bound = np.empty(n)
     q = np.empty(n)
@@ -503,7 +501,7 @@ def _run_steps(  # type: ignore[no-untyped-def]
         c5 = _now_us(clock)
         T[T_POLICY] += c5 - c4
         cmd, lower, upper, alpha, err_m, fallback, rank, restarts, update_us = _control_step(
-            m, d, dt, ctrl, packed, ref_state, peek_twist, peek_pos, quat_des, pos_des, twist,
+            m, d, dt, ctrl, packed, ref_state, peek_twist, quat_des, pos_des, twist,
             q, qd, bound, have, last_cmd, clock,
         )  # fmt: skip
         S[S_RESTARTS] += restarts
@@ -572,7 +570,7 @@ def _run_steps(  # type: ignore[no-untyped-def]
 
 @njit(cache=True)
 def _control_step(  # type: ignore[no-untyped-def]
-    m, d, dt, ctrl, packed, ref_state, peek_twist, peek_pos, quat_des, pos_des, twist, q, qd,
+    m, d, dt, ctrl, packed, ref_state, peek_twist, quat_des, pos_des, twist, q, qd,
     bound, have, last_cmd, clock,
 ):  # fmt: skip
     """FastVelocityQpController.update with the standard limits inline: the Jacobian, the time
@@ -587,8 +585,7 @@ def _control_step(  # type: ignore[no-untyped-def]
         mjc.ptr(m), mjc.ptr(d), mjc.ptr(jac[0:3].ctypes.data), mjc.ptr(jac[3:6].ctypes.data), site
     )
     alpha = kn.jacobian_and_scaling(jac, cdof, peek_twist, bound, JJ, mode if have else kn.HOLD)
-    advance_into(packed, ref_state, alpha, dt, pos_des, twist)
-    sample_into(packed, ref_state[0], peek_pos, peek_twist)  # peek(): the unscaled sample
+    advance_into(packed, ref_state, alpha, dt, pos_des, twist, peek_twist)  # and next peek()
     err_m = kn.qp_setup(
         JJ, site_xpos, site_xmat, site, pos_des, quat_des, twist, q, qd, bound, last_cmd,
         K, P, W, True,
@@ -611,9 +608,9 @@ def _update_once(  # type: ignore[no-untyped-def]
 ):  # fmt: skip
     """One :func:`_control_step` from Python (the bench): the command and the update's time [µs],
     timed inside the kernel as the compiled loop times it."""
-    pos, twist, peek_pos = np.empty(3), np.empty(6), np.empty(3)
+    pos, twist = np.empty(3), np.empty(6)
     out = _control_step(
-        m, d, dt, ctrl, packed, ref_state, peek_twist, peek_pos, quat_des, pos, twist, q, qd,
+        m, d, dt, ctrl, packed, ref_state, peek_twist, quat_des, pos, twist, q, qd,
         bound, True, last_cmd, clock,
     )  # fmt: skip
     return out[0], out[8]

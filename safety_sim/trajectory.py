@@ -367,15 +367,6 @@ def sample_into(
 
 
 @njit(cache=True)
-def peek_into(
-    packed: FloatArray, state: FloatArray, pos_out: FloatArray, twist_out: FloatArray
-) -> None:
-    """TimeScaledReference.peek() at ``state`` (see :meth:`TimeScaledReference.state_array`):
-    the reference at τ = ``state[0]`` with its nominal (unscaled) twist."""
-    sample_into(packed, state[0], pos_out, twist_out)
-
-
-@njit(cache=True)
 def advance_into(
     packed: FloatArray,
     state: FloatArray,
@@ -383,16 +374,18 @@ def advance_into(
     dt_s: float,
     pos_out: FloatArray,
     twist_out: FloatArray,
+    nominal_out: FloatArray,
 ) -> None:
     """TimeScaledReference.advance(alpha, dt_s), bit for bit: ``state`` = [τ [s], path progress
     [m], last position (3,) [m]] is updated in place; the position [m] goes to ``pos_out`` (3,),
-    the twist scaled by α to ``twist_out`` (6,) (α = 1 leaves it as sampled, as 1.0·x = x)."""
+    the twist scaled by α to ``twist_out`` (6,) (α = 1 leaves it as sampled, as 1.0·x = x), and
+    the unscaled twist, what ``peek()`` returns next, to ``nominal_out`` (6,)."""
     tau_s = state[0] + alpha * dt_s
     state[0] = tau_s
-    sample_into(packed, tau_s, pos_out, twist_out)
+    sample_into(packed, tau_s, pos_out, nominal_out)
     dx, dy, dz = pos_out[0] - state[2], pos_out[1] - state[3], pos_out[2] - state[4]
     state[1] += math.sqrt(dx * dx + dy * dy + dz * dz)
     for m in range(3):
         state[2 + m] = pos_out[m]
     for m in range(6):
-        twist_out[m] = alpha * twist_out[m]
+        twist_out[m] = alpha * nominal_out[m]

@@ -15,7 +15,6 @@ from safety_sim.trajectory import (
     WaypointTrajectory,
     advance_into,
     packed_reference,
-    peek_into,
     sample_into,
 )
 
@@ -122,8 +121,9 @@ def test_sample_into_is_sample_bit_for_bit(name):
 @njit(cache=True)
 def _run_chunk(packed, state, alphas, dt_s, pos, twist, states):
     """What a compiled control loop does: many advance_into calls without returning."""
+    nominal = np.empty(6)
     for k in range(alphas.shape[0]):
-        advance_into(packed, state, alphas[k], dt_s, pos[k], twist[k])
+        advance_into(packed, state, alphas[k], dt_s, pos[k], twist[k], nominal)
         states[k] = state
 
 
@@ -166,14 +166,13 @@ def test_advance_into_is_advance_bit_for_bit(name):
     _run_chunk(packed, state, alphas, dt_s, kpos, ktwist, kstates)
     assert _same(kpos, pos) and _same(ktwist, twist) and _same(kstates, states)
 
-    # One call at a time from Python (np.float64 α), and peek_into = peek().
+    # One call at a time from Python (np.float64 α); the nominal twist is what peek() returns.
     state = TimeScaledReference(traj).state_array()
-    p, tw, peek_pos, peek_tw = np.empty(3), np.empty(6), np.empty(3), np.empty(6)
+    p, tw, peek_tw = np.empty(3), np.empty(6), np.empty(6)
     for k in range(0, min(n, 3000)):
-        advance_into(packed, state, alphas[k], dt_s, p, tw)
-        peek_into(packed, state, peek_pos, peek_tw)
+        advance_into(packed, state, alphas[k], dt_s, p, tw, peek_tw)
         assert _same(p, pos[k]) and _same(tw, twist[k]) and _same(state, states[k])
-        assert _same(peek_pos, pos[k]) and _same(peek_tw, peeks[k])
+        assert _same(peek_tw, peeks[k])
 
 
 def test_chunk_then_python_continues_identically():
@@ -282,7 +281,8 @@ def test_benchmark_advance(capsys):
     packed, state = packed_reference(ref), ref.state_array()
     pos, twist = np.empty(3), np.empty(6)
     kpos, ktwist, kstates = np.empty((n, 3)), np.empty((n, 6)), np.empty((n, 5))
-    advance_into(packed, state.copy(), 0.5, 0.001, pos, twist)  # compiled / loaded from cache
+    nominal = np.empty(6)
+    advance_into(packed, state.copy(), 0.5, 0.001, pos, twist, nominal)  # compiled / cached
     _run_chunk(packed, state.copy(), alphas[:10], 0.001, kpos, ktwist, kstates)
     a_list = alphas.tolist()
 
@@ -292,7 +292,7 @@ def test_benchmark_advance(capsys):
     t_python = (time.perf_counter() - t0) / n
     t0 = time.perf_counter()
     for a in a_list:
-        advance_into(packed, state, a, 0.001, pos, twist)
+        advance_into(packed, state, a, 0.001, pos, twist, nominal)
     t_call = (time.perf_counter() - t0) / n
     t0 = time.perf_counter()
     _run_chunk(packed, state, alphas, 0.001, kpos, ktwist, kstates)
