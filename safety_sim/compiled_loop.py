@@ -23,7 +23,6 @@ loop, which stays the reference.
 from __future__ import annotations
 
 from itertools import accumulate
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -56,21 +55,17 @@ from safety_sim.trajectory import (
 FloatArray = NDArray[np.float64]
 
 # The kernels below inline kernels of these modules: their cache must follow those sources.
-_PACKAGE = Path(__file__).parent
 refresh_dependent_cache(
     __file__,
-    [
-        _PACKAGE / rel
-        for rel in (
-            "control/kernels.py",
-            "control/fast.py",
-            "robot.py",
-            "ground_truth.py",
-            "trajectory.py",
-            "policies/braking_qp.py",
-            "mjc.py",
-        )
-    ],
+    (
+        "control/kernels.py",
+        "control/fast.py",
+        "robot.py",
+        "ground_truth.py",
+        "trajectory.py",
+        "policies/braking_qp.py",
+        "mjc.py",
+    ),
 )
 
 # Columns of a chunk's rows, in order: the StepLog fields (records.STEP_FIELDS) the loop writes;

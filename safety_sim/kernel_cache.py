@@ -26,7 +26,8 @@ def _digest(paths: Iterable[Path]) -> str:
 
 def refresh_dependent_cache(module_file: str, dependencies: Iterable[str | Path]) -> bool:
     """Delete the numba cache of ``module_file``'s kernels if ``dependencies`` (source files of
-    the modules its kernels call) changed since the cache was stamped; returns whether it did.
+    the modules its kernels call, relative to ``module_file``'s folder or absolute) changed
+    since the cache was stamped; returns whether it did.
 
     The stamp lives beside numba's index files (``__pycache__/<module>.deps-<python>``). A
     read-only package folder (numba then caches elsewhere) is left alone.
@@ -35,7 +36,7 @@ def refresh_dependent_cache(module_file: str, dependencies: Iterable[str | Path]
     cache = here.parent / "__pycache__"
     tag = f"py{sys.version_info.major}{sys.version_info.minor}"
     stamp = cache / f"{here.stem}.deps-{tag}"
-    digest = _digest(Path(d) for d in dependencies)
+    digest = _digest(here.parent / d for d in dependencies)
     try:
         if stamp.read_text() == digest:
             return False

@@ -48,3 +48,13 @@ def test_the_compiled_loop_stamps_its_dependencies():
 
     stamp = list((Path(cl.__file__).parent / "__pycache__").glob("compiled_loop.deps-*"))
     assert stamp and len(stamp[0].read_text()) == 64
+
+
+def test_dependencies_are_relative_to_the_module(tmp_path):
+    mod, dep, files, _ = _cell(tmp_path)
+    assert refresh_dependent_cache(str(mod), ["callee.py"])
+    for f in files:
+        f.write_bytes(b"x")
+    assert not refresh_dependent_cache(str(mod), ["callee.py"])
+    dep.write_text("def kernel(): return 3\n")
+    assert refresh_dependent_cache(str(mod), ["callee.py"])

@@ -16,8 +16,6 @@ runs the reference, which raises or warns as documented there.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numba
 import numpy as np
 import numpy.typing as npt
@@ -37,7 +35,7 @@ from safety_sim.sensing.kernels import (
 FloatArray = npt.NDArray[np.float64]
 
 # Kernels here inline kernels of these modules: numba's cache must follow their sources too.
-refresh_dependent_cache(__file__, [Path(__file__).parent / d for d in ("kernels.py",)])
+refresh_dependent_cache(__file__, ("kernels.py",))
 IntArray = npt.NDArray[np.int64]
 
 #: ``fit_axes`` status: the main path's result is valid.

@@ -13,7 +13,6 @@ where they agree bit for bit, numpy otherwise.
 from __future__ import annotations
 
 import functools
-from pathlib import Path
 
 import numba
 import numpy as np
@@ -25,16 +24,7 @@ from safety_sim.sensing.frame_kernels import _fma
 FloatArray = npt.NDArray[np.float64]
 
 # Kernels here inline kernels of these modules: numba's cache must follow their sources too.
-refresh_dependent_cache(
-    __file__,
-    [
-        Path(__file__).parent / d
-        for d in (
-            "frame_kernels.py",
-            "kernels.py",
-        )
-    ],
-)
+refresh_dependent_cache(__file__, ("frame_kernels.py", "kernels.py"))
 IntArray = npt.NDArray[np.int64]
 
 CameraFrame = tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]

@@ -18,8 +18,6 @@ of ``kernels`` that these call, touch this file (or clear ``__pycache__``).
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numba
 import numpy as np
 import numpy.typing as npt
@@ -36,7 +34,7 @@ from safety_sim.sensing.kernels import (
 FloatArray = npt.NDArray[np.float64]
 
 # Kernels here inline kernels of these modules: numba's cache must follow their sources too.
-refresh_dependent_cache(__file__, [Path(__file__).parent / d for d in ("kernels.py",)])
+refresh_dependent_cache(__file__, ("kernels.py",))
 IntArray = npt.NDArray[np.int64]
 
 _INSIDE_MARGIN_M = 1e-6  # analytic_rays._INSIDE_MARGIN_M
