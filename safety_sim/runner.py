@@ -60,6 +60,8 @@ from safety_sim.scene import (
     build_scene,
     human_prefix,
 )
+from safety_sim.cell import WallSpec, blocking_boxes, wall_box
+from safety_sim.sensing.specs import CameraSpec
 from safety_sim.separation import GroundTruthSource, SeparationMonitor, SeparationSource
 from safety_sim.setup_ik import HOME_Q_RAD, site_rotation, solve_pose
 from safety_sim.sim import Simulation
@@ -199,7 +201,8 @@ class ClosedLoop:
                 camera=CameraPose(
                     pos_m=sn.camera_pos_m, target_m=sn.camera_target_m, fovy_deg=sn.fov_y_deg
                 ),
-                obstacles=tuple(BoxObstacle(o.pos_m, o.half_size_m) for o in scenario.obstacles),
+                obstacles=tuple(BoxObstacle(o.pos_m, o.half_size_m) for o in scenario.obstacles)
+                + tuple(_wall_obstacle(w) for w in scenario.walls),
                 n_humans=1 + len(scenario.other_humans),
             )
         )
@@ -271,39 +274,44 @@ class ClosedLoop:
                 latency_s=c.t_acq_s,
                 owner=ix.human_geom_owner,
             )
-        from safety_sim.sensing.camera_source import CameraSource, CameraSourceConfig
-        from safety_sim.sensing.depth_camera import CameraIntrinsics, SensorFaults
+        from safety_sim.sensing.suite import SensorSuite, SuiteConfig
 
-        config = CameraSourceConfig(
-            intrinsics=CameraIntrinsics(
-                width_px=sn.width_px,
-                height_px=sn.height_px,
-                fov_x_deg=sn.fov_x_deg,
-                fov_y_deg=sn.fov_y_deg,
-                min_range_m=sn.min_range_m,
-                max_range_m=sn.max_range_m,
-                rate_hz=sn.rate_hz,
-            ),
-            faults=SensorFaults(
-                depth_noise_std_at_1m_m=sn.noise_std_at_1m_m,
-                pixel_dropout_prob=sn.pixel_dropout_prob,
-                frame_drop_prob=sn.frame_drop_prob,
-                latency_jitter_s=sn.latency_jitter_s,
-            ),
-            classifier=sn.classifier,
-            capture=sn.capture,
-            unseen_distance_m=sn.unseen_distance_m,
-            outages_s=sn.outages_s,
-        )
-        return CameraSource(
+        obstacles = tuple((o.pos_m, o.half_size_m) for o in sc.obstacles)
+        starts = np.array([h.start_xy_m for h in (sc.human, *sc.other_humans)], dtype=float)
+        return SensorSuite(
             model,
-            ix.camera,
+            self.sim.data,
             ix.human_geoms,
+            ix.robot_collision_geoms,
             self.workspace,
-            config,
-            c.t_acq_s,
+            SuiteConfig(
+                sensors=sn.sensor_specs(c.t_acq_s),
+                v_h_m_s=c.v_h_m_s,
+                occupancy=sn.occupancy,
+                classifier=sn.classifier,
+            ),
+            blocking=blocking_boxes(sc.walls, obstacles),
+            seeds_xy_m=starts,
             owner=ix.human_geom_owner,
         )
+
+
+def _first_camera_pose(sn: Any, t_acq_s: float) -> CameraPose:
+    """The scene's MuJoCo camera (the one the recording shows): the first camera sensor's."""
+    cams = [s for s in sn.sensor_specs(t_acq_s) if isinstance(s, CameraSpec)]
+    if not cams:
+        return CameraPose()
+    return CameraPose(pos_m=cams[0].pos_m, target_m=cams[0].target_m, fovy_deg=cams[0].fov_y_deg)
+
+
+def _wall_obstacle(w: WallSpec) -> BoxObstacle:
+    """A wall as a static box standing on the floor."""
+    box = wall_box(w)
+    return BoxObstacle(
+        (box.center_xy_m[0], box.center_xy_m[1], w.height_m / 2),
+        (box.half_xy_m[0], box.half_xy_m[1], w.height_m / 2),
+        box.yaw_rad,
+    )
 
 
 def derive_columns(cols: dict[str, np.ndarray], limits: Any, dt_s: float, t_acq_s: float) -> None:
@@ -330,7 +338,7 @@ WARM_UP_S = 0.1  # simulated time of the throwaway run that loads the kernels [s
 def _warm_key(scenario: Scenario, compiled: bool = True) -> tuple[Any, ...]:
     """What decides which kernels a run calls (and so has to load)."""
     sn, c = scenario.sensing, scenario.controller
-    return (compiled, sn.source, sn.classifier, sn.capture, c.implementation, c.mode, c.timing_rule,
+    return (compiled, sn.source, sn.classifier, c.implementation, c.mode, c.timing_rule,
             scenario.robot.mode, scenario.task.kind, len(scenario.other_humans) > 0)  # fmt: skip
 
 
@@ -394,13 +402,12 @@ def run_scenario(
     t_acq = scenario.controller.t_acq_s
     log = StepLog(n_steps, derive=lambda cols: derive_columns(cols, loop.limits, dt, t_acq))
     events: list[Event] = []
-    cam_config = getattr(loop.source, "config", None)
     info = RunInfo(
         scenario=scenario,
         model=model,
         scene_index=ix,
         workspace=loop.workspace,
-        camera=None if cam_config is None else cam_config.intrinsics,
+        camera=getattr(loop.source, "camera_spec", None),
     )
     for ob in observers:
         ob.on_start(info)

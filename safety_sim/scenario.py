@@ -13,18 +13,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from safety_sim.cell import WallSpec, blocking_boxes, check_path
 from safety_sim.errors import ScenarioError
 from safety_sim.human import ARMS, PHASE_KINDS, HumanScript, Phase
 from safety_sim.policies import IsoSsmPolicy, ZonesPolicy
-from safety_sim.scene import CameraPose
-from safety_sim.sensing.depth_camera import CameraIntrinsics
+from safety_sim.sensing.specs import CameraSpec, Faults, ScannerSpec, SensorSpec
 from safety_sim.separation import TIMING_RULES, V_HUMAN_M_S
 
-KINECT_V2 = CameraIntrinsics()
+KINECT_V2 = CameraSpec()
+SENSOR_KINDS = {"camera": CameraSpec, "scanner": ScannerSpec}
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 CONTROLLER_MODES = ("braking_qp", "none", "zones", "iso_ssm")
-SENSING_SOURCES = ("ground_truth", "camera")
+SENSING_SOURCES = ("ground_truth", "camera", "sensors")
 
 
 def _choices(*values: str) -> dict[str, tuple[str, ...]]:
@@ -79,10 +80,20 @@ class ControllerSpec:
 
 @dataclass(frozen=True)
 class SensingSpec:
-    """Where d_s comes from. The camera fields follow a Kinect v2 by default."""
+    """Where d_s comes from.
+
+    ``ground_truth``: the human's exact capsules (no sensor). ``camera``: one depth camera
+    described by the flat fields below (a Kinect v2 at the paper's pose by default).
+    ``sensors``: the list ``[[sensing.sensors]]`` (``kind = "camera"`` or ``"scanner"``, each with
+    its pose, optics, rate, latency and ``faults``). With ``occupancy`` (default) whatever no
+    sensor has seen free counts as possibly occupied (:mod:`safety_sim.sensing.occupancy`);
+    ``occupancy = false`` reads only the human points (the negative twin of the coverage tests).
+    ``rate_hz`` is the fusion's tick: the sensors' frames are fused at this rate."""
 
     source: str = field(default="ground_truth", metadata=_choices(*SENSING_SOURCES))
-    # The Kinect v2 data-sheet values are written once, in CameraIntrinsics.
+    occupancy: bool = True
+    sensors: tuple[SensorSpec, ...] = ()
+    # The Kinect v2 data-sheet values are written once, in sensing.specs.CameraSpec.
     rate_hz: float = KINECT_V2.rate_hz
     width_px: int = KINECT_V2.width_px
     height_px: int = KINECT_V2.height_px
@@ -90,16 +101,34 @@ class SensingSpec:
     fov_y_deg: float = KINECT_V2.fov_y_deg
     min_range_m: float = KINECT_V2.min_range_m
     max_range_m: float = KINECT_V2.max_range_m
-    camera_pos_m: tuple[float, float, float] = CameraPose.pos_m
-    camera_target_m: tuple[float, float, float] = CameraPose.target_m
+    camera_pos_m: tuple[float, float, float] = KINECT_V2.pos_m
+    camera_target_m: tuple[float, float, float] = KINECT_V2.target_m
     classifier: str = field(default="ideal", metadata=_choices("ideal", "realistic"))
-    capture: str = field(default="human_only", metadata=_choices("human_only", "full"))
-    unseen_distance_m: float = 0.0
     noise_std_at_1m_m: float = 0.0
     pixel_dropout_prob: float = 0.0
     frame_drop_prob: float = 0.0
     latency_jitter_s: float = 0.0
     outages_s: tuple[tuple[float, float], ...] = ()
+
+    def sensor_specs(self, t_acq_s: float) -> tuple[SensorSpec, ...]:
+        """The sensors this spec describes (``camera``: one from the flat fields)."""
+        if self.source == "sensors":
+            return self.sensors
+        faults = Faults(
+            noise_std_at_1m_m=self.noise_std_at_1m_m,
+            dropout_prob=self.pixel_dropout_prob,
+            frame_drop_prob=self.frame_drop_prob,
+            latency_jitter_s=self.latency_jitter_s,
+            outages_s=self.outages_s,
+        )
+        return (
+            CameraSpec(
+                pos_m=self.camera_pos_m, target_m=self.camera_target_m, width_px=self.width_px,
+                height_px=self.height_px, fov_x_deg=self.fov_x_deg, fov_y_deg=self.fov_y_deg,
+                min_range_m=self.min_range_m, max_range_m=self.max_range_m,
+                rate_hz=self.rate_hz, latency_s=t_acq_s, faults=faults,
+            ),
+        )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -147,6 +176,7 @@ class Scenario:
     human: HumanSpec = field(default_factory=HumanSpec)
     other_humans: tuple[HumanSpec, ...] = ()
     obstacles: tuple[ObstacleSpec, ...] = ()
+    walls: tuple[WallSpec, ...] = ()
     expect: dict[str, float | bool] = field(default_factory=dict)
     source_path: str = ""
 
@@ -230,7 +260,7 @@ def _validate(s: Scenario) -> None:
     positive(s.task.v_max_m_s, "task.v_max_m_s")
     positive(s.task.a_max_m_s2, "task.a_max_m_s2")
     sn = s.sensing
-    for name in ("noise_std_at_1m_m", "latency_jitter_s", "unseen_distance_m"):
+    for name in ("noise_std_at_1m_m", "latency_jitter_s"):
         if getattr(sn, name) < 0:
             raise ScenarioError(f"sensing.{name} = {getattr(sn, name)}: must be >= 0")
     for name in ("pixel_dropout_prob", "frame_drop_prob"):
@@ -246,10 +276,20 @@ def _validate(s: Scenario) -> None:
             raise ScenarioError(f"sensing.outages_s[{i}] = [{t0}, {t1}]: need 0 <= start < end")
     if s.task.kind == "pick_place" and len(s.task.waypoints_m) < 2:
         raise ScenarioError("task.waypoints_m: pick_place needs at least 2 waypoints")
+    if sn.source == "sensors" and not sn.sensors:
+        raise ScenarioError("sensing.sensors: source = 'sensors' needs at least one sensor")
+    if sn.sensors and sn.source != "sensors":
+        raise ScenarioError("sensing.source: set 'sensors' to use the [[sensing.sensors]] list")
+    for i, w in enumerate(s.walls):
+        if not (w.height_m > 0 and w.thickness_m > 0 and w.from_m != w.to_m):
+            raise ScenarioError(f"walls[{i}]: need height_m > 0, thickness_m > 0, from_m != to_m")
+    boxes = blocking_boxes(s.walls, tuple((o.pos_m, o.half_size_m) for o in s.obstacles))
     humans = [("human", s.human)]
     humans += [(f"other_humans[{k}]", h) for k, h in enumerate(s.other_humans)]
     for label, spec in humans:
         _validate_phases(label, spec)
+        points = [spec.start_xy_m] + [p.to_m for p in spec.phases if p.kind == "walk" and p.to_m]
+        check_path(label, points, boxes)
     if s.controller.t_acq_s < 0:
         raise ScenarioError(f"controller.t_acq_s = {s.controller.t_acq_s}: must be >= 0")
     from safety_sim.expectations import validate_expectations
@@ -274,12 +314,96 @@ def _validate_phases(label: str, spec: HumanSpec) -> None:
             raise ScenarioError(f"{where}.duration_s = {p.duration_s}: must be >= 0")
 
 
+def _parse_sensors(entries: Any, path: str) -> tuple[SensorSpec, ...]:
+    if not isinstance(entries, list):
+        raise ScenarioError(f"{path}: expected an array of tables ([[{path}]])")
+    out = []
+    for i, entry in enumerate(entries):
+        where = f"{path}[{i}]"
+        if not isinstance(entry, dict):
+            raise ScenarioError(f"{where}: expected a table")
+        table = dict(entry)
+        kind = table.pop("kind", None)
+        if kind not in SENSOR_KINDS:
+            raise ScenarioError(f"{where}.kind = {kind!r}: allowed {', '.join(SENSOR_KINDS)}")
+        table.setdefault("name", f"{kind}{i}")
+        spec = _build(SENSOR_KINDS[kind], table, where)
+        _validate_sensor(spec, where)
+        out.append(spec)
+    names = [s.name for s in out]
+    if len(set(names)) != len(names):
+        raise ScenarioError(f"{path}: sensor names must differ, got {names}")
+    return tuple(out)
+
+
+def _validate_sensor(spec: SensorSpec, where: str) -> None:
+    def check(ok: bool, name: str, rule: str) -> None:
+        if not ok:
+            raise ScenarioError(f"{where}.{name} = {getattr(spec, name)}: {rule}")
+
+    check(spec.rate_hz > 0, "rate_hz", "must be > 0")
+    check(spec.latency_s >= 0, "latency_s", "must be >= 0")
+    check(0 < spec.max_range_m < 100, "max_range_m", "allowed 0 < max_range_m < 100")
+    f = spec.faults
+    for name in ("dropout_prob", "frame_drop_prob"):
+        if not 0 <= getattr(f, name) <= 1:
+            raise ScenarioError(f"{where}.faults.{name} = {getattr(f, name)}: allowed [0, 1]")
+    if isinstance(spec, CameraSpec):
+        check(8 <= spec.width_px <= 4096, "width_px", "allowed 8 to 4096")
+        check(8 <= spec.height_px <= 4096, "height_px", "allowed 8 to 4096")
+        check(0 < spec.fov_x_deg < 180, "fov_x_deg", "allowed 0 < fov_x_deg < 180")
+        check(0 < spec.fov_y_deg < 180, "fov_y_deg", "allowed 0 < fov_y_deg < 180")
+        check(0 < spec.min_range_m < spec.max_range_m, "min_range_m", "need 0 < min < max_range_m")
+    else:
+        check(0 < spec.fov_deg <= 360, "fov_deg", "allowed 0 < fov_deg <= 360")
+        check(0.05 <= spec.resolution_deg <= 2, "resolution_deg", "allowed 0.05 to 2")
+        check(0.05 <= spec.height_m <= 1.0, "height_m", "allowed 0.05 to 1.0")
+
+
+CELL_DIR = SCENARIO_DIR / "cells"
+CELL_KEYS = ("sensing", "walls", "obstacles", "description")
+
+
+def _with_cell(table: dict[str, Any]) -> dict[str, Any]:
+    """A scenario naming ``cell = "<name>"`` takes the cell's sensors, walls and obstacles from
+    ``scenarios/cells/<name>.toml``; its own ``[sensing]`` keys override the cell's."""
+    name = table.pop("cell")
+    path = CELL_DIR / f"{name}.toml"
+    if not isinstance(name, str) or not path.exists():
+        names = ", ".join(sorted(p.stem for p in CELL_DIR.glob("*.toml")))
+        raise ScenarioError(f"cell = {name!r}: no such cell; available: {names}")
+    try:
+        cell = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(f"cells/{path.name}: invalid TOML ({err})") from err
+    for key in cell:
+        if key not in CELL_KEYS:
+            raise ScenarioError(f"cells/{path.name}: {key}: unknown key; allowed {', '.join(CELL_KEYS)}")
+    out = dict(table)
+    sensing = {**cell.get("sensing", {}), **table.get("sensing", {})}
+    if sensing:
+        out["sensing"] = sensing
+    for key in ("walls", "obstacles"):
+        out[key] = list(cell.get(key, [])) + list(table.get(key, []))
+    return out
+
+
 def parse_scenario(table: dict[str, Any], source: str = "") -> Scenario:
+    table = dict(table)
+    if "cell" in table:
+        table = _with_cell(table)
     expect = table.pop("expect", {})
     if not isinstance(expect, dict):
         raise ScenarioError("expect: expected a table")
+    sensors: tuple[SensorSpec, ...] = ()
+    if isinstance(table.get("sensing"), dict) and "sensors" in table["sensing"]:
+        table["sensing"] = dict(table["sensing"])
+        sensors = _parse_sensors(table["sensing"].pop("sensors"), "sensing.sensors")
     scenario = _build(Scenario, {**table}, "")
-    scenario = dataclasses.replace(scenario, expect=dict(expect), source_path=source)
+    sensing = dataclasses.replace(scenario.sensing, sensors=sensors)
+    scenario = dataclasses.replace(
+        scenario, sensing=sensing, expect=dict(expect), source_path=source
+    )
     _validate(scenario)
     return scenario
 

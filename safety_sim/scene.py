@@ -9,6 +9,8 @@ controller does.
 
 from __future__ import annotations
 
+import math
+
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +40,7 @@ class BoxObstacle:
 
     pos_m: tuple[float, float, float]
     half_size_m: tuple[float, float, float]
+    yaw_rad: float = 0.0  # about z: walls and fences at any angle
 
 
 @dataclass(frozen=True)
@@ -181,6 +184,7 @@ def build_mjcf(config: SceneConfig) -> mjcf.RootElement:
             type="box",
             pos=list(box.pos_m),
             size=list(box.half_size_m),
+            quat=[math.cos(box.yaw_rad / 2), 0.0, 0.0, math.sin(box.yaw_rad / 2)],
             rgba=[0.5, 0.5, 0.6, 1],
             group=GROUP_WORLD,
             contype=0,

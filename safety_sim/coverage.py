@@ -1,0 +1,117 @@
+"""``safety_sim coverage SCENARIO``: what the cell's sensors see of the empty cell.
+
+The humans are taken out of the cell, the robot stands at the task's start, and each sensor
+takes one frame. The verdict compares the distance from the workspace circle to the nearest
+possibly occupied accessible cell, d_0, with what a full-speed stop needs:
+
+    d_full = v_h (t_stop,max + dt + t_acq + T_tick)
+
+(t_stop,max = Eq. (3) at Table I's top speeds, 0.295 s; T_tick the fusion period, the age a
+reading reaches under the ``held`` rule). ``full speed``: d_0 >= d_full; ``slowed``: 0 < d_0 <
+d_full (Eq. (5) lets the joints move, slower); ``stopped``: d_0 = 0, the robot cannot work in
+this cell at all. The robot's own shadow moves with it, so this is the verdict at the start pose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from safety_sim.braking import PANDA_LIMITS, stopping_time
+from safety_sim.sensing.occupancy import fuse, separation_to_occupied
+
+
+@dataclass(frozen=True)
+class Coverage:
+    """The empty cell's coverage: masks over the grid (ny*nx,) and the verdict."""
+
+    seen_free: np.ndarray
+    possibly_occupied: np.ndarray  # accessible and not seen free, outside the circle
+    inaccessible: np.ndarray
+    d0_m: float
+    d_full_m: float
+    verdict: str
+    nearest_xy_m: np.ndarray | None
+
+    def line(self, name: str) -> str:
+        return (
+            f"coverage {name}: {self.verdict} (nearest possibly occupied space {self.d0_m:.2f} m "
+            f"from the workspace circle; full speed needs {self.d_full_m:.2f} m)"
+        )
+
+
+def empty_cell_coverage(loop: Any) -> Coverage:
+    """Coverage of a ClosedLoop's sensors (a SensorSuite) with every human out of the cell."""
+    suite = loop.source
+    sim, model = loop.sim, loop.scene.model
+    sim.reset(loop.q0_rad, loop.human_poses(0.0))
+    data = sim.data
+    data.mocap_pos[:, 0] += 1000.0  # far outside every sensor's range
+    mujoco.mj_forward(model, data)
+    rng = np.random.default_rng(0)
+    cells = suite.cells
+    views = [fs.view(s.capture(data, rng)) for fs, s in zip(suite.free_space, suite.sensors)]
+    occupied = fuse(views, float(data.time), loop.scenario.controller.v_h_m_s, cells)
+    d0, i = separation_to_occupied(cells, occupied, suite.config.cap_m)
+    c = loop.scenario.controller
+    t_stop = stopping_time(PANDA_LIMITS.qd_max_rad_s, PANDA_LIMITS)
+    d_full = c.v_h_m_s * (t_stop + loop.dt_s + suite.latency_s + 1.0 / suite.rate_hz)
+    verdict = "full speed" if d0 >= d_full else ("slowed" if d0 > 0.0 else "stopped")
+    outside = cells.ring_m > 0.0
+    return Coverage(
+        seen_free=~occupied & outside,
+        possibly_occupied=occupied & cells.accessible & outside,
+        inaccessible=~cells.accessible & outside,
+        d0_m=float(d0),
+        d_full_m=float(d_full),
+        verdict=verdict,
+        nearest_xy_m=None if i < 0 else suite.grid.centers()[i],
+    )
+
+
+def plot_coverage(loop: Any, cov: Coverage, path: Path) -> Path:
+    """Top view PNG: seen free (white), possibly occupied accessible (red), inaccessible
+    (grey), the workspace circle, the sensors and the nearest possibly occupied point."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    suite = loop.source
+    g = suite.grid
+    img = np.ones((g.ny * g.nx, 3))
+    img[cov.inaccessible] = (0.6, 0.6, 0.6)
+    img[cov.possibly_occupied] = (0.9, 0.3, 0.3)
+    img[suite.cells.ring_m <= 0.0] = (0.85, 0.9, 1.0)
+    extent = (g.x0_m, g.x0_m + g.nx * g.cell_m, g.y0_m, g.y0_m + g.ny * g.cell_m)
+    fig, ax = plt.subplots(figsize=(7, 7))
+    ax.imshow(img.reshape(g.ny, g.nx, 3), origin="lower", extent=extent, interpolation="nearest")
+    ws = loop.workspace
+    ax.add_patch(plt.Circle(tuple(ws.center_xy_m), ws.radius_m, fill=False, color="b", lw=1.5))
+    for w in loop.scenario.walls:
+        ax.plot([w.from_m[0], w.to_m[0]], [w.from_m[1], w.to_m[1]], "k-", lw=3)
+    for s in suite.sensors:
+        ax.plot(s.origin_m[0], s.origin_m[1], "g^" if s.spec.kind == "camera" else "gs", ms=10)
+        ax.annotate(s.spec.name, s.origin_m[:2], textcoords="offset points", xytext=(6, 6))
+    if cov.nearest_xy_m is not None:
+        ax.plot(*cov.nearest_xy_m, "mo", ms=8)
+        c = np.asarray(ws.center_xy_m)
+        u = (cov.nearest_xy_m - c) / max(np.linalg.norm(cov.nearest_xy_m - c), 1e-9)
+        p0 = c + u * ws.radius_m
+        ax.plot([p0[0], cov.nearest_xy_m[0]], [p0[1], cov.nearest_xy_m[1]], "m--")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(
+        f"{loop.scenario.name}: {cov.verdict}\nd0 = {cov.d0_m:.2f} m (full speed needs "
+        f"{cov.d_full_m:.2f} m); red: possibly occupied, grey: inaccessible",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

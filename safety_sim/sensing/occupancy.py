@@ -1,0 +1,453 @@
+"""Unseen space is occupied: free space from sensor rays on a floor grid, fused over sensors.
+
+The grid: square cells of side ``s`` (default 5 cm) over the floor. A cell is **seen free** by a
+sensor when that sensor's rays show that no part of a person can be in the cell's column; every
+other cell is **possibly occupied**. The separation is the distance from the workspace circle to
+the nearest possibly occupied cell that a person can reach (:class:`CellMap`).
+
+Depth camera: a column is the stack of sample points at the cell centre at heights
+``0.05, 0.10, ..., 1.95 m`` (the slab a person can occupy). A sample at depth z on pixel i is seen
+free when the pixel's ray returns at a depth greater than ``z + tol(z)`` (or returns nothing within
+range); a column is free when *all* its samples are in the field of view, within range, and free.
+Beyond its hit a ray is blind, so everything behind a person, the robot, a wall or an obstacle,
+out of the field of view or out of range stays possibly occupied. A return lost to a fault (NaN)
+frees nothing.
+
+Laser scanner: a cell at the scan height is free of *legs* when every beam that crosses the cell
+returns beyond it. A person seen only at the legs may reach farther: the scanner's footprint set
+is the leg set grown by the intrusion distance ``C = max(0.85, 1.2 - 0.4 H)`` m of ISO 13855
+(H the scan height [m]; 1.12 m at 0.2 m), which bounds the human's reach (arm's length plus the
+leg offset, about 1.0 m for the capsule human).
+
+Why it is conservative (the argument the tests check against ground truth):
+- A sample inside a body part is never free: the pixel's ray (within half a pixel, < 6 mm at
+  4.5 m, of the sample) meets the body before the sample. The human's thinnest part (forearm,
+  radius 45 mm) always contains samples: with 5 cm spacing in x, y and z, some sample layer lies
+  within 25 mm of the part's axis height, where its cross-section is >= 74 mm wide and so holds a
+  lattice point. Every point of the part's footprint is then within r + s/sqrt(2) (< 8 cm) of a
+  possibly occupied cell centre; the fusion grows every possibly occupied set by one cell
+  diagonal ``s sqrt 2`` and the distance query subtracts the half diagonal ``s / sqrt 2``
+  (together 10.6 cm at s = 5 cm: the price of the resolution in the margin, ~66 ms at v_h).
+- Fusion (a place is free if some sensor saw it free recently enough): with ``t_k`` sensor k's
+  newest frame and ``t_new`` the newest of all, sensor k's possibly occupied set is grown by
+  ``v_h (t_new - t_k)`` (a person may have walked that far into its free space since) before the
+  intersection; the monitor's timing rule (Eq. 4) then ages the fused reading from ``t_new``.
+  Growth uses an 8-neighbour chamfer distance, which overestimates the Euclidean one by at most
+  a factor 1.0824, so the radius is scaled by that factor (a superset of the Euclidean growth).
+- Walls and tall obstacles are not passed (nor reached through or over, :mod:`safety_sim.cell`):
+  the distance of a possibly occupied cell is a lower bound of the walking distance from the
+  circle (:class:`CellMap`), so space behind a closed fence does not count, and a person behind a
+  fence counts by the way around it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+
+from safety_sim.cell import Box2D
+from safety_sim.sensing.sensors import DepthCamera, LaserScanner, RayFrame, RaySensor
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+CHAMFER_FACTOR = 1.0824  # max of (1, sqrt 2)-chamfer / Euclidean distance
+SAMPLE_HEIGHTS_M = np.round(np.arange(0.05, 1.951, 0.05), 6)
+LOW_SLAB_TOP_M = 1.0  # a camera's low tier: legs, pelvis, lower torso
+WALL_BAND_M = 0.15  # next to walls standing evidence is not trusted (CellMap.standable)
+FREE_TOL_M = 0.03  # a return must lie this far beyond a sample (+ 3 sigma of the noise)
+
+
+def iso13855_intrusion_m(height_m: float) -> float:
+    """ISO 13855 intrusion distance C [m] for a horizontal detection plane at ``height_m``."""
+    return max(0.85, 1.2 - 0.4 * height_m)
+
+
+@dataclass(frozen=True)
+class FloorGrid:
+    """Cells of side ``cell_m`` [m]; cell (iy, ix) spans x0 + ix s .. x0 + (ix + 1) s."""
+
+    x0_m: float = -5.0
+    y0_m: float = -5.0
+    cell_m: float = 0.05
+    nx: int = 200
+    ny: int = 200
+
+    @staticmethod
+    def around(center_xy_m: FloatArray, half_m: float, cell_m: float = 0.05) -> FloorGrid:
+        """A square grid of half side ``half_m`` [m] centred on a point."""
+        n = int(math.ceil(2.0 * half_m / cell_m))
+        return FloorGrid(
+            float(center_xy_m[0]) - n * cell_m / 2, float(center_xy_m[1]) - n * cell_m / 2,
+            cell_m, n, n,
+        )  # fmt: skip
+
+    def centers(self) -> FloatArray:
+        """Cell centres [m], shape (ny * nx, 2), row-major (index iy * nx + ix)."""
+        xs = self.x0_m + (np.arange(self.nx) + 0.5) * self.cell_m
+        ys = self.y0_m + (np.arange(self.ny) + 0.5) * self.cell_m
+        gx, gy = np.meshgrid(xs, ys)
+        return np.column_stack([gx.ravel(), gy.ravel()])
+
+    def index_of(self, xy_m: FloatArray) -> IntArray:
+        """Flat indices of the cells holding points (N, 2), -1 outside."""
+        p = np.atleast_2d(np.asarray(xy_m, float))
+        ix = np.floor((p[:, 0] - self.x0_m) / self.cell_m).astype(np.int64)
+        iy = np.floor((p[:, 1] - self.y0_m) / self.cell_m).astype(np.int64)
+        ok = (ix >= 0) & (ix < self.nx) & (iy >= 0) & (iy < self.ny)
+        return np.where(ok, iy * self.nx + ix, -1)
+
+
+@dataclass(frozen=True)
+class CellMap:
+    """The static facts of a cell on the grid.
+
+    Attributes:
+        grid: the floor grid.
+        ring_m: Euclidean distance of each cell centre from the workspace circle [m] (ny*nx,),
+            negative inside.
+        reach_m: a lower bound of the walking distance from the circle to each cell centre [m]
+            (ny*nx,): the larger of ``ring_m`` and the geodesic distance around the blocking
+            boxes (8-neighbour path length / 1.0824, minus one cell diagonal for the corners a
+            path may cut); inf where no path leads from outside the cell or a person's start
+            (behind closed walls, in a pocket between walls and the circle): a person there
+            cannot reach the robot.
+        accessible: cells with a finite ``reach_m``.
+        passable: cells a reach may pass, not in a blocking box (grown by half a cell diagonal)
+            nor in the workspace circle (reaching into it is an entry), or None when the cell
+            has no blocking box.
+        standable: where a person's standing evidence counts (ny*nx,): accessible, outside the
+            circle, and more than ``WALL_BAND_M`` from a blocking box. Next to a surface no
+            sensor can show a cell free (its returns end there, at grazing incidence even
+            more), yet a person's centre keeps the body radius (0.15 m) from a wall and the
+            legs lie within 0.16 m of it, so a leg always shows outside the band; the reach
+            is lengthened by the band.
+    """
+
+    grid: FloorGrid
+    ring_m: FloatArray
+    reach_m: FloatArray
+    accessible: BoolArray
+    passable: BoolArray | None
+    standable: BoolArray
+
+    @staticmethod
+    def build(
+        grid: FloorGrid,
+        circle_center_xy_m: FloatArray,
+        circle_radius_m: float,
+        blocking: tuple[Box2D, ...] = (),
+        seeds_xy_m: FloatArray | None = None,
+    ) -> CellMap:
+        xy = grid.centers()
+        ring = np.linalg.norm(xy - np.asarray(circle_center_xy_m, float), axis=1) - circle_radius_m
+        half_diag = grid.cell_m / math.sqrt(2.0)
+        # A blocking box is grown by half a cell diagonal so that a thin fence has no diagonal
+        # gaps on the grid; the path may then be longer than the truth by that much at each end
+        # it turns around, covered by the one-diagonal margin.
+        clearance = np.full(len(xy), np.inf)
+        for box in blocking:
+            clearance = np.minimum(clearance, box.signed_distance(xy))
+        passable = clearance > half_diag
+        # People come from outside the cell (the grid's border) or start where a script puts
+        # them; a pocket closed by walls and the circle is reached by no one.
+        outside = passable & (ring > 0.0)
+        labels, _ = ndimage.label(outside.reshape(grid.ny, grid.nx), structure=np.ones((3, 3)))
+        lab = labels.ravel()
+        edge = np.zeros((grid.ny, grid.nx), dtype=bool)
+        edge[0, :] = edge[-1, :] = edge[:, 0] = edge[:, -1] = True
+        keep = set(lab[edge.ravel()].tolist())
+        if seeds_xy_m is not None and len(seeds_xy_m):
+            idx = grid.index_of(seeds_xy_m)
+            keep |= set(lab[idx[idx >= 0]].tolist())
+        keep.discard(0)
+        reached = np.isin(lab, sorted(keep))
+        seed = np.where(reached & (ring <= grid.cell_m), np.maximum(ring, 0.0), np.inf)
+        geo = geodesic_distance(reached, seed, grid.ny, grid.nx, grid.cell_m)
+        lower = geo / CHAMFER_FACTOR - math.sqrt(2.0) * grid.cell_m
+        reach = np.where(np.isfinite(geo), np.maximum(ring, lower), np.inf)
+        accessible = np.isfinite(reach)
+        standable = accessible & (ring > 0.0) & (clearance > WALL_BAND_M)
+        reach_passable = passable & (ring > 0.0) if blocking else None
+        return CellMap(grid, ring, reach, accessible, reach_passable, standable)
+
+
+@numba.njit(cache=True)
+def geodesic_distance(
+    passable: BoolArray, seed: FloatArray, ny: int, nx: int, cell_m: float
+) -> FloatArray:
+    """8-neighbour path length [m] from the seeded cells (their ``seed`` value, inf elsewhere)
+    through ``passable`` cells, by chamfer sweeps repeated until nothing changes."""
+    d = seed.copy()
+    diag = math.sqrt(2.0) * cell_m
+    changed = True
+    while changed:
+        changed = False
+        for sweep in range(2):
+            for jy in range(ny):
+                iy = jy if sweep == 0 else ny - 1 - jy
+                for jx in range(nx):
+                    ix = jx if sweep == 0 else nx - 1 - jx
+                    i = iy * nx + ix
+                    if not passable[i]:
+                        continue
+                    best = d[i]
+                    for dy in range(-1, 2):
+                        for dx in range(-1, 2):
+                            if dx == 0 and dy == 0:
+                                continue
+                            y, x = iy + dy, ix + dx
+                            if 0 <= y < ny and 0 <= x < nx:
+                                w = cell_m if dx == 0 or dy == 0 else diag
+                                if d[y * nx + x] + w < best:
+                                    best = d[y * nx + x] + w
+                    if best < d[i]:
+                        d[i] = best
+                        changed = True
+    return d
+
+
+@numba.njit(cache=True)
+def chamfer_distance(occupied: BoolArray, ny: int, nx: int, cell_m: float) -> FloatArray:
+    """Distance [m] from each cell centre to the nearest ``occupied`` cell centre (ny*nx,), by the
+    two-pass (1, sqrt 2) chamfer: >= the Euclidean distance, <= 1.0824 times it; inf if none."""
+    d = np.where(occupied, 0.0, np.inf)
+    diag = math.sqrt(2.0) * cell_m
+    for iy in range(ny):
+        for ix in range(nx):
+            i = iy * nx + ix
+            best = d[i]
+            if ix > 0:
+                best = min(best, d[i - 1] + cell_m)
+            if iy > 0:
+                best = min(best, d[i - nx] + cell_m)
+                if ix > 0:
+                    best = min(best, d[i - nx - 1] + diag)
+                if ix < nx - 1:
+                    best = min(best, d[i - nx + 1] + diag)
+            d[i] = best
+    for iy in range(ny - 1, -1, -1):
+        for ix in range(nx - 1, -1, -1):
+            i = iy * nx + ix
+            best = d[i]
+            if ix < nx - 1:
+                best = min(best, d[i + 1] + cell_m)
+            if iy < ny - 1:
+                best = min(best, d[i + nx] + cell_m)
+                if ix < nx - 1:
+                    best = min(best, d[i + nx + 1] + diag)
+                if ix > 0:
+                    best = min(best, d[i + nx - 1] + diag)
+            d[i] = best
+    return d
+
+
+@numba.njit(cache=True)
+def _camera_free(
+    dist: FloatArray, cells: IntArray, pix: IntArray, depth: FloatArray, tol: FloatArray,
+    n_low: int, n_cells: int,
+) -> tuple[BoolArray, BoolArray]:  # fmt: skip
+    """Per cell: all samples free (the whole slab) and the lowest ``n_low`` free. Samples go up
+    from the floor; -1 marks one out of view or out of range (not free)."""
+    full = np.zeros(n_cells, dtype=np.bool_)
+    low = np.zeros(n_cells, dtype=np.bool_)
+    for c in range(cells.shape[0]):
+        k_bad = pix.shape[1]
+        for k in range(pix.shape[1]):
+            p = pix[c, k]
+            if p < 0 or not dist[p] > depth[c, k] + tol[c, k]:  # NaN: a lost return frees nothing
+                k_bad = k
+                break
+        full[cells[c]] = k_bad == pix.shape[1]
+        low[cells[c]] = k_bad >= n_low
+    return full, low
+
+
+@numba.njit(cache=True)
+def _scanner_free(
+    dist: FloatArray, cells: IntArray, beam0: IntArray, beam1: IntArray, far: FloatArray,
+    tol: float, n_cells: int,
+) -> BoolArray:  # fmt: skip
+    """Per cell: every beam beam0..beam1 (inclusive) returns beyond the cell's far side."""
+    free = np.zeros(n_cells, dtype=np.bool_)
+    for c in range(cells.shape[0]):
+        ok = beam1[c] >= beam0[c]
+        for i in range(beam0[c], beam1[c] + 1):
+            if not dist[i] > far[c] + tol:
+                ok = False
+                break
+        free[cells[c]] = ok
+    return free
+
+
+class FreeSpace:
+    """What one sensor's frame says about where a person may be, per cell.
+
+    Two tiers, as ISO 13855 treats detection zones: a cell whose whole slab (0.05-1.95 m) is
+    seen free holds no part of a person; a cell seen free only up to a height H holds nobody
+    *standing* there, but someone standing within the intrusion distance C(H) may reach over
+    it (:func:`fuse` combines the tiers of all sensors). A camera has both tiers
+    (H = ``LOW_SLAB_TOP_M``: its low columns are seen where the tops are out of view); a
+    scanner only the low one (H its scan height; nothing is whole-slab free).
+    """
+
+    def __init__(self, sensor: RaySensor, grid: FloorGrid) -> None:
+        self.sensor, self.grid = sensor, grid
+        self.n_cells = grid.nx * grid.ny
+        xy = grid.centers()
+        if isinstance(sensor, DepthCamera):
+            self.reach_m = iso13855_intrusion_m(LOW_SLAB_TOP_M)
+            self._camera(sensor, xy)
+        elif isinstance(sensor, LaserScanner):
+            self.reach_m = iso13855_intrusion_m(sensor.spec.height_m)
+            self._scanner(sensor, xy)
+        else:
+            raise TypeError(f"no free-space model for {type(sensor).__name__}")
+
+    def _camera(self, cam: DepthCamera, xy: FloatArray) -> None:
+        spec = cam.spec
+        nh = len(SAMPLE_HEIGHTS_M)
+        pts = np.empty((len(xy), nh, 3))
+        pts[:, :, :2] = xy[:, None, :]
+        pts[:, :, 2] = SAMPLE_HEIGHTS_M[None, :]
+        u, v, z = cam.project(pts.reshape(-1, 3))
+        w, h = spec.width_px, spec.height_px
+        with np.errstate(invalid="ignore"):
+            ok = (z >= spec.min_range_m) & (z <= spec.max_range_m)
+            ok &= (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        ok = ok.reshape(len(xy), nh)
+        self.n_low = int(np.sum(SAMPLE_HEIGHTS_M <= LOW_SLAB_TOP_M + 1e-9))
+        cand = np.flatnonzero(ok[:, : self.n_low].all(axis=1))
+        ui = np.floor(np.nan_to_num(u.reshape(len(xy), nh)[cand])).astype(np.int64)
+        vi = np.floor(np.nan_to_num(v.reshape(len(xy), nh)[cand])).astype(np.int64)
+        self.cells = cand.astype(np.int64)
+        self.pix = np.where(ok[cand], vi * w + ui, -1)
+        self.depth = np.ascontiguousarray(z.reshape(len(xy), nh)[cand])
+        sigma = spec.faults.noise_std_at_1m_m * self.depth**2
+        self.tol = FREE_TOL_M + 3.0 * sigma
+
+    def _scanner(self, sc: LaserScanner, xy: FloatArray) -> None:
+        spec = sc.spec
+        d = xy - sc.origin_m[:2]
+        rng = np.linalg.norm(d, axis=1)
+        half_diag = self.grid.cell_m / math.sqrt(2.0)
+        far = rng + half_diag
+        ang = np.degrees(np.arctan2(d[:, 1], d[:, 0]))
+        rel = (ang - (spec.heading_deg - spec.fov_deg / 2.0)) % 360.0
+        half_w = np.degrees(np.arcsin(np.clip(half_diag / np.maximum(rng, 1e-9), 0.0, 1.0)))
+        # beams that may cross the cell: within its angular half-width, one beam of slack
+        i0 = np.floor((rel - half_w) / spec.resolution_deg).astype(np.int64)
+        i1 = np.ceil((rel + half_w) / spec.resolution_deg).astype(np.int64)
+        ok = (rng > 2.0 * half_diag) & (far <= spec.max_range_m)
+        ok &= (i0 >= 0) & (i1 < sc.shape[1]) & (rel + half_w <= spec.fov_deg)
+        cand = np.flatnonzero(ok)
+        self.cells = cand.astype(np.int64)
+        self.beam0, self.beam1 = i0[cand], i1[cand]
+        self.far = far[cand]
+        self.tol_m = FREE_TOL_M + 3.0 * spec.faults.noise_std_at_1m_m
+
+    def view(self, frame: RayFrame) -> SensorView:
+        """The frame as a :class:`SensorView`."""
+        full, low = self.tiers(frame)
+        return SensorView(frame.t_capture_s, full, low, self.reach_m)
+
+    def tiers(self, frame: RayFrame) -> tuple[BoolArray, BoolArray]:
+        """Cells this frame sees free over the whole slab, and up to the low tier (ny*nx,)."""
+        n = self.n_cells
+        if frame.dropped:
+            return np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        dist = np.ascontiguousarray(frame.dist.ravel())
+        if isinstance(self.sensor, DepthCamera):
+            return _camera_free(dist, self.cells, self.pix, self.depth, self.tol, self.n_low, n)
+        low = _scanner_free(dist, self.cells, self.beam0, self.beam1, self.far, self.tol_m, n)
+        return np.zeros(n, dtype=bool), low
+
+
+def grow_by_one(mask: BoolArray, ny: int, nx: int) -> BoolArray:
+    """The cells within one cell (8-neighbourhood) of ``mask`` (ny*nx,)."""
+    m = mask.reshape(ny, nx)
+    out = m.copy()
+    out[1:, :] |= m[:-1, :]
+    out[:-1, :] |= m[1:, :]
+    rows = out.copy()
+    out[:, 1:] |= rows[:, :-1]
+    out[:, :-1] |= rows[:, 1:]
+    return out.ravel()
+
+
+@dataclass(frozen=True)
+class SensorView:
+    """One sensor's newest frame as free space: captured at ``t_s`` [s], the cells seen free
+    over the whole slab and up to its low tier (ny*nx,), and that tier's reach C [m]."""
+
+    t_s: float
+    full: BoolArray
+    low: BoolArray
+    reach_m: float
+
+
+def _grow(mask: BoolArray, radius_m: float, grid: FloorGrid) -> BoolArray:
+    """``mask`` grown by ``radius_m`` plus one cell diagonal (the resolution's rounding)."""
+    if radius_m <= 0.0:
+        return grow_by_one(mask, grid.ny, grid.nx)
+    d = chamfer_distance(mask, grid.ny, grid.nx, grid.cell_m)
+    return d <= CHAMFER_FACTOR * radius_m + math.sqrt(2.0) * grid.cell_m + 1e-9
+
+
+def fuse(views: list[SensorView], t_new_s: float, v_h_m_s: float, cells: CellMap) -> BoolArray:
+    """The possibly occupied cells (ny*nx,) given every sensor's newest view.
+
+    A place is free if some sensor saw it free recently enough: each sensor's not-free sets are
+    grown by ``v_h (t_new - t_k)`` (a person may have walked that far into its free space since)
+    and one cell diagonal, then intersected over the sensors:
+
+    - a person may *stand* where no sensor saw the low tier free (and a person can stand:
+      :attr:`CellMap.accessible`, outside the circle);
+    - a cell no sensor saw free over the whole slab is possibly occupied if it lies within
+      reach C of such a standing place, C being the smallest reach among the sensors that saw
+      the cell's low tier free (the higher the tier seen free, the less a person can reach over
+      it), around walls, not through them; a cell no sensor saw free at all is a standing place.
+    """
+    grid = cells.grid
+    n = grid.nx * grid.ny
+    standing = cells.standable.copy()
+    not_full = np.ones(n, dtype=bool)
+    # where no sensor saw the low tier free the cell is a standing place if it is standable; if
+    # not (next to a wall), the standing evidence of whoever is there lies within the wall band
+    # (CellMap.standable), and any sensor's reach covers it
+    reach = np.full(n, max(v.reach_m for v in views))
+    for v in views:
+        age_m = v_h_m_s * max(t_new_s - v.t_s, 0.0)
+        not_low = _grow(~v.low, age_m, grid)
+        standing &= not_low
+        not_full &= _grow(~v.full, age_m, grid)
+        reach = np.where(not_low, reach, np.minimum(reach, v.reach_m))
+    if cells.passable is None:
+        near = chamfer_distance(standing, grid.ny, grid.nx, grid.cell_m)
+    else:
+        near = geodesic_distance(
+            cells.passable, np.where(standing, 0.0, np.inf), grid.ny, grid.nx, grid.cell_m
+        )
+        reach = reach + WALL_BAND_M
+    return not_full & (near <= CHAMFER_FACTOR * reach + math.sqrt(2.0) * grid.cell_m + 1e-9)
+
+
+def separation_to_occupied(
+    cells: CellMap, occupied: BoolArray, cap_m: float
+) -> tuple[float, int]:
+    """d_s [m]: from the workspace circle to the nearest possibly occupied accessible cell
+    outside it (the walking distance's lower bound ``reach_m``), minus half a cell diagonal (a cell's points lie that far from its centre),
+    clipped to [0, cap_m]; and that cell's flat index (-1 if none within the cap)."""
+    mask = occupied & cells.accessible & (cells.ring_m > 0.0)
+    if not mask.any():
+        return cap_m, -1
+    ring = np.where(mask, cells.reach_m, np.inf)
+    i = int(np.argmin(ring))
+    d = float(ring[i]) - cells.grid.cell_m / math.sqrt(2.0)
+    return min(max(d, 0.0), cap_m), i

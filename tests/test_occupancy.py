@@ -1,0 +1,177 @@
+"""Unseen space is occupied: the free-space rule against the simulator's ground truth.
+
+The safety property: wherever a person really is (their capsules' footprint), the fused
+possibly occupied set covers it. Checked on many poses in every library cell, with a negative
+twin (frames taken without the person) that shows the check catches a missed person.
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from safety_sim.cell import BODY_RADIUS_M, WallSpec, blocking_boxes, wall_box
+from safety_sim.ground_truth import footprint_outline_xy, human_capsules
+from safety_sim.human import HumanMotion, HumanScript, Phase
+from safety_sim.runner import ClosedLoop
+from safety_sim.scenario import load_scenario
+from safety_sim.sensing.occupancy import (
+    CHAMFER_FACTOR,
+    CellMap,
+    FloorGrid,
+    chamfer_distance,
+    fuse,
+    iso13855_intrusion_m,
+)
+from safety_sim.sensing.rays import enclosing_capsule
+
+CELLS = ["paper_fig5_approach", "cell_scanners", "cell_camera_scanners", "cell_two_cameras"]
+
+
+def test_enclosing_capsule_contains_every_vertex():
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        v = rng.normal(size=(200, 3)) * rng.uniform(0.02, 0.3, size=3)
+        a, b, r = enclosing_capsule(v)
+        ab = b - a
+        t = np.clip(((v - a) @ ab) / max(ab @ ab, 1e-12), 0.0, 1.0)
+        dist = np.linalg.norm(v - (a + t[:, None] * ab), axis=1)
+        assert dist.max() <= r + 1e-9
+
+
+def test_chamfer_distance_brackets_the_euclidean_one():
+    rng = np.random.default_rng(2)
+    occ = rng.random((60, 70)) < 0.01
+    d = chamfer_distance(occ.ravel(), 60, 70, 0.05)
+    exact = ndimage.distance_transform_edt(~occ) * 0.05
+    assert np.all(d >= exact.ravel() - 1e-9)
+    assert np.all(d <= CHAMFER_FACTOR * exact.ravel() + 1e-9)
+
+
+def test_walking_distance_goes_around_a_wall():
+    grid = FloorGrid.around(np.zeros(2), 3.0)
+    wall = WallSpec((1.0, -2.0), (1.0, 2.0))
+    cells = CellMap.build(grid, np.zeros(2), 0.5, blocking_boxes((wall,), ()))
+    behind = grid.index_of(np.array([[1.3, 0.0]]))[0]
+    # straight: 0.8 m; around the wall's end: at least 2 * sqrt(1^2 + 2^2) - 0.5 - slack
+    assert cells.ring_m[behind] == pytest.approx(0.8, abs=0.04)
+    assert cells.reach_m[behind] > 3.0
+    # a closed fence: nothing behind it can reach the robot
+    box = [WallSpec((-1.0, -1.0), (1.0, -1.0)), WallSpec((1.0, -1.0), (1.0, 1.0)),
+           WallSpec((1.0, 1.0), (-1.0, 1.0)), WallSpec((-1.0, 1.0), (-1.0, -1.0))]  # fmt: skip
+    closed = CellMap.build(grid, np.zeros(2), 0.5, blocking_boxes(tuple(box), ()))
+    inside, outside = grid.index_of(np.array([[0.7, 0.0], [2.0, 0.0]]))
+    assert not closed.accessible[outside]
+    assert not closed.accessible[inside]  # nobody comes in: the room is the robot's
+    # ... unless a person starts in it
+    seeded = CellMap.build(grid, np.zeros(2), 0.5, blocking_boxes(tuple(box), ()),
+                           np.array([[0.7, 0.2]]))  # fmt: skip
+    assert seeded.accessible[inside] and not seeded.accessible[outside]
+
+
+def test_iso13855_intrusion_distance():
+    assert iso13855_intrusion_m(0.2) == pytest.approx(1.12)
+    assert iso13855_intrusion_m(1.0) == pytest.approx(0.85)
+
+
+@pytest.fixture(scope="module", params=CELLS)
+def loop(request):
+    return ClosedLoop(load_scenario(request.param))
+
+
+def test_cast_agrees_with_mj_multiray(loop):
+    """The one ray caster against MuJoCo's own on the whole frame: exact on the static scene
+    and the humans, never farther on the robot (its capsules enclose its meshes)."""
+    model, data = loop.scene.model, loop.sim.data
+    ix = loop.scene.index
+    loop.sim.reset(loop.q0_rad, _poses(1.6, 0.2, 200.0, (0.9, 0.3, 1.0)))
+    mujoco.mj_forward(model, data)
+    for sensor in loop.source.sensors:
+        t, g = sensor.cast(data)
+        n = len(sensor.rays)
+        dist, gid = np.empty(n), np.empty(n, dtype=np.int32)
+        groups = np.array([1, 1, 1, 1, 0, 0], dtype=np.uint8)  # world, human, robot visual+coll.
+        mujoco.mj_multiRay(model, data, sensor.origin_m, sensor.rays.ravel(), groups, 1, -1,
+                           gid, dist, None, n, mujoco.mjMAXVAL)  # fmt: skip
+        dist[(gid < 0) | (dist > sensor.max_range_m)] = np.inf
+        assert np.all(t <= dist + 1e-9), sensor.spec.name
+        robot = np.isin(gid, ix.robot_collision_geoms) | np.isin(gid, ix.robot_visual_geoms)
+        robot |= np.isin(g, ix.robot_collision_geoms)
+        same = ~robot & np.isfinite(dist)
+        assert np.allclose(t[same], dist[same], rtol=0, atol=1e-7), sensor.spec.name
+
+
+def _poses(x: float, y: float, heading_deg: float, target) -> dict:
+    script = HumanScript(
+        start_xy_m=(x, y),
+        heading_deg=heading_deg,
+        phases=(Phase(kind="reach", target_m=target, duration_s=1.0, arm="right"),),
+    )
+    return HumanMotion(script).body_poses(0.9, "human_")
+
+
+def _coverage_misses(loop, poses: dict, without_person: bool) -> tuple[int, int]:
+    """(outline points a person could be at, those not in the fused possibly occupied set)."""
+    suite, model, data = loop.source, loop.scene.model, loop.sim.data
+    loop.sim.reset(loop.q0_rad, poses)
+    mujoco.mj_forward(model, data)
+    caps = human_capsules(model, data, loop.scene.index.human_geoms[:11])
+    pts = np.concatenate([footprint_outline_xy(caps), caps.a_m[:, :2], caps.b_m[:, :2]])
+    if without_person:
+        data.mocap_pos[:, 0] += 1000.0
+        mujoco.mj_forward(model, data)
+    rng = np.random.default_rng(0)
+    views = [fs.view(s.capture(data, rng)) for fs, s in zip(suite.free_space, suite.sensors)]
+    fused = fuse(views, float(data.time), 1.6, suite.cells)
+    idx = suite.grid.index_of(pts)
+    idx = idx[idx >= 0]
+    relevant = suite.cells.accessible[idx] & (suite.cells.ring_m[idx] > 0.0)
+    return int(relevant.sum()), int((relevant & ~fused[idx]).sum())
+
+
+def _sample_poses(loop, n: int, seed: int) -> list[dict]:
+    """Standing poses around the robot, reaching somewhere, clear of walls and the circle."""
+    rng = np.random.default_rng(seed)
+    boxes = blocking_boxes(loop.scenario.walls, ())
+    r0 = loop.workspace.radius_m
+    out = []
+    while len(out) < n:
+        ang = rng.uniform(0, 2 * math.pi)
+        rad = rng.uniform(r0 + 0.35, 3.2)
+        x, y = rad * math.cos(ang), rad * math.sin(ang)
+        if any(b.signed_distance(np.array([[x, y]]))[0] < BODY_RADIUS_M + 0.1 for b in boxes):
+            continue
+        heading = math.degrees(ang) + 180.0 + rng.uniform(-90, 90)
+        reach = (x - 0.6 * math.cos(ang), y - 0.6 * math.sin(ang), rng.uniform(0.5, 1.5))
+        out.append(_poses(x, y, heading, reach))
+    return out
+
+
+def test_a_person_is_always_possibly_occupied(loop):
+    """Ground truth: every point of every sampled person's footprint (where a person can be)
+    lies in the fused possibly occupied set; negative twin: frames taken without the person
+    miss most of them in the seen space, so the check can fail."""
+    total = missed = total_twin = missed_twin = 0
+    for poses in _sample_poses(loop, 25, seed=11):
+        n, m = _coverage_misses(loop, poses, without_person=False)
+        total, missed = total + n, missed + m
+        n, m = _coverage_misses(loop, poses, without_person=True)
+        total_twin, missed_twin = total_twin + n, missed_twin + m
+    assert total > 200
+    assert missed == 0
+    assert missed_twin > 0.05 * total_twin
+
+
+def test_behind_the_paper_cells_fences_is_far_by_walking():
+    loop = ClosedLoop(load_scenario("paper_fig5_approach"))
+    cells = loop.source.cells
+    behind = loop.source.grid.index_of(np.array([[-1.5, 0.0], [-0.5, 1.5]]))
+    assert np.all(cells.ring_m[behind] < 1.0)  # near as the crow flies ...
+    assert np.all(cells.reach_m[behind] > 3.0)  # ... but a walk around the fences away
+    front = loop.source.grid.index_of(np.array([[2.0, 0.0]]))
+    assert cells.reach_m[front] == pytest.approx(cells.ring_m[front], abs=1e-9)
+    assert wall_box(loop.scenario.walls[0]).top_m == 2.0
