@@ -1,8 +1,8 @@
-"""``python -m safety_sim run|list|check|compare|sweep``.
+"""``python -m safety_sim run|list|check|compare|sweep|acceptance|bench``.
 
-``check``, ``compare`` and ``sweep`` run scenarios in worker processes (``--jobs``, default
-min(2, CPUs)); ``--sensing ground_truth`` swaps a camera scenario's depth camera for the cheap
-ground-truth separation source, for quick runs.
+``check``, ``compare``, ``sweep`` and ``acceptance`` run scenarios in worker processes
+(``--jobs``, default min(2, CPUs)); ``--sensing ground_truth`` swaps a camera scenario's depth
+camera for the cheap ground-truth separation source, for quick runs.
 """
 
 from __future__ import annotations
@@ -62,8 +62,24 @@ def _int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
 
 
+def _degrees(low: float, high: float, low_open: bool) -> Any:
+    """An argparse type: an angle [deg] in (low, high] (``low_open``) or [low, high]."""
+
+    def parse(text: str) -> float:
+        what = f"expected degrees in {'(' if low_open else '['}{low:g}, {high:g}], got {text!r}"
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(what) from None
+        if not (low < value if low_open else low <= value) or not value <= high:
+            raise argparse.ArgumentTypeError(what)
+        return value
+
+    return parse
+
+
 def _add_batch_options(p: argparse.ArgumentParser) -> None:
-    """--jobs, --duration, --sensing: shared by check, compare and sweep."""
+    """--jobs, --duration, --sensing: shared by check, compare, sweep and acceptance."""
     from safety_sim.parallel import default_jobs
     from safety_sim.scenario import SENSING_SOURCES
 
@@ -126,8 +142,37 @@ def build_parser() -> argparse.ArgumentParser:
         help="local: process pool; ray: $RAY_ADDRESS or a running cluster, else a local Ray",
     )
     sweep.add_argument("--mode", help="override controller.mode")
+    sweep.add_argument(
+        "--heading-range-deg",
+        type=_degrees(0.0, 360.0, low_open=False),
+        default=40.0,
+        help="width of the uniform range of the start and turn headings around the scenario's "
+        "(default 40: ±20°; 360: any)",
+    )
     sweep.add_argument("--out", type=Path, help="output directory (default runs/sweep-...)")
     _add_batch_options(sweep)
+
+    acc = sub.add_parser(
+        "acceptance", help="approaches at v_h from every direction against cells; unsafe counts"
+    )
+    acc.add_argument("scenarios", nargs="*", metavar="SCENARIO", help="cells: names or .toml")
+    acc.add_argument("--tag", help="the scenarios with this tag (e.g. cell)")
+    acc.add_argument(
+        "--kinds", help="comma-separated approach kinds (default radial,diagonal,reenter,second)"
+    )
+    acc.add_argument(
+        "--every-deg",
+        type=_degrees(0.0, 360.0, low_open=True),
+        default=10.0,
+        help="bearing step of the radial approaches (the others: max(this, 30)) [deg]",
+    )
+    acc.add_argument(
+        "--delays", type=_positive_int, default=1, help="entry times per approach (top-speed "
+        "windows of the task: the shuttle's forward and backward segments alternate)",
+    )  # fmt: skip
+    acc.add_argument("--mode", help="override controller.mode (none: the negative twin)")
+    acc.add_argument("--out", type=Path, help="output directory (default runs/acceptance-...)")
+    _add_batch_options(acc)
 
     bench = sub.add_parser("bench", help="controller and closed-loop speed, side by side")
     bench.add_argument("--duration", type=_positive_float, default=6.0, help="loop runs [s]")
@@ -305,15 +350,47 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from safety_sim.overrides import Overrides
     from safety_sim.scenario import load_scenario
     from safety_sim.sweep import format_report, run_sweep
+    from safety_sim.variants import VariantRanges
 
     overrides = Overrides(duration_s=args.duration, sensing_source=args.sensing, mode=args.mode)
     scenario = load_scenario(args.scenario)
     out = args.out or RUNS_DIR / f"sweep-{scenario.name}-{_stamp()}"
-    rep = run_sweep(scenario, args.n, args.seed, overrides, args.jobs, args.backend, out)
+    ranges = VariantRanges(heading_jitter_deg=args.heading_range_deg / 2)
+    rep = run_sweep(scenario, args.n, args.seed, overrides, args.jobs, args.backend, out, ranges)
     print(f"sweep {scenario.name}: seed {args.seed}, {overrides.describe()}")
     print(format_report(rep))
     print(f"  files: {out / 'sweep.json'}, {out / 'sweep.csv'}, {out / 'sweep_hist.png'}")
     return 1 if rep["unsafe"] or rep["crashed"] else 0
+
+
+def cmd_acceptance(args: argparse.Namespace) -> int:
+    from safety_sim.approaches import (
+        KINDS,
+        ApproachSettings,
+        format_cell,
+        parse_kinds,
+        run_acceptance,
+    )
+    from safety_sim.check import select_scenarios
+    from safety_sim.overrides import Overrides
+
+    if not args.scenarios and args.tag is None:
+        return _usage_error("acceptance: name a SCENARIO (a cell) or give --tag")
+    settings = ApproachSettings(
+        kinds=KINDS if args.kinds is None else parse_kinds(args.kinds),
+        every_deg=args.every_deg,
+        delays=args.delays,
+    )
+    overrides = Overrides(duration_s=args.duration, sensing_source=args.sensing, mode=args.mode)
+    cells = select_scenarios(args.scenarios, args.tag)
+    out = args.out or RUNS_DIR / f"acceptance-{_stamp()}"
+    doc = run_acceptance(cells, settings, overrides, args.jobs, out)
+    kinds = ",".join(settings.kinds)
+    print(f"acceptance: kinds {kinds}, every {settings.every_deg:g}°, {overrides.describe()}")
+    for name, rep in doc["cells"].items():
+        print(format_cell(name, rep["workspace_radius_m"], rep))
+    print(f"  runs: {out / 'acceptance.json'}")
+    return 1 if doc["failed"] else 0
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -334,6 +411,7 @@ def main(argv: list[str] | None = None) -> int:
         "check": cmd_check,
         "compare": cmd_compare,
         "sweep": cmd_sweep,
+        "acceptance": cmd_acceptance,
         "bench": cmd_bench,
     }
     try:

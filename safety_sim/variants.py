@@ -17,6 +17,10 @@ when every walk respects it. :func:`enforce_speed_limit` predicts each phase's p
 sampling the script and stretches a reach, retract or turn over ``v_h_margin`` · v_h (slows a
 walk over v_h), so variants respect v_h by construction; the run's ``human_respects_v_h`` stays
 the judge.
+
+:func:`footprint_distance_m`, :func:`peak_speed_m_s` and :func:`first_entry_s` predict a
+script's footprint and speed for whole time grids at once (``HumanMotion.pose_blocks``), for
+the acceptance generator (``safety_sim.approaches``).
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from safety_sim.errors import ScenarioError
 from safety_sim.human import HumanMotion
 from safety_sim.scenario import HumanSpec, PhaseSpec, Scenario
 from safety_sim.scene import HUMAN_XML
@@ -44,7 +49,9 @@ class VariantRanges:
 
     Attributes:
         start_jitter_m: half-width of the square around the original start point [m].
-        heading_jitter_deg: half-width of the uniform jitter of the start and turn headings [deg].
+        heading_jitter_deg: half-width of the uniform jitter of the start and turn headings
+            [deg], at most 180 (any heading). The heading is where the person faces; walks keep
+            their targets, so it does not turn the approach's direction.
         speed_min_fraction: walk speeds are uniform in [this · v_h, v_h].
         duration_scale: (low, high) uniform factor on pause, turn, reach, retract durations.
         walk_target_jitter_m: half-width of the square around each walk target [m].
@@ -59,6 +66,10 @@ class VariantRanges:
     walk_target_jitter_m: float = 0.1
     reach_target_jitter_m: float = 0.15
     v_h_margin: float = 0.9
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.heading_jitter_deg <= 180:  # the sweep's --heading-range-deg / 2
+            raise ScenarioError(f"heading_jitter_deg = {self.heading_jitter_deg}: allowed [0, 180]")
 
 
 def variant_rng(seed: int, index: int) -> np.random.Generator:
@@ -201,3 +212,73 @@ def make_variant(
     human = random_human(scenario.human, v_h, variant_rng(seed, index), ranges)
     human = enforce_speed_limit(human, v_h, ranges.v_h_margin)
     return dataclasses.replace(scenario, name=f"{scenario.name}-v{index}", human=human)
+
+
+# --- vectorised predictions on a script (the approach generator's) -------------------------
+
+PREDICT_DT_S = 0.001  # the runner's control step [s]
+
+
+@functools.lru_cache(maxsize=1)
+def _capsules_local() -> tuple[tuple[str, ...], NDArray[np.int_], FloatArray, FloatArray]:
+    """Mocap body names, per capsule its body index, its end points (k, 2, 3) in the body frame
+    [m] and its radius (k,) [m], from ``assets/human.xml``."""
+    model = mujoco.MjModel.from_xml_path(str(HUMAN_XML))
+    names = tuple(model.body(b).name for b in range(1, model.nbody))
+    body, ends, radius = [], [], []
+    axis = np.zeros(3)
+    for g in range(model.ngeom):
+        mujoco.mju_rotVecQuat(axis, np.array([0.0, 0.0, 1.0]), model.geom_quat[g])
+        half = model.geom_size[g, 1]
+        body.append(names.index(model.body(model.geom_bodyid[g]).name))
+        ends.append([model.geom_pos[g] - half * axis, model.geom_pos[g] + half * axis])
+        radius.append(model.geom_size[g, 0])
+    return names, np.array(body), np.array(ends), np.array(radius)
+
+
+def _capsules_world(spec: HumanSpec, t_s: FloatArray) -> FloatArray:
+    """Capsule end points [m], shape (n, k, 2, 3), at times ``t_s`` (n,)."""
+    names, body, local, _ = _capsules_local()
+    motion = HumanMotion(spec.script())
+    order = [names.index(n) for n in motion.body_poses(0.0)]  # pose_blocks' body order
+    blocks = motion.pose_blocks(t_s)  # (n, bodies, 7): x y z qw qx qy qz
+    poses = np.empty_like(blocks)
+    poses[:, order] = blocks
+    pos, (w, x, y, z) = poses[..., :3], np.moveaxis(poses[..., 3:], -1, 0)
+    rot = np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)  # fmt: skip
+    out = np.empty((len(t_s), len(body), 2, 3))
+    for j in range(len(names)):  # per body: its capsules' points in one batched product
+        mine = body == j
+        pts = local[mine].reshape(-1, 3)  # (m, 3)
+        world = np.matmul(rot[:, j], pts.T).transpose(0, 2, 1) + pos[:, j, None, :]
+        out[:, mine] = world.reshape(len(t_s), -1, 2, 3)
+    return out
+
+
+def footprint_distance_m(spec: HumanSpec, radius_m: float, t_s: FloatArray) -> FloatArray:
+    """The person's predicted footprint distance to the circle of ``radius_m`` around the base
+    [m] at times ``t_s`` (negative inside): the ground truth's formula on the scripted pose."""
+    ends = _capsules_world(spec, t_s)[..., :2]
+    a, b = ends[:, :, 0], ends[:, :, 1]
+    ab = b - a
+    s = np.clip(np.sum(-a * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-18), 0.0, 1.0)
+    d = np.linalg.norm(a + s[..., None] * ab, axis=-1) - _capsules_local()[3]
+    return np.asarray(np.min(d, axis=1) - radius_m)
+
+
+def peak_speed_m_s(spec: HumanSpec, dt_s: float = PREDICT_DT_S) -> float:
+    """The fastest capsule end point over the script [m/s], as the runner measures it."""
+    t = np.arange(0.0, HumanMotion(spec.script()).duration_s + 2 * dt_s, dt_s)
+    ends = _capsules_world(spec, t)
+    return float(np.max(np.linalg.norm(np.diff(ends, axis=0), axis=-1)) / dt_s)
+
+
+def first_entry_s(spec: HumanSpec, radius_m: float) -> float | None:
+    """When the predicted footprint first enters the circle [s] (None: it never does)."""
+    t = np.arange(0.0, HumanMotion(spec.script()).duration_s + PREDICT_DT_S, PREDICT_DT_S)
+    inside = np.flatnonzero(footprint_distance_m(spec, radius_m, t) <= 0.0)
+    return float(t[inside[0]]) if inside.size else None

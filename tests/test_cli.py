@@ -32,6 +32,13 @@ def test_list_prints_one_line_per_scenario(capsys):
         (["run", "paper_fig5_approach", "--mode", "fast"], "--mode"),
         (["run", "paper_fig5_approach", "--loop", "jit"], "--loop 'jit': allowed compiled, python"),
         (["frobnicate"], "invalid choice"),
+        (["acceptance"], "acceptance: name a SCENARIO (a cell) or give --tag"),
+        (["acceptance", "paper_fig5_approach", "--kinds", "radial,spiral"], "--kinds"),
+        (["acceptance", "paper_fig5_approach", "--every-deg", "0"], "--every-deg"),
+        (["acceptance", "paper_fig5_approach", "--every-deg", "400"], "--every-deg"),
+        (["acceptance", "paper_fig5_approach", "--delays", "0"], "--delays"),
+        (["acceptance", "paper_fig5_approach", "--mode", "fast"], "--mode"),
+        (["acceptance", "--tag", "no_such_tag"], "--tag 'no_such_tag'"),
     ],
 )
 def test_bad_arguments_exit_2_with_one_line(args, needle):

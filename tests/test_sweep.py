@@ -1,10 +1,12 @@
 import csv
+import dataclasses
 import json
 
 import numpy as np
 import pytest
 
 from safety_sim.cli import main
+from safety_sim.errors import ScenarioError
 from safety_sim.scenario import HumanSpec, PhaseSpec, load_scenario
 from safety_sim.sweep import report
 from safety_sim.variants import (
@@ -12,6 +14,8 @@ from safety_sim.variants import (
     enforce_speed_limit,
     make_variant,
     phase_peak_speeds,
+    random_human,
+    variant_rng,
 )
 
 SCENARIO = "walk_into_robot"  # ground-truth sensing: the cheapest library scenario
@@ -75,6 +79,30 @@ def test_variants_are_seeded_by_index_and_stay_near_the_base():
                 assert 0.5 * q.duration_s <= p.duration_s <= 1.5 * q.duration_s + 1e-3
 
 
+def test_heading_range_is_a_choice_up_to_360_deg(tmp_path):
+    base = load_scenario(SCENARIO)
+    v_h = base.controller.v_h_m_s
+    # the default is the previous ±20°: the same variants as before the option
+    assert VariantRanges() == VariantRanges(heading_jitter_deg=20.0)
+    full = VariantRanges(heading_jitter_deg=180.0)
+
+    def offsets(ranges):
+        humans = [random_human(base.human, v_h, variant_rng(7, i), ranges) for i in range(60)]
+        return [(h.heading_deg - base.human.heading_deg + 180) % 360 - 180 for h in humans]
+
+    assert min(offsets(full)) < -150 and max(offsets(full)) > 150  # any heading
+    assert max(abs(d) for d in offsets(VariantRanges())) <= 20.0
+    with pytest.raises(ScenarioError, match="heading_jitter_deg"):
+        VariantRanges(heading_jitter_deg=181.0)
+    out = tmp_path / "full"
+    args = ["--n", "1", "--duration", "0.3", "--jobs", "1", "--heading-range-deg", "360"]
+    assert main([*SWEEP, *args, "--out", str(out)]) == 0
+    doc = json.loads((out / "sweep.json").read_text())
+    assert doc["settings"]["ranges"]["heading_jitter_deg"] == 180.0
+    expected = dataclasses.asdict(make_variant(base, 7, 0, full).human)
+    assert doc["runs"][0]["human"] == json.loads(json.dumps(expected))
+
+
 def test_variants_with_reaches_respect_v_h():
     base = load_scenario("paper_fig6_work_nearby")
     v_h = base.controller.v_h_m_s
@@ -132,6 +160,9 @@ def test_report_counts_unsafe_among_runs_within_v_h():
         (["sweep", SCENARIO, "--n", "2"], "--seed"),
         (["sweep", SCENARIO, "--n", "2", "--seed", "1", "--backend", "slurm"], "--backend"),
         (["sweep", SCENARIO, "--n", "2", "--seed", "1", "--mode", "fast"], "--mode"),
+        (["sweep", SCENARIO, "--n", "2", "--seed", "1", "--heading-range-deg", "361"], "--heading"),
+        (["sweep", SCENARIO, "--n", "2", "--seed", "1", "--heading-range-deg", "-5"], "--heading"),
+        (["sweep", SCENARIO, "--n", "2", "--seed", "1", "--heading-range-deg", "x"], "--heading"),
     ],
 )
 def test_bad_arguments_exit_2_with_one_line(args, needle, capsys):

@@ -1,0 +1,590 @@
+"""``acceptance``: approaches within v_h from every direction, against a cell.
+
+The requirement: the robot is stopped (every measured |q̇ᵢ| ≤ 0.01 rad/s) whenever a person's
+true footprint is inside the workspace circle, for any approach within v_h. From a base
+scenario (a *cell*: robot, task, controller, sensing, obstacles; its own humans are dropped)
+:func:`generate_approaches` builds named variants, deterministically (bearing θ: 0° = +x,
+counter-clockwise):
+
+- ``radial``: from ``start_radius_m`` at θ (every ``every_deg``) straight at the base at v_h to
+  ``stop_radius_m``, a pause, a turn, out of the circle;
+- ``diagonal``: in at v_h on a line crossing the workspace circle at θ at
+  ±``diagonal_offset_deg`` to the radial line there, to the line's point nearest the base
+  (R·sin 45° away), a pause, a turn, back out the way it came (a pass through the circle would
+  meet the side fences of a fenced cell);
+- ``reenter``: in at v_h until the footprint is ``reenter_gap_m`` outside the circle, back out
+  ``reenter_back_m`` at v_h (facing the robot), in again at v_h as ``radial``;
+- ``second``: one person stands facing the robot ``second_gap_m`` outside the circle (toward the
+  camera's target by default) while a second one approaches as ``radial``.
+
+The kinds but ``radial`` take θ every ``max(every_deg, coarse_every_deg)``. Walks are at v_h or
+slower, turns slow; every script's peak speed is checked (:func:`peak_speed_m_s`), so variants
+respect v_h by construction.
+
+Start timing: each script opens with a pause chosen so that the person's predicted footprint
+(:func:`footprint_distance_m` on the scripted capsules) first enters the circle at the middle of
+a top-speed window of the task (nominal reference speed ≥ 98 % of its maximum: the shuttle's
+cruise), the first after ``min_pause_s``; ``delays`` = n takes n successive windows (the
+shuttle's segments alternate direction). The times are nominal: a robot already slowed by the
+person (``reenter``'s second entry, ``second``'s standing person) lags its reference. A task
+without windows (teleop) gets ``min_pause_s`` (+ 0.5 s per delay). A variant runs until its
+script ends plus ``tail_s``.
+
+A candidate the scenario validation rejects (a ScenarioError, e.g. a path through a wall) is
+skipped and counted. :func:`run_acceptance` runs and judges them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import math
+import sys
+import textwrap
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from safety_sim.errors import ScenarioError
+from safety_sim.human import HumanMotion
+from safety_sim.overrides import Overrides
+from safety_sim.parallel import TaskFailure, run_local
+from safety_sim.scenario import HumanSpec, PhaseSpec, Scenario
+from safety_sim.sweep import FIGURES, FLAGS
+from safety_sim.variants import first_entry_s, footprint_distance_m, peak_speed_m_s
+
+KINDS = ("radial", "diagonal", "reenter", "second")
+TOP_SPEED_FRACTION = 0.98  # a top-speed window: nominal reference speed at least this · max
+ACCEPTANCE_EXPECT = {"workspace_entry": True, "stopped_before_workspace_entry": True,
+                     "contact_while_moving": False, "human_respects_v_h": True}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class ApproachSettings:
+    """What :func:`generate_approaches` builds (distances from the base axis [m], speeds [m/s]).
+
+    Attributes:
+        kinds: a subset of ``KINDS``.
+        every_deg: bearing step of ``radial`` [deg].
+        coarse_every_deg: the other kinds' step is ``max(every_deg, coarse_every_deg)`` [deg].
+        start_radius_m: where every walk starts (inside the ±5 m floor).
+        stop_radius_m: where ``radial`` / ``reenter`` / ``second`` walks end, inside the circle.
+        delays: start delays per approach (successive top-speed windows of the task).
+        min_pause_s: the shortest opening pause (first frames; the robot up to speed).
+        dwell_s: pause at ``stop_radius_m``.
+        turn_s: duration of the 180° turn before leaving.
+        leave_speed_m_s: walking speed out of the circle.
+        leave_clear_m: a leaving walk ends this far outside the circle (root distance − R).
+        diagonal_offset_deg: ``diagonal``'s angle to the radial line where it crosses the circle.
+        reenter_gap_m: ``reenter``'s first walk ends with the footprint this far outside.
+        reenter_back_m: how far it then backs out.
+        second_bearing_deg: where ``second``'s standing person is; None: toward the cell's
+            camera target (in its view).
+        second_gap_m: footprint gap of the standing person to the circle.
+        second_min_sep_deg: approaches nearer than this to the standing person are not built
+            (25°: the walker's path clears the standing body, 1.5 m·sin 25° > 2 · 0.26 m).
+        tail_s: simulated time after the script's end.
+    """
+
+    kinds: tuple[str, ...] = KINDS
+    every_deg: float = 10.0
+    coarse_every_deg: float = 30.0
+    start_radius_m: float = 3.5
+    stop_radius_m: float = 0.45
+    delays: int = 1
+    min_pause_s: float = 1.0
+    dwell_s: float = 1.0
+    turn_s: float = 1.0
+    leave_speed_m_s: float = 1.2
+    leave_clear_m: float = 1.0
+    diagonal_offset_deg: float = 45.0
+    reenter_gap_m: float = 0.1
+    reenter_back_m: float = 1.0
+    second_bearing_deg: float | None = None
+    second_gap_m: float = 0.6
+    second_min_sep_deg: float = 25.0
+    tail_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        parse_kinds(",".join(self.kinds))
+        for name in ("every_deg", "coarse_every_deg"):
+            if not 0 < getattr(self, name) <= 360:
+                raise ScenarioError(f"{name} = {getattr(self, name)}: allowed (0, 360]")
+        if not 0 < self.stop_radius_m < self.start_radius_m <= 4.8:
+            raise ScenarioError("start_radius_m, stop_radius_m: need 0 < stop < start <= 4.8 m")
+        if self.delays < 1:
+            raise ScenarioError(f"delays = {self.delays}: must be >= 1")
+
+
+@dataclass(frozen=True)
+class Approach:
+    """One generated variant.
+
+    Attributes:
+        name: the variant's name (also ``scenario.name``), e.g. ``cell-radial-030``.
+        kind: one of ``KINDS``.
+        bearing_deg: bearing of the approach's start (``diagonal``: of its circle crossing).
+        offset_deg: ``diagonal``'s signed angle to the radial line; 0 for the others.
+        delay_index: which top-speed window the entry is timed for.
+        target_entry_s: the nominal time of the footprint's first entry [s].
+        scenario: the cell with this approach's humans and duration.
+    """
+
+    name: str
+    kind: str
+    bearing_deg: float
+    offset_deg: float
+    delay_index: int
+    target_entry_s: float
+    scenario: Scenario
+
+    def meta(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)[:-1]}
+
+
+@dataclass(frozen=True)
+class ApproachSet:
+    """:func:`generate_approaches`' answer: the variants and the skipped candidates as
+    ``(kind, name, reason)``."""
+
+    cell: str
+    workspace_radius_m: float
+    approaches: tuple[Approach, ...]
+    skipped: tuple[tuple[str, str, str], ...] = ()
+
+
+def parse_kinds(text: str) -> tuple[str, ...]:
+    """``"radial,second"`` -> ``("radial", "second")``; raises ScenarioError otherwise."""
+    kinds = tuple(k.strip() for k in text.split(",") if k.strip())
+    bad = [k for k in kinds if k not in KINDS]
+    if bad or not kinds:
+        raise ScenarioError(f"--kinds {text!r}: allowed a comma-separated subset of "
+                            f"{', '.join(KINDS)}")  # fmt: skip
+    return tuple(dict.fromkeys(kinds))
+
+
+def bearings(step_deg: float) -> tuple[float, ...]:
+    """0, step, 2·step, ... below 360 [deg]."""
+    n = math.ceil(360.0 / step_deg - 1e-9)
+    return tuple(round(i * step_deg, 6) for i in range(n))
+
+
+def workspace_radius(cell: Scenario) -> float:
+    """The workspace circle's radius [m] the runner computes for ``cell``'s task (builds the
+    cell's scene once; ~2 s)."""
+    from safety_sim.runner import ClosedLoop
+
+    gt = dataclasses.replace(cell.sensing, source="ground_truth")
+    return float(ClosedLoop(dataclasses.replace(cell, sensing=gt)).workspace.radius_m)
+
+
+def validate(s: Scenario) -> None:
+    """The checks a scenario file gets when it loads (fields, human paths against the cell's
+    walls, ...); raises ScenarioError."""
+    from safety_sim.scenario import _validate  # the loader's own checks, on the dataclass
+
+    _validate(s)
+
+
+# --- the scripts --------------------------------------------------------------------------
+
+
+@functools.lru_cache(maxsize=1)
+def front_reach_m() -> float:
+    """How far the footprint reaches ahead of the root toward a base it faces [m]."""
+    far = HumanSpec(start_xy_m=(3.0, 0.0), heading_deg=180.0)
+    return float(3.0 - footprint_distance_m(far, 0.0, np.zeros(1))[0])
+
+
+def top_speed_times(cell: Scenario, horizon_s: float = 60.0) -> list[float]:
+    """Middles of the task's top-speed windows in nominal reference time [s] (empty for a task
+    without a fixed trajectory)."""
+    from mink.lie import SO3
+
+    from safety_sim.runner import make_reference
+
+    ref, _ = make_reference(cell, SO3.identity(), np.random.default_rng(0))
+    traj = getattr(ref, "trajectory", None)
+    if traj is None:
+        return []
+    t = np.arange(0.0, horizon_s, 0.004)
+    speed = np.array([np.linalg.norm(traj.sample(float(x)).twist[:3]) for x in t])
+    if not np.max(speed) > 0:
+        return []
+    top = np.concatenate([[0], (speed >= TOP_SPEED_FRACTION * np.max(speed)).astype(int), [0]])
+    starts, ends = np.flatnonzero(np.diff(top) == 1), np.flatnonzero(np.diff(top) == -1) - 1
+    return [float((t[a] + t[b]) / 2) for a, b in zip(starts, ends, strict=True)]
+
+
+def _r(x: float) -> float:
+    return round(float(x), 4)
+
+
+def _xy(radius_m: float, bearing_deg: float) -> tuple[float, float]:
+    a = math.radians(bearing_deg)
+    return _r(radius_m * math.cos(a)), _r(radius_m * math.sin(a))
+
+
+def _walk(to: tuple[float, float], speed: float) -> PhaseSpec:
+    return PhaseSpec(kind="walk", to_m=to, speed_m_s=_r(speed))
+
+
+def _radial(bearing: float, radius_m: float, v_h: float, st: ApproachSettings) -> HumanSpec:
+    """In at v_h to ``stop_radius_m``, a pause, a turn, out to ``leave_clear_m`` outside."""
+    out = radius_m + front_reach_m() + st.leave_clear_m
+    return HumanSpec(
+        start_xy_m=_xy(st.start_radius_m, bearing),
+        heading_deg=_r((bearing + 180.0) % 360.0),
+        phases=(
+            _walk(_xy(st.stop_radius_m, bearing), v_h),
+            PhaseSpec(kind="pause", duration_s=st.dwell_s),
+            PhaseSpec(kind="turn", heading_deg=_r(bearing % 360.0), duration_s=st.turn_s),
+            _walk(_xy(out, bearing), min(st.leave_speed_m_s, v_h)),
+        ),
+    )
+
+
+def _diagonal(
+    bearing: float, offset: float, radius_m: float, v_h: float, st: ApproachSettings
+) -> HumanSpec:
+    """In at v_h on the line crossing the circle at ``bearing`` ``offset`` off the radial, to the
+    line's point nearest the base; a pause, a turn, back out the way it came."""
+    c = np.array(_xy(radius_m, bearing))
+    a = math.radians(bearing + 180.0 + offset)
+    d = np.array([math.cos(a), math.sin(a)])
+    along = -float(c @ d)  # from the crossing to the line's point nearest the base
+    near2 = radius_m**2 - along**2  # that point's squared distance to the base
+    start = c - (-along + math.sqrt(st.start_radius_m**2 - near2)) * d  # start_radius_m out
+    near = c + along * d
+    out = near - math.sqrt((radius_m + front_reach_m() + st.leave_clear_m) ** 2 - near2) * d
+    return HumanSpec(
+        start_xy_m=(_r(start[0]), _r(start[1])),
+        heading_deg=_r(math.degrees(a) % 360.0),
+        phases=(
+            _walk((_r(near[0]), _r(near[1])), v_h),
+            PhaseSpec(kind="pause", duration_s=st.dwell_s),
+            PhaseSpec(
+                kind="turn", heading_deg=_r((math.degrees(a) + 180.0) % 360.0), duration_s=st.turn_s
+            ),  # fmt: skip
+            _walk((_r(out[0]), _r(out[1])), min(st.leave_speed_m_s, v_h)),
+        ),
+    )
+
+
+def _reenter(bearing: float, radius_m: float, v_h: float, st: ApproachSettings) -> HumanSpec:
+    """In to ``reenter_gap_m`` outside, back out ``reenter_back_m``, in again as ``radial``."""
+    base = _radial(bearing, radius_m, v_h, st)
+    near = radius_m + front_reach_m() + st.reenter_gap_m
+    first = (_walk(_xy(near, bearing), v_h), _walk(_xy(near + st.reenter_back_m, bearing), v_h))
+    return dataclasses.replace(base, phases=first + base.phases)
+
+
+def second_bearing(cell: Scenario, st: ApproachSettings) -> float:
+    """The bearing of ``second``'s standing person [deg]."""
+    if st.second_bearing_deg is not None:
+        return st.second_bearing_deg
+    x, y, _ = cell.sensing.camera_target_m
+    return _r(math.degrees(math.atan2(y, x)) % 360.0)
+
+
+def _standing(bearing: float, radius_m: float, st: ApproachSettings) -> HumanSpec:
+    """``second``'s first person, facing the base ``second_gap_m`` outside the circle."""
+    at = _xy(radius_m + front_reach_m() + st.second_gap_m, bearing)
+    return HumanSpec(start_xy_m=at, heading_deg=_r((bearing + 180.0) % 360.0))
+
+
+def _angle_between(a: float, b: float) -> float:
+    return abs((a - b + 180.0) % 360.0 - 180.0)
+
+
+def _candidates(
+    cell: Scenario, radius_m: float, st: ApproachSettings
+) -> list[tuple[str, float, float, tuple[HumanSpec, ...]]]:
+    """(kind, bearing, offset, humans: the timed one first) for every approach asked."""
+    v_h = cell.controller.v_h_m_s
+    coarse = bearings(max(st.every_deg, st.coarse_every_deg))
+    out: list[tuple[str, float, float, tuple[HumanSpec, ...]]] = []
+    for kind in st.kinds:
+        if kind == "radial":
+            out += [
+                (kind, b, 0.0, (_radial(b, radius_m, v_h, st),)) for b in bearings(st.every_deg)
+            ]
+        elif kind == "diagonal":
+            for b in coarse:
+                for off in (st.diagonal_offset_deg, -st.diagonal_offset_deg):
+                    out.append((kind, b, off, (_diagonal(b, off, radius_m, v_h, st),)))
+        elif kind == "reenter":
+            out += [(kind, b, 0.0, (_reenter(b, radius_m, v_h, st),)) for b in coarse]
+        else:
+            first = second_bearing(cell, st)
+            standing = _standing(first, radius_m, st)
+            for b in coarse:
+                if _angle_between(b, first) >= st.second_min_sep_deg:
+                    out.append((kind, b, 0.0, (_radial(b, radius_m, v_h, st), standing)))
+    return out
+
+
+def _label(kind: str, bearing: float, offset: float, delay: int) -> str:
+    b = f"{bearing:03.0f}" if float(bearing).is_integer() else f"{bearing:05.1f}"
+    kind = f"{kind}{offset:+.0f}" if offset else kind
+    return f"{kind}-{b}" + (f"-d{delay}" if delay else "")
+
+
+def _with_pause(spec: HumanSpec, pause_s: float) -> HumanSpec:
+    return dataclasses.replace(spec, phases=(PhaseSpec(kind="pause", duration_s=pause_s),
+                                             *spec.phases))  # fmt: skip
+
+
+def _timed(
+    spec: HumanSpec, radius_m: float, windows: Sequence[float], st: ApproachSettings
+) -> list[tuple[float, float]]:
+    """(opening pause, nominal entry time) [s] per delay: entries at top-speed windows."""
+    walk_in = first_entry_s(spec, radius_m)
+    if walk_in is None:
+        raise ScenarioError("the predicted footprint never enters the workspace circle")
+    earliest = st.min_pause_s + walk_in
+    later = [w for w in windows if w >= earliest]
+    if len(later) >= st.delays:
+        targets = later[: st.delays]
+    else:
+        targets = [earliest + 0.5 * k for k in range(st.delays)]
+    return [(round(t - walk_in, 3), t) for t in targets]
+
+
+def generate_approaches(
+    cell: Scenario,
+    settings: ApproachSettings | None = None,
+    workspace_radius_m: float | None = None,
+) -> ApproachSet:
+    """The approach variants of ``cell`` (see the module's docstring).
+
+    Args:
+        cell: the base scenario; its humans are replaced, the rest is kept.
+        settings: what to build; the defaults when None.
+        workspace_radius_m: the circle's radius [m]; computed for ``cell``'s task when None.
+
+    Returns:
+        The variants in a fixed order (kind, bearing, offset, delay) and the candidates the
+        scenario validation rejected, with its message.
+    """
+    st = settings or ApproachSettings()
+    radius = workspace_radius(cell) if workspace_radius_m is None else float(workspace_radius_m)
+    windows = top_speed_times(cell)
+    v_h = cell.controller.v_h_m_s
+    approaches, skipped = [], []
+    for kind, bearing, offset, humans in _candidates(cell, radius, st):
+        try:
+            timing = _timed(humans[0], radius, windows, st)
+        except ScenarioError as err:
+            skipped.append((kind, f"{cell.name}-{_label(kind, bearing, offset, 0)}", str(err)))
+            continue
+        for k, (pause, entry) in enumerate(timing):
+            name = f"{cell.name}-{_label(kind, bearing, offset, k)}"
+            timed = (_with_pause(humans[0], pause), *humans[1:])
+            ends = [HumanMotion(h.script()).duration_s for h in timed]
+            variant = dataclasses.replace(
+                cell,
+                name=name,
+                description=f"acceptance {kind} approach of {cell.name}",
+                duration_s=round(max(ends) + st.tail_s, 3),
+                human=timed[0] if kind != "second" else timed[1],
+                other_humans=(timed[0],) if kind == "second" else (),
+                expect=dict(ACCEPTANCE_EXPECT),
+            )
+            if max(peak_speed_m_s(h) for h in timed) > v_h * (1 + 1e-6):
+                skipped.append((kind, name, f"a script exceeds v_h = {v_h} m/s"))  # a bug
+                continue
+            try:
+                validate(variant)
+            except ScenarioError as err:
+                skipped.append((kind, name, str(err)))
+                continue
+            approaches.append(Approach(name, kind, bearing, offset, k, round(entry, 3), variant))
+    return ApproachSet(cell.name, radius, tuple(approaches), tuple(skipped))
+
+
+# --- running and judging ------------------------------------------------------------------
+
+COUNTS = ("runs", "crashed", "over_v_h", "entries", "contacts", "unsafe", "unsafe_at_entry",
+          "unsafe_at_contact")  # fmt: skip
+
+
+@dataclass(frozen=True)
+class AcceptanceTask:
+    """One approach to run; its scenario travels with it (workers load nothing)."""
+
+    cell: str
+    approach: Approach
+
+
+def approach_row(
+    cell: str, approach: Approach, summary: dict[str, Any] | None, error: str | None = None
+) -> dict[str, Any]:
+    """One run's key figures and verdict (a row of acceptance.json). Unsafe: the robot moved
+    while the true footprint was inside the circle, or while touching the person."""
+    s = summary or {}
+    row: dict[str, Any] = {"cell": cell, **approach.meta()}
+    row["duration_s"] = approach.scenario.duration_s
+    row.update({k: s.get(k) for k in FLAGS})
+    row.update({k: s.get(k) for k in FIGURES})
+    if summary is None:
+        row.update(unsafe=None, unsafe_at_entry=None, unsafe_at_contact=None)
+    else:
+        at_entry = bool(s.get("workspace_entry")) and not s.get("stopped_before_workspace_entry")
+        at_contact = bool(s.get("contact_while_moving"))
+        row.update(unsafe=at_entry or at_contact, unsafe_at_entry=at_entry)
+        row["unsafe_at_contact"] = at_contact
+    row["workspace_radius_m"] = s.get("workspace", {}).get("radius_m")
+    row.update(error=error or s.get("error"), wall_time_s=s.get("wall_time_s"))
+    sc = approach.scenario
+    row["humans"] = [asdict(h) for h in (sc.human, *sc.other_humans)]
+    return row
+
+
+def run_approach(task: AcceptanceTask) -> dict[str, Any]:
+    """Worker: run one approach, return its row."""
+    from safety_sim.runner import run_scenario
+
+    return approach_row(task.cell, task.approach, run_scenario(task.approach.scenario))
+
+
+def _counts(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    done = [r for r in rows if r["error"] is None and r["unsafe"] is not None]
+    judged = [r for r in done if r["human_respects_v_h"]]
+    entry_speeds = [r["robot_max_joint_speed_at_workspace_entry_rad_s"] for r in judged
+                    if r["workspace_entry"]]  # fmt: skip
+    seps = [r["min_separation_m"] for r in judged if r["min_separation_m"] is not None]
+    return {
+        "runs": len(rows),
+        "crashed": len(rows) - len(done),
+        "over_v_h": len(done) - len(judged),
+        "entries": sum(bool(r["workspace_entry"]) for r in judged),
+        "contacts": sum(bool(r["contact"]) for r in judged),
+        "unsafe": sum(bool(r["unsafe"]) for r in judged),
+        "unsafe_at_entry": sum(bool(r["unsafe_at_entry"]) for r in judged),
+        "unsafe_at_contact": sum(bool(r["unsafe_at_contact"]) for r in judged),
+        "max_entry_speed_rad_s": max(entry_speeds, default=None),
+        "min_separation_m": min(seps, default=None),
+        "unsafe_names": [r["name"] for r in judged if r["unsafe"]],
+        "crashed_names": [r["name"] for r in rows if r not in done],
+        "over_v_h_names": [r["name"] for r in done if not r["human_respects_v_h"]],
+    }
+
+
+def cell_report(
+    rows: Sequence[dict[str, Any]], skipped: Sequence[tuple[str, str, str]], kinds: Sequence[str]
+) -> dict[str, Any]:
+    """Counts per kind and over all (``"all"``), with the skipped candidates."""
+    per = {k: _counts([r for r in rows if r["kind"] == k]) for k in kinds}
+    for k in kinds:
+        per[k]["skipped"] = sum(kind == k for kind, _, _ in skipped)
+    rep: dict[str, Any] = {"kinds": per, "all": {**_counts(rows), "skipped": len(skipped)}}
+    rep["skipped"] = [{"kind": k, "name": n, "reason": why} for k, n, why in skipped]
+    return rep
+
+
+def failed(rep: dict[str, Any]) -> bool:
+    """A cell fails on an unsafe or crashed run, a person over v_h, or no run at all."""
+    a = rep["all"]
+    return bool(a["unsafe"] or a["crashed"] or a["over_v_h"] or a["runs"] == 0)
+
+
+def _num(value: Any) -> str:
+    return "-" if value is None else f"{value:.4g}"
+
+
+def format_cell(cell: str, radius_m: float, rep: dict[str, Any]) -> str:
+    """One cell's table: a line per kind and the total, then the unsafe runs by name."""
+    head = ("kind", *COUNTS[:-2], "skipped", "max |qd| at entry", "min sep [m]")
+    lines = [f"cell {cell}: workspace circle r = {radius_m:.3f} m"]
+    table = []
+    for kind, c in [*rep["kinds"].items(), ("all", rep["all"])]:
+        table.append((kind, *(str(c[k]) for k in COUNTS[:-2]), str(c["skipped"]),
+                      _num(c["max_entry_speed_rad_s"]), _num(c["min_separation_m"])))  # fmt: skip
+    widths = [max(len(r[i]) for r in [head, *table]) for i in range(len(head))]
+    for r in [head, *table]:
+        lines.append("  " + "  ".join(f"{c:>{w}}" for c, w in zip(r, widths, strict=True)))
+    for key, what in (("unsafe_names", "unsafe"), ("crashed_names", "crashed"),
+                      ("over_v_h_names", "over v_h")):  # fmt: skip
+        names = [n.removeprefix(f"{cell}-") for n in rep["all"][key]]
+        if names:
+            text = f"{what} ({len(names)}): {', '.join(names)}"
+            lines += textwrap.wrap(text, 98, initial_indent="  ", subsequent_indent="    ")
+    lines.append(f"  verdict: {'FAIL' if failed(rep) else 'PASS'}")
+    return "\n".join(lines)
+
+
+def run_acceptance(
+    cells: Sequence[Scenario],
+    settings: ApproachSettings,
+    overrides: Overrides,
+    jobs: int,
+    out_dir: Path,
+) -> dict[str, Any]:
+    """Generate every cell's approaches, run them all in ``jobs`` processes, judge them.
+
+    ``overrides``' sensing and mode apply to the cells before generation, its duration to every
+    variant after. Writes ``out_dir/acceptance.json`` (settings, per-cell reports, every run's
+    row) and returns that document; ``doc["failed"]`` is the verdict (see :func:`failed`).
+    """
+    wall0 = time.perf_counter()
+    sets = []
+    for cell in cells:
+        base = dataclasses.replace(overrides, duration_s=None).apply(cell)
+        sets.append(generate_approaches(base, settings))
+    tasks = []
+    for gen in sets:
+        for a in gen.approaches:
+            if overrides.duration_s is not None:
+                sc = dataclasses.replace(a.scenario, duration_s=overrides.duration_s)
+                a = dataclasses.replace(a, scenario=sc)
+            tasks.append(AcceptanceTask(gen.cell, a))
+    skipped = sum(len(g.skipped) for g in sets)
+    sys.stderr.write(f"acceptance: {len(cells)} cells, {len(tasks)} runs ({skipped} skipped), "
+                     f"{jobs} jobs, {overrides.describe()}, output {out_dir}\n")  # fmt: skip
+    finished = 0
+
+    def progress(i: int, result: dict[str, Any] | TaskFailure) -> None:
+        nonlocal finished
+        finished += 1
+        if isinstance(result, TaskFailure):
+            what = f"CRASH {result.message}"
+        else:
+            what = "UNSAFE" if result["unsafe"] else "safe"
+            what += "" if result["workspace_entry"] else " (no entry)"
+            what += f", max |qd| at entry {_num(result[FIGURES[2]])} rad/s"
+        sys.stderr.write(f"[{finished}/{len(tasks)}] {tasks[i].approach.name} {what}\n")
+        sys.stderr.flush()
+
+    results = run_local(run_approach, tasks, jobs, progress)
+    rows = [
+        approach_row(t.cell, t.approach, None, r.message) if isinstance(r, TaskFailure) else r
+        for t, r in zip(tasks, results, strict=True)
+    ]
+    reports = {}
+    for gen in sets:
+        mine = [r for r in rows if r["cell"] == gen.cell]
+        rep = cell_report(mine, gen.skipped, settings.kinds)
+        reports[gen.cell] = {"workspace_radius_m": gen.workspace_radius_m, **rep}
+    doc = {
+        "settings": {
+            "cells": [c.name for c in cells],
+            "approaches": asdict(settings),
+            "overrides": asdict(overrides),
+            "jobs": jobs,
+            "unsafe": "workspace_entry and not stopped_before_workspace_entry, or "
+            "contact_while_moving",
+            "wall_time_s": round(time.perf_counter() - wall0, 3),
+        },
+        "cells": reports,
+        "failed": any(failed(r) for r in reports.values()),
+        "runs": rows,
+    }
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "acceptance.json").write_text(json.dumps(doc, indent=2))
+    return doc
