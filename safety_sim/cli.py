@@ -114,6 +114,11 @@ def build_parser() -> argparse.ArgumentParser:
         "reference loop, for debugging; both give the same run",
     )
     sub.add_parser("list", help="list the scenarios")
+    cov = sub.add_parser(
+        "coverage", help="what the sensors see of the empty cell: a top-view PNG and a verdict"
+    )
+    cov.add_argument("scenario", help="a path to a .toml file or a name from scenarios/")
+    cov.add_argument("--out", type=Path, help="the PNG (default runs/<name>-coverage.png)")
 
     check = sub.add_parser("check", help="run scenarios in parallel and check their expectations")
     check.add_argument("scenarios", nargs="*", metavar="SCENARIO", help="names or .toml (all)")
@@ -283,12 +288,20 @@ def cmd_run(args: argparse.Namespace) -> int:
         )
     if not args.quiet:
         _note_first_compile()
+    from safety_sim.runner import ClosedLoop
+
+    loop = ClosedLoop(scenario)
+    if hasattr(loop.source, "free_space"):
+        from safety_sim.coverage import empty_cell_coverage
+
+        print(empty_cell_coverage(loop).line(scenario.name), flush=True)
     summary = run_scenario(
         scenario,
         out_dir=out,
         progress=not args.quiet,
         observers=observers,
         compiled=args.loop == "compiled",
+        loop=loop,
     )
     print(summary_table(summary))
     print(f"  summary: {out / 'summary.json'}")
@@ -393,6 +406,25 @@ def cmd_acceptance(args: argparse.Namespace) -> int:
     return 1 if doc["failed"] else 0
 
 
+def cmd_coverage(args: argparse.Namespace) -> int:
+    from safety_sim.coverage import empty_cell_coverage, plot_coverage
+    from safety_sim.runner import ClosedLoop
+    from safety_sim.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    loop = ClosedLoop(scenario)
+    if not hasattr(loop.source, "free_space"):
+        return _usage_error(
+            f"coverage {scenario.name}: sensing.source = {scenario.sensing.source!r} has no "
+            "sensors; allowed camera, sensors"
+        )
+    cov = empty_cell_coverage(loop)
+    path = plot_coverage(loop, cov, args.out or RUNS_DIR / f"{scenario.name}-coverage.png")
+    print(cov.line(scenario.name))
+    print(f"  top view: {path}")
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from safety_sim import bench
 
@@ -412,6 +444,7 @@ def main(argv: list[str] | None = None) -> int:
         "compare": cmd_compare,
         "sweep": cmd_sweep,
         "acceptance": cmd_acceptance,
+        "coverage": cmd_coverage,
         "bench": cmd_bench,
     }
     try:

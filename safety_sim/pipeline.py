@@ -60,6 +60,8 @@ def frame_record(t_s: float, data: mujoco.MjData, source: Any, reading: Separati
         depth_frame=frame,  # its depth image is assembled only if an observer reads it
         ellipse_xy_m=None if reading.ellipse is None else reading.ellipse.boundary(64),
         nearest_xy_m=reading.nearest_xy_m,
+        occupied_xy_m=getattr(frame, "occupied_xy_m", None),
+        scan_points_m=getattr(frame, "scan_points_m", None),
     )
 
 

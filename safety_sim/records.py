@@ -125,6 +125,8 @@ class FrameRecord:
     depth_m: FloatArray | None = None  # (H, W)
     ellipse_xy_m: FloatArray | None = None  # (K, 2) outline
     nearest_xy_m: FloatArray | None = None  # (2,)
+    occupied_xy_m: FloatArray | None = None  # (M, 2) possibly occupied accessible cell centres
+    scan_points_m: FloatArray | None = None  # (S, 3) laser scanner hits
     extra: dict[str, Any] = field(default_factory=dict)
     # Instead of depth_m: the camera frame itself, whose full-size depth image [m] (H, W) is
     # assembled only when read (a recorder keeps one frame in ten; ~0.1 ms each otherwise).

@@ -111,9 +111,9 @@ class SensingSpec:
     outages_s: tuple[tuple[float, float], ...] = ()
 
     def sensor_specs(self, t_acq_s: float) -> tuple[SensorSpec, ...]:
-        """The sensors this spec describes (``camera``: one from the flat fields)."""
-        if self.source == "sensors":
-            return self.sensors
+        """The sensors this spec describes (``camera``: one from the flat fields). With
+        ``sensors``, fault fields set here apply to every sensor that sets none of its own (a
+        cell's sensors in a scenario that adds, e.g., a sensing outage)."""
         faults = Faults(
             noise_std_at_1m_m=self.noise_std_at_1m_m,
             dropout_prob=self.pixel_dropout_prob,
@@ -121,6 +121,11 @@ class SensingSpec:
             latency_jitter_s=self.latency_jitter_s,
             outages_s=self.outages_s,
         )
+        if self.source == "sensors":
+            return tuple(
+                dataclasses.replace(s, faults=faults) if s.faults == Faults() else s
+                for s in self.sensors
+            )
         return (
             CameraSpec(
                 pos_m=self.camera_pos_m, target_m=self.camera_target_m, width_px=self.width_px,

@@ -88,6 +88,10 @@ def test_cast_agrees_with_mj_multiray(loop):
     and the humans, never farther on the robot (its capsules enclose its meshes)."""
     model, data = loop.scene.model, loop.sim.data
     ix = loop.scene.index
+    for sensor in loop.source.sensors:  # a first frame elsewhere: the next must not keep it
+        loop.sim.reset(loop.q0_rad + 0.3, _poses(0.9, -0.9, 100.0, (0.5, -0.5, 0.6)))
+        mujoco.mj_forward(model, data)
+        sensor.cast(data)
     loop.sim.reset(loop.q0_rad, _poses(1.6, 0.2, 200.0, (0.9, 0.3, 1.0)))
     mujoco.mj_forward(model, data)
     for sensor in loop.source.sensors:

@@ -40,6 +40,15 @@ def default_blueprint() -> rrb.Blueprint:
         overrides={paths.EE_DESIRED: _trail(), paths.EE_ACTUAL: _trail()},
     )
     depth = rrb.Spatial2DView(name="depth image", origin=paths.CAMERA)
+    top = rrb.Spatial3DView(  # why the robot slowed: what no sensor saw free, from above
+        name="top view: possibly occupied (red), scan (green)",
+        origin=paths.WORLD,
+        contents=[f"{paths.SEPARATION}/**", f"{paths.SCAN}/**", f"{paths.HUMAN}/**"],
+        eye_controls=rrb.EyeControls3D(
+            kind=rrb.Eye3DKind.Orbital, position=(1.0, 0.0, 9.0), look_target=(1.0, 0.0, 0.0),
+            eye_up=(1.0, 0.0, 0.0),
+        ),
+    )
     events = rrb.TextLogView(name="events", origin=paths.EVENTS)
     fig5 = rrb.Vertical(
         _plot("t_col, t'_stop and t_stop [s]", paths.T_COL, paths.T_STOP, paths.T_STOP_REQUIRED),
@@ -65,7 +74,7 @@ def default_blueprint() -> rrb.Blueprint:
     )
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Vertical(world, rrb.Horizontal(depth, events), row_shares=[3, 1]),
+            rrb.Vertical(world, rrb.Horizontal(depth, top, events), row_shares=[3, 1]),
             rrb.Tabs(fig5, fig6, joints, task),
             column_shares=[3, 2],
         ),

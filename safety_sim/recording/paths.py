@@ -22,6 +22,9 @@ SEPARATION = "world/separation"
 ELLIPSE = "world/separation/ellipse"
 WORKSPACE_CIRCLE = "world/separation/workspace_circle"
 NEAREST_POINT = "world/separation/nearest"
+# possibly occupied accessible floor cells near the circle (what no sensor saw free), per frame
+OCCUPIED = "world/separation/possibly_occupied"
+SCAN = "world/scan"  # the laser scanners' hit points, per frame
 EE_DESIRED = "world/ee/desired"
 EE_ACTUAL = "world/ee/actual"
 

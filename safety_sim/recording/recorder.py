@@ -332,6 +332,8 @@ class RerunRecorder:
                 self._send(body.path, ptc, cols)
         self._send_points(paths.HUMAN_POINTS, tc, frames.human)
         self._send_points(paths.CLOUD_POINTS, tc, frames.cloud)
+        self._send_points(paths.OCCUPIED, tc, frames.occupied)
+        self._send_points(paths.SCAN, tc, frames.scan)
         ellipses = frames.ellipse_xy_m
         if self._has_rows(paths.ELLIPSE, ellipses):
             outlines, lengths = _closed_outlines(ellipses)
@@ -432,6 +434,8 @@ class _Frames:
         self.cloud = PointRows(0)
         self.ellipse_xy_m: list[FloatArray | None] = []  # (K, 2) each
         self.nearest_xy_m: list[FloatArray | None] = []  # (2,) each
+        self.occupied = PointRows(0)
+        self.scan = PointRows(0)
 
     def add(
         self, frame: FrameRecord, body_ids: NDArray[np.intp], human_stride: int, cloud_stride: int
@@ -443,6 +447,9 @@ class _Frames:
         self.cloud.add(frame.cloud_points_m, cloud_stride)
         self.ellipse_xy_m.append(frame.ellipse_xy_m)
         self.nearest_xy_m.append(frame.nearest_xy_m)
+        occ = frame.occupied_xy_m
+        self.occupied.add(None if occ is None else _on_floor([occ]), 1)
+        self.scan.add(frame.scan_points_m, 1)
 
 
 def _closed_outlines(outlines_xy_m: Sequence[FloatArray | None]) -> tuple[FloatArray, list[int]]:

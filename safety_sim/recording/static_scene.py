@@ -20,6 +20,8 @@ from safety_sim.recording.poses import FloatArray, circle_xy, compose, quat_rota
 
 DEFAULT_RESOLUTION_PX = (512, 424)  # Kinect v2, used when the run gives no intrinsics
 FLOOR_Z_M = 0.002  # floor overlays sit just above z = 0 so that they are not hidden by a floor
+OCCUPIED_RGB = (230, 70, 70)  # possibly occupied: no sensor saw it free
+SCAN_RGB = (40, 200, 40)
 HUMAN_POINT_RGB = (230, 60, 160)
 CLOUD_POINT_RGB = (150, 150, 150)
 ELLIPSE_RGB = (230, 60, 160)
@@ -283,6 +285,10 @@ def log_static_scene(stream: rr.RecordingStream, info: Any) -> SceneLayout:
     stream.log(
         paths.NEAREST_POINT, rr.Points3D.from_fields(colors=NEAREST_RGB, radii=0.04), static=True
     )
+    stream.log(  # a cell's centre, drawn as a square-ish dot the cell's size
+        paths.OCCUPIED, rr.Points3D.from_fields(colors=OCCUPIED_RGB, radii=0.025), static=True
+    )
+    stream.log(paths.SCAN, rr.Points3D.from_fields(colors=SCAN_RGB, radii=0.015), static=True)
     stream.log(
         paths.EE_DESIRED,
         rr.LineStrips3D.from_fields(colors=EE_DESIRED_RGB, radii=0.003),

@@ -60,7 +60,7 @@ BoolArray = NDArray[np.bool_]
 CHAMFER_FACTOR = 1.0824  # max of (1, sqrt 2)-chamfer / Euclidean distance
 SAMPLE_HEIGHTS_M = np.round(np.arange(0.05, 1.951, 0.05), 6)
 LOW_SLAB_TOP_M = 1.0  # a camera's low tier: legs, pelvis, lower torso
-WALL_BAND_M = 0.15  # next to walls standing evidence is not trusted (CellMap.standable)
+STATIC_BAND_M = 0.1  # a sample this far behind a static surface is in it (walls are thinner)
 FREE_TOL_M = 0.03  # a return must lie this far beyond a sample (+ 3 sigma of the noise)
 
 
@@ -122,12 +122,9 @@ class CellMap:
         passable: cells a reach may pass, not in a blocking box (grown by half a cell diagonal)
             nor in the workspace circle (reaching into it is an entry), or None when the cell
             has no blocking box.
-        standable: where a person's standing evidence counts (ny*nx,): accessible, outside the
-            circle, and more than ``WALL_BAND_M`` from a blocking box. Next to a surface no
-            sensor can show a cell free (its returns end there, at grazing incidence even
-            more), yet a person's centre keeps the body radius (0.15 m) from a wall and the
-            legs lie within 0.16 m of it, so a leg always shows outside the band; the reach
-            is lengthened by the band.
+        standable: where a person may stand (ny*nx,): accessible, outside the circle, not in a
+            blocking box.
+        open_floor: cells not in a blocking box (grown by half a cell diagonal) (ny*nx,).
     """
 
     grid: FloorGrid
@@ -136,6 +133,7 @@ class CellMap:
     accessible: BoolArray
     passable: BoolArray | None
     standable: BoolArray
+    open_floor: BoolArray
 
     @staticmethod
     def build(
@@ -173,9 +171,9 @@ class CellMap:
         lower = geo / CHAMFER_FACTOR - math.sqrt(2.0) * grid.cell_m
         reach = np.where(np.isfinite(geo), np.maximum(ring, lower), np.inf)
         accessible = np.isfinite(reach)
-        standable = accessible & (ring > 0.0) & (clearance > WALL_BAND_M)
+        standable = accessible & (ring > 0.0) & passable
         reach_passable = passable & (ring > 0.0) if blocking else None
-        return CellMap(grid, ring, reach, accessible, reach_passable, standable)
+        return CellMap(grid, ring, reach, accessible, reach_passable, standable, passable)
 
 
 @numba.njit(cache=True)
@@ -249,9 +247,20 @@ def chamfer_distance(occupied: BoolArray, ny: int, nx: int, cell_m: float) -> Fl
 
 
 @numba.njit(cache=True)
+def _sample_free(d: float, z: float, tol: float, z_static: float) -> bool:
+    """A sample at depth ``z`` is free when its ray returns beyond it (``d > z + tol``), or when
+    the ray shows the static scene there (``d`` within ``tol`` of its static depth) and the
+    sample lies on or in that static surface (within ``STATIC_BAND_M`` behind it): nobody is
+    inside a wall or the floor. NaN (a lost return) frees nothing."""
+    if d > z + tol:
+        return True
+    return abs(d - z_static) <= tol and z_static - tol <= z <= z_static + STATIC_BAND_M
+
+
+@numba.njit(cache=True)
 def _camera_free(
     dist: FloatArray, cells: IntArray, pix: IntArray, depth: FloatArray, tol: FloatArray,
-    n_low: int, n_cells: int,
+    static: FloatArray, n_low: int, n_cells: int,
 ) -> tuple[BoolArray, BoolArray]:  # fmt: skip
     """Per cell: all samples free (the whole slab) and the lowest ``n_low`` free. Samples go up
     from the floor; -1 marks one out of view or out of range (not free)."""
@@ -261,7 +270,7 @@ def _camera_free(
         k_bad = pix.shape[1]
         for k in range(pix.shape[1]):
             p = pix[c, k]
-            if p < 0 or not dist[p] > depth[c, k] + tol[c, k]:  # NaN: a lost return frees nothing
+            if p < 0 or not _sample_free(dist[p], depth[c, k], tol[c, k], static[p]):
                 k_bad = k
                 break
         full[cells[c]] = k_bad == pix.shape[1]
@@ -272,14 +281,14 @@ def _camera_free(
 @numba.njit(cache=True)
 def _scanner_free(
     dist: FloatArray, cells: IntArray, beam0: IntArray, beam1: IntArray, far: FloatArray,
-    tol: float, n_cells: int,
+    tol: float, static: FloatArray, n_cells: int,
 ) -> BoolArray:  # fmt: skip
-    """Per cell: every beam beam0..beam1 (inclusive) returns beyond the cell's far side."""
+    """Per cell: every beam beam0..beam1 (inclusive) frees the cell's far side."""
     free = np.zeros(n_cells, dtype=np.bool_)
     for c in range(cells.shape[0]):
         ok = beam1[c] >= beam0[c]
         for i in range(beam0[c], beam1[c] + 1):
-            if not dist[i] > far[c] + tol:
+            if not _sample_free(dist[i], far[c], tol, static[i]):
                 ok = False
                 break
         free[cells[c]] = ok
@@ -300,6 +309,7 @@ class FreeSpace:
     def __init__(self, sensor: RaySensor, grid: FloorGrid) -> None:
         self.sensor, self.grid = sensor, grid
         self.n_cells = grid.nx * grid.ny
+        self.static = np.ascontiguousarray(sensor.static_t)
         xy = grid.centers()
         if isinstance(sensor, DepthCamera):
             self.reach_m = iso13855_intrusion_m(LOW_SLAB_TOP_M)
@@ -364,8 +374,12 @@ class FreeSpace:
             return np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
         dist = np.ascontiguousarray(frame.dist.ravel())
         if isinstance(self.sensor, DepthCamera):
-            return _camera_free(dist, self.cells, self.pix, self.depth, self.tol, self.n_low, n)
-        low = _scanner_free(dist, self.cells, self.beam0, self.beam1, self.far, self.tol_m, n)
+            return _camera_free(
+                dist, self.cells, self.pix, self.depth, self.tol, self.static, self.n_low, n
+            )
+        low = _scanner_free(
+            dist, self.cells, self.beam0, self.beam1, self.far, self.tol_m, self.static, n
+        )
         return np.zeros(n, dtype=bool), low
 
 
@@ -422,11 +436,15 @@ def fuse(views: list[SensorView], t_new_s: float, v_h_m_s: float, cells: CellMap
     # not (next to a wall), the standing evidence of whoever is there lies within the wall band
     # (CellMap.standable), and any sensor's reach covers it
     reach = np.full(n, max(v.reach_m for v in views))
+    # Evidence inside the circle (the robot hiding its own space) or inside a wall does not
+    # spread out of it: a body part whose only evidence lies inside the circle already crosses
+    # it (and the frames before showed it outside, near the boundary); nobody is in a wall.
+    outside = (cells.ring_m > 0.0) & cells.open_floor
     for v in views:
         age_m = v_h_m_s * max(t_new_s - v.t_s, 0.0)
-        not_low = _grow(~v.low, age_m, grid)
+        not_low = _grow(~v.low & outside, age_m, grid)
         standing &= not_low
-        not_full &= _grow(~v.full, age_m, grid)
+        not_full &= _grow(~v.full & outside, age_m, grid)
         reach = np.where(not_low, reach, np.minimum(reach, v.reach_m))
     if cells.passable is None:
         near = chamfer_distance(standing, grid.ny, grid.nx, grid.cell_m)
@@ -434,7 +452,6 @@ def fuse(views: list[SensorView], t_new_s: float, v_h_m_s: float, cells: CellMap
         near = geodesic_distance(
             cells.passable, np.where(standing, 0.0, np.inf), grid.ny, grid.nx, grid.cell_m
         )
-        reach = reach + WALL_BAND_M
     return not_full & (near <= CHAMFER_FACTOR * reach + math.sqrt(2.0) * grid.cell_m + 1e-9)
 
 

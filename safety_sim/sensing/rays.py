@@ -132,6 +132,48 @@ def static_hits(
 
 
 @numba.njit(cache=True)
+def restore_rects(
+    t: FloatArray, g: IntArray, static_t: FloatArray, static_g: IntArray, rects: IntArray,
+    width: int,
+) -> None:  # fmt: skip
+    """Put the static hits back in the rectangles a previous cast changed (N,)."""
+    for k in range(rects.shape[0]):
+        for v in range(rects[k, 0], rects[k, 1]):
+            for u in range(rects[k, 2], rects[k, 3]):
+                i = v * width + u
+                t[i] = static_t[i]
+                g[i] = static_g[i]
+
+
+@numba.njit(cache=True)
+def rect_points(
+    t: FloatArray, g: IntArray, rays: FloatArray, origin: FloatArray, owner_of_geom: IntArray,
+    rect: IntArray, width: int,
+) -> tuple[FloatArray, IntArray]:  # fmt: skip
+    """The hit points [m] (N, 3) of the rays in ``rect`` (v0, v1, u0, u1) whose geom has an
+    owner (``owner_of_geom[geom] >= 0``: a person's), and those owners (N,)."""
+    n = 0
+    for v in range(rect[0], rect[1]):
+        for u in range(rect[2], rect[3]):
+            gi = g[v * width + u]
+            if gi >= 0 and owner_of_geom[gi] >= 0:
+                n += 1
+    pts = np.empty((n, 3))
+    owner = np.empty(n, dtype=np.int64)
+    j = 0
+    for v in range(rect[0], rect[1]):
+        for u in range(rect[2], rect[3]):
+            i = v * width + u
+            gi = g[i]
+            if gi >= 0 and owner_of_geom[gi] >= 0:
+                for a in range(3):
+                    pts[j, a] = origin[a] + t[i] * rays[i, a]
+                owner[j] = owner_of_geom[gi]
+                j += 1
+    return pts, owner
+
+
+@numba.njit(cache=True)
 def cast_capsules(
     origin: FloatArray,
     rays: FloatArray,

@@ -25,7 +25,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from safety_sim.sensing.rays import MovingCapsules, cast_capsules, static_hits
+from safety_sim.sensing.rays import MovingCapsules, cast_capsules, restore_rects, static_hits
 from safety_sim.sensing.specs import CameraSpec, Faults, ScannerSpec, SensorSpec
 
 __all__ = ["CameraSpec", "Faults", "ScannerSpec", "SensorSpec", "DepthCamera", "LaserScanner"]
@@ -88,7 +88,7 @@ class RaySensor:
         g[t > self.max_range_m] = -1
         t[t > self.max_range_m] = np.inf
         self.static_t, self.static_geom = t, g
-        self._t, self._g = np.empty_like(t), np.empty_like(g)
+        self._t, self._g = t.copy(), g.copy()
         self.last_rects = np.zeros((0, 4), dtype=np.int64)
 
     @property
@@ -104,8 +104,8 @@ class RaySensor:
         """Hit distances (N,) and geoms (N,) at ``data``'s poses within range, before faults.
         The arrays are the sensor's buffers, overwritten by the next cast."""
         t, g = self._t, self._g
-        np.copyto(t, self.static_t)
-        np.copyto(g, self.static_geom)
+        # the static hits back where the previous cast wrote (faults work on copies)
+        restore_rects(t, g, self.static_t, self.static_geom, self.last_rects, self.shape[1])
         a, b = self.capsules.world(data)
         r = self.capsules.radius_m
         self.last_rects = self.rects(a, b, r)
@@ -131,10 +131,12 @@ class RaySensor:
         t, g = self.cast(data)
         if faults.noise_std_at_1m_m > 0.0:
             t = t.copy()
+            g = g.copy()
             finite = np.isfinite(t)
             t[finite] += rng.standard_normal(int(finite.sum())) * self.noise_std(t[finite])
         if faults.dropout_prob > 0.0:
-            t, g = t.copy(), g.copy()
+            if np.shares_memory(t, self._t):  # faults never write into the sensor's buffers
+                t, g = t.copy(), g.copy()
             lost = rng.random(t.shape) < faults.dropout_prob
             t[lost] = np.nan
             g[lost] = -1
@@ -175,16 +177,15 @@ class DepthCamera(RaySensor):
         return u, v, z
 
     def rects(self, a: FloatArray, b: FloatArray, r: FloatArray) -> IntArray:
-        """Each capsule's pixel rectangle: the projection of its bounding box's 8 corners (a box
-        is convex, so its image contains the capsule's), one pixel of slack; the whole image when
-        a corner is not in front of the camera."""
-        lo = np.minimum(a, b) - r[:, None]
-        hi = np.maximum(a, b) + r[:, None]
-        corners = np.stack(
-            [np.where(np.array(m, bool), hi, lo) for m in np.ndindex(2, 2, 2)], axis=1
-        )  # (K, 8, 3)
+        """Each capsule's pixel rectangle: the projection of the 16 corners of the cubes around
+        its two end spheres (the capsule lies in their convex hull, whose image is the hull of
+        the corners' images), one pixel of slack; the whole image when a corner is not in front
+        of the camera."""
+        offsets = np.array(list(np.ndindex(2, 2, 2)), dtype=float) * 2.0 - 1.0  # (8, 3)
+        cube = offsets[None, :, :] * r[:, None, None]  # (K, 8, 3)
+        corners = np.concatenate([a[:, None, :] + cube, b[:, None, :] + cube], axis=1)
         u, v, z = self.project(corners.reshape(-1, 3))
-        u, v, z = (x.reshape(-1, 8) for x in (u, v, z))
+        u, v, z = (x.reshape(-1, 16) for x in (u, v, z))
         h, w = self.shape
         out = np.empty((len(r), 4), dtype=np.int64)
         behind = np.any(z <= 1e-3, axis=1)

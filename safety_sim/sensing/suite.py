@@ -38,7 +38,7 @@ from safety_sim.sensing.occupancy import (
     iso13855_intrusion_m,
     separation_to_occupied,
 )
-from safety_sim.sensing.rays import MovingCapsules
+from safety_sim.sensing.rays import MovingCapsules, rect_points
 from safety_sim.sensing.sensors import (
     DepthCamera,
     RayFrame,
@@ -89,6 +89,7 @@ class OccupancyView:
     occupied_xy_m: FloatArray
     nearest_xy_m: FloatArray | None
     depth_m: FloatArray | None
+    scan_points_m: FloatArray | None = None  # (S, 3) the scanners' newest hits
 
 
 class SensorSuite:
@@ -143,36 +144,35 @@ class SensorSuite:
         self.last_frame: OccupancyView | None = None
         self._depth: FloatArray | None = None
         self._depth_sensor: int | None = None  # the first camera's images go to the recorder
+        self._scan: dict[int, FloatArray] = {}
         self._xy = self.grid.centers()
 
     # --- per frame -----------------------------------------------------------------------
     def _points_of(self, sensor: RaySensor, frame: RayFrame) -> tuple[FloatArray, FloatArray]:
-        """The human points of a camera frame [m] (N, 3) and their owners (N,): searched only
-        in the pixel rectangle of the humans' capsules (a human pixel lies in one)."""
-        rects = sensor.last_rects[: self._n_human_caps]
-        rects = rects[(rects[:, 1] > rects[:, 0]) & (rects[:, 3] > rects[:, 2])]
+        """The human points of a camera frame [m] (N, 3) and their owners (N,).
+
+        ``ideal``: the rays whose first hit is a person's capsule, searched only in the pixel
+        rectangle of the humans' capsules (a human pixel lies in one). ``realistic``: the rays
+        that return nearer than the empty cell (background subtraction) and not on the robot,
+        whose pose is known (a self-filter); one cluster, owner 0."""
+        h, w = sensor.shape
         if self.config.classifier == "ideal":
+            rects = sensor.last_rects[: self._n_human_caps]
+            rects = rects[(rects[:, 1] > rects[:, 0]) & (rects[:, 3] > rects[:, 2])]
             if not len(rects):
                 return np.empty((0, 3)), np.empty(0, dtype=np.int64)
-            v0, v1 = rects[:, 0].min(), rects[:, 1].max()
-            u0, u1 = rects[:, 2].min(), rects[:, 3].max()
-        else:  # anything may be a person: the whole image
-            v0, v1, u0, u1 = 0, sensor.shape[0], 0, sensor.shape[1]
-        g = frame.geom[v0:v1, u0:u1]
-        dist = frame.dist[v0:v1, u0:u1]
-        if self.config.classifier == "ideal":
-            owner_all = self._owner_of_geom[np.maximum(g, 0)]
-            mask = (owner_all >= 0) & (g >= 0)
-            owner = owner_all[mask]
-        else:  # nearer than the empty cell, not the robot (its pose is known: a self-filter)
-            background = sensor.static_t.reshape(sensor.shape)[v0:v1, u0:u1]
-            with np.errstate(invalid="ignore"):
-                mask = dist < background - BACKGROUND_TOL_M
-            mask &= ~self._robot[np.maximum(g, 0)] | (g < 0)
-            owner = np.zeros(int(mask.sum()), dtype=np.int64)
-        rays = sensor.rays.reshape(*sensor.shape, 3)[v0:v1, u0:u1][mask]
-        pts = sensor.origin_m + dist[mask][:, None] * rays
-        return pts, owner
+            box = np.array([rects[:, 0].min(), rects[:, 1].max(), rects[:, 2].min(),
+                            rects[:, 3].max()], dtype=np.int64)  # fmt: skip
+            return rect_points(
+                frame.dist.ravel(), frame.geom.ravel(), sensor.rays, sensor.origin_m,
+                self._owner_of_geom, box, w,
+            )  # fmt: skip
+        dist, g = frame.dist.ravel(), frame.geom.ravel()
+        with np.errstate(invalid="ignore"):
+            mask = dist < sensor.static_t - BACKGROUND_TOL_M
+        mask &= ~self._robot[np.maximum(g, 0)] | (g < 0)
+        pts = sensor.origin_m + dist[mask][:, None] * sensor.rays[mask]
+        return pts, np.zeros(len(pts), dtype=np.int64)
 
     def _ellipse(self) -> tuple[float, object, FloatArray | None, FloatArray | None]:
         pts = [p for p in self._human_points if p is not None and len(p[0])]
@@ -199,7 +199,10 @@ class SensorSuite:
                 continue
             got_any = True
             self._latest[k] = (frame.latency_s, self.free_space[k].view(frame))
-            if isinstance(sensor, DepthCamera):
+            if not isinstance(sensor, DepthCamera):
+                hit = np.isfinite(frame.dist.ravel())
+                self._scan[k] = sensor.origin_m + frame.dist.ravel()[hit, None] * sensor.rays[hit]
+            else:
                 self._human_points[k] = self._points_of(sensor, frame)
                 if self._depth_sensor in (None, k):
                     self._depth_sensor = k
@@ -244,7 +247,8 @@ class SensorSuite:
             band = occupied & self.cells.accessible & (self.cells.ring_m > 0.0)
             band &= self.cells.reach_m < self.config.cap_m
             xy = self._xy[band]
-        self.last_frame = OccupancyView(xy, nearest, self._depth)
+        scan = np.concatenate(list(self._scan.values())) if self._scan else None
+        self.last_frame = OccupancyView(xy, nearest, self._depth, scan)
 
     def _true_distance(self, data: mujoco.MjData) -> float:
         """The exact footprint's d_s [m] (the summary's sensing error; never used for control)."""
