@@ -176,6 +176,11 @@ def build_parser() -> argparse.ArgumentParser:
         "windows of the task: the shuttle's forward and backward segments alternate)",
     )  # fmt: skip
     acc.add_argument("--mode", help="override controller.mode (none: the negative twin)")
+    acc.add_argument(
+        "--occupancy",
+        help="on (default) or off: off counts only the human points the cameras see (the "
+        "negative twin of the unseen-space rule)",
+    )
     acc.add_argument("--out", type=Path, help="output directory (default runs/acceptance-...)")
     _add_batch_options(acc)
 
@@ -394,7 +399,12 @@ def cmd_acceptance(args: argparse.Namespace) -> int:
         every_deg=args.every_deg,
         delays=args.delays,
     )
-    overrides = Overrides(duration_s=args.duration, sensing_source=args.sensing, mode=args.mode)
+    if args.occupancy not in (None, "on", "off"):
+        return _usage_error(f"--occupancy {args.occupancy!r}: allowed on, off")
+    occupancy = None if args.occupancy is None else args.occupancy == "on"
+    overrides = Overrides(
+        duration_s=args.duration, sensing_source=args.sensing, mode=args.mode, occupancy=occupancy
+    )
     cells = select_scenarios(args.scenarios, args.tag)
     out = args.out or RUNS_DIR / f"acceptance-{_stamp()}"
     doc = run_acceptance(cells, settings, overrides, args.jobs, out)

@@ -22,11 +22,14 @@ class Overrides:
         sensing_source: ``sensing.source``, one of ``SENSING_SOURCES``; ``"ground_truth"`` is much
             cheaper than ``"camera"`` (no ray-cast depth image per frame).
         mode: ``controller.mode``, one of ``CONTROLLER_MODES``.
+        occupancy: ``sensing.occupancy`` (False: only the human points count, the negative twin
+            of the unseen-space rule).
     """
 
     duration_s: float | None = None
     sensing_source: str | None = None
     mode: str | None = None
+    occupancy: bool | None = None
 
     def __post_init__(self) -> None:
         if self.duration_s is not None and not self.duration_s > 0:
@@ -48,6 +51,9 @@ class Overrides:
         if self.mode is not None:
             controller = dataclasses.replace(scenario.controller, mode=self.mode)
             scenario = dataclasses.replace(scenario, controller=controller)
+        if self.occupancy is not None:
+            sensing = dataclasses.replace(scenario.sensing, occupancy=self.occupancy)
+            scenario = dataclasses.replace(scenario, sensing=sensing)
         return scenario
 
     def describe(self) -> str:
@@ -59,4 +65,6 @@ class Overrides:
             parts.append(f"sensing {self.sensing_source}")
         if self.mode is not None:
             parts.append(f"mode {self.mode}")
+        if self.occupancy is not None:
+            parts.append(f"occupancy {'on' if self.occupancy else 'off'}")
         return ", ".join(parts) or "no overrides"

@@ -22,6 +22,7 @@ from safety_sim.separation import TIMING_RULES, V_HUMAN_M_S
 
 KINECT_V2 = CameraSpec()
 SENSOR_KINDS = {"camera": CameraSpec, "scanner": ScannerSpec}
+MAX_REACH_Z_M = 1.8  # the hand stays inside the slab the sensors see (up to 1.95 m)
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 CONTROLLER_MODES = ("braking_qp", "none", "zones", "iso_ssm")
@@ -315,6 +316,11 @@ def _validate_phases(label: str, spec: HumanSpec) -> None:
             positive(p.speed_m_s, f"{where}.speed_m_s")
         elif p.kind == "reach" and p.target_m is None:
             raise ScenarioError(f"{where}.target_m: required for kind = 'reach'")
+        elif p.kind == "reach" and p.target_m and not p.target_m[2] <= MAX_REACH_Z_M:
+            # above the sensed slab (occupancy.SAMPLE_HEIGHTS_M ends at 1.95 m) a hand is unseen
+            raise ScenarioError(
+                f"{where}.target_m[2] = {p.target_m[2]}: must be <= {MAX_REACH_Z_M} m"
+            )
         elif p.kind in ("pause", "turn", "reach", "retract") and p.duration_s < 0:
             raise ScenarioError(f"{where}.duration_s = {p.duration_s}: must be >= 0")
 
@@ -383,7 +389,8 @@ def _with_cell(table: dict[str, Any]) -> dict[str, Any]:
         raise ScenarioError(f"cells/{path.name}: invalid TOML ({err})") from err
     for key in cell:
         if key not in CELL_KEYS:
-            raise ScenarioError(f"cells/{path.name}: {key}: unknown key; allowed {', '.join(CELL_KEYS)}")
+            allowed = ", ".join(CELL_KEYS)
+            raise ScenarioError(f"cells/{path.name}: {key}: unknown key; allowed {allowed}")
     out = dict(table)
     sensing = {**cell.get("sensing", {}), **table.get("sensing", {})}
     if sensing:

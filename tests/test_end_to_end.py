@@ -76,7 +76,12 @@ def test_fig5_bounds_shrink_to_zero_as_t_col_falls(runs):
     tcol = cols["t_col_s"][approach]
     bound = np.min(cols["qd_brake_rad_s"][approach] / 2.61, axis=1)
     assert np.all(np.diff(tcol) <= 1e-12)  # t_col falls during the walk
-    assert np.all(np.diff(bound) <= 1e-12)  # and so do the bounds
+    # and so do the bounds, but for the floor grid's steps: d_s falls by whole 5 cm cells
+    # while the person walks 5.3 cm a frame, so a frame whose d_s kept its cell gives back the
+    # age the last one had (<= a frame period plus a step): at most q̈_max of it, normalised
+    cell_rise = 7.5 * (1.0 / 30.0 + 0.001) / 2.61
+    assert np.all(np.diff(bound) <= cell_rise)
+    assert np.all(bound <= np.minimum.accumulate(bound) + cell_rise)
     assert bound[0] > 0.5 and bound[-1] == 0.0
     zero_at = t[approach][np.argmax(bound == 0.0)]
     stopped = (_speed(cols) <= STOPPED_RAD_S) & (t >= zero_at)
@@ -109,4 +114,6 @@ def test_fig6_slows_near_then_recovers(runs):
     t = cols["t_s"]
     assert np.min(alpha) == 0.0  # the reach into the workspace stops the task
     assert np.all(alpha[t > t[-1] - 2.0] == 1.0)  # normal operation after the human left
-    assert summary["path_progress_m"] >= 3.0
+    # 4.27 m before unseen space counted as occupied; the person's possible reach into what the
+    # cameras cannot see near the robot now slows it more (docs/sensing.md)
+    assert summary["path_progress_m"] >= 2.0

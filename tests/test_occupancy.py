@@ -129,7 +129,8 @@ def _coverage_misses(loop, poses: dict, without_person: bool) -> tuple[int, int]
         data.mocap_pos[:, 0] += 1000.0
         mujoco.mj_forward(model, data)
     rng = np.random.default_rng(0)
-    views = [fs.view(s.capture(data, rng)) for fs, s in zip(suite.free_space, suite.sensors)]
+    pairs = zip(suite.free_space, suite.sensors, strict=True)
+    views = [fs.view(s.capture(data, rng)) for fs, s in pairs]
     fused = fuse(views, float(data.time), 1.6, suite.cells)
     idx = suite.grid.index_of(pts)
     idx = idx[idx >= 0]

@@ -58,7 +58,7 @@ def _noisy_camera_run():
     sensing = dc.replace(
         s.sensing,
         noise_std_at_1m_m=0.004,
-        pixel_dropout_prob=0.01,
+        pixel_dropout_prob=1e-4,  # lost returns free nothing: more would hide the approach
         frame_drop_prob=0.1,
         latency_jitter_s=0.004,
         outages_s=((0.4, 0.6),),

@@ -61,7 +61,8 @@ CHAMFER_FACTOR = 1.0824  # max of (1, sqrt 2)-chamfer / Euclidean distance
 SAMPLE_HEIGHTS_M = np.round(np.arange(0.05, 1.951, 0.05), 6)
 LOW_SLAB_TOP_M = 1.0  # a camera's low tier: legs, pelvis, lower torso
 STATIC_BAND_M = 0.1  # a sample this far behind a static surface is in it (walls are thinner)
-FREE_TOL_M = 0.03  # a return must lie this far beyond a sample (+ 3 sigma of the noise)
+NOISE_SIGMAS = 4.0  # the noise band of a return (a 4-sigma outlier: 6e-5 of the returns)
+FREE_TOL_M = 0.03  # a return must lie this far beyond a sample (+ NOISE_SIGMAS of the noise)
 
 
 def iso13855_intrusion_m(height_m: float) -> float:
@@ -340,7 +341,7 @@ class FreeSpace:
         self.pix = np.where(ok[cand], vi * w + ui, -1)
         self.depth = np.ascontiguousarray(z.reshape(len(xy), nh)[cand])
         sigma = spec.faults.noise_std_at_1m_m * self.depth**2
-        self.tol = FREE_TOL_M + 3.0 * sigma
+        self.tol = FREE_TOL_M + NOISE_SIGMAS * sigma
 
     def _scanner(self, sc: LaserScanner, xy: FloatArray) -> None:
         spec = sc.spec
@@ -360,11 +361,23 @@ class FreeSpace:
         self.cells = cand.astype(np.int64)
         self.beam0, self.beam1 = i0[cand], i1[cand]
         self.far = far[cand]
-        self.tol_m = FREE_TOL_M + 3.0 * spec.faults.noise_std_at_1m_m
+        self.tol_m = FREE_TOL_M + NOISE_SIGMAS * spec.faults.noise_std_at_1m_m
 
     def view(self, frame: RayFrame) -> SensorView:
-        """The frame as a :class:`SensorView`."""
+        """The frame as a :class:`SensorView`. A cell not low-free whose four neighbours all are
+        counts as low-free (the sensors' minimum object size, as a safety scanner's detection
+        capability): a standing person's legs are wider than a cell and hide the cells behind
+        them, so their evidence is never a lone cell, while a noise outlier is. The whole-slab
+        tier is not filtered, so a lone cell is still possibly occupied within reach of one."""
         full, low = self.tiers(frame)
+        g = self.grid
+        not_low = (~low).reshape(g.ny, g.nx)
+        neighbour = np.zeros_like(not_low)
+        neighbour[1:, :] |= not_low[:-1, :]
+        neighbour[:-1, :] |= not_low[1:, :]
+        neighbour[:, 1:] |= not_low[:, :-1]
+        neighbour[:, :-1] |= not_low[:, 1:]
+        low = ~(not_low & neighbour).ravel()
         return SensorView(frame.t_capture_s, full, low, self.reach_m)
 
     def tiers(self, frame: RayFrame) -> tuple[BoolArray, BoolArray]:
@@ -459,7 +472,8 @@ def separation_to_occupied(
     cells: CellMap, occupied: BoolArray, cap_m: float
 ) -> tuple[float, int]:
     """d_s [m]: from the workspace circle to the nearest possibly occupied accessible cell
-    outside it (the walking distance's lower bound ``reach_m``), minus half a cell diagonal (a cell's points lie that far from its centre),
+    outside it (the walking distance's lower bound ``reach_m``), minus half a cell diagonal
+    (a cell's points lie that far from its centre),
     clipped to [0, cap_m]; and that cell's flat index (-1 if none within the cap)."""
     mask = occupied & cells.accessible & (cells.ring_m > 0.0)
     if not mask.any():

@@ -76,7 +76,9 @@ class MovingCapsules:
     radius_m: FloatArray
 
     @staticmethod
-    def build(model: mujoco.MjModel, human_geoms: IntArray, robot_geoms: IntArray) -> MovingCapsules:
+    def build(
+        model: mujoco.MjModel, human_geoms: IntArray, robot_geoms: IntArray
+    ) -> MovingCapsules:
         ids, a, b, r = [], [], [], []
         for g in human_geoms:  # MuJoCo capsules: radius size[0], half-length size[1] along z
             half = float(model.geom_size[g, 1])
@@ -123,8 +125,8 @@ def static_hits(
     groups = np.zeros(mujoco.mjNGROUP, dtype=np.uint8)
     groups[GROUP_STATIC] = 1
     mujoco.mj_multiRay(
-        model, data, np.asarray(origin_m, dtype=float), np.ascontiguousarray(rays).ravel(), groups, 1, -1,
-        geom, dist, None, n, mujoco.mjMAXVAL,
+        model, data, np.asarray(origin_m, dtype=float), np.ascontiguousarray(rays).ravel(),
+        groups, 1, -1, geom, dist, None, n, mujoco.mjMAXVAL,
     )  # fmt: skip
     miss = geom < 0
     dist[miss] = np.inf
@@ -188,7 +190,8 @@ def cast_capsules(
     id_out: IntArray,
 ) -> None:
     """Lower ``t_out``/``id_out`` (N,) where capsule k (a[k]→b[k], radius[k], geom[k]) is hit
-    first and no farther than ``max_t`` (the sensor's range), testing only the rays of its rectangle ``rects[k] = (v0, v1, u0, u1)`` (half-open rows
+    first and no farther than ``max_t`` (the sensor's range), testing only the rays of its
+    rectangle ``rects[k] = (v0, v1, u0, u1)`` (half-open rows
     and columns of the (N / width, width) ray grid). Rays are (N, 3), not necessarily unit.
 
     A ray from outside a (convex) capsule hits it at the first root >= 0 of the infinite
@@ -215,7 +218,7 @@ def cast_capsules(
             for u in range(u0, u1):
                 i = v * width + u
                 if inside:
-                    if 0.0 < t_out[i]:
+                    if t_out[i] > 0.0:
                         t_out[i] = 0.0
                         id_out[i] = geom[k]
                     continue

@@ -30,10 +30,10 @@ from safety_sim.cell import Box2D
 from safety_sim.ground_truth import footprint_outline_xy, human_capsules
 from safety_sim.sensing.occupancy import (
     LOW_SLAB_TOP_M,
-    SensorView,
     CellMap,
     FloorGrid,
     FreeSpace,
+    SensorView,
     fuse,
     iso13855_intrusion_m,
     separation_to_occupied,
@@ -123,7 +123,8 @@ class SensorSuite:
         # possibly occupied cell that can matter has its sources on the grid.
         reach = max(
             [iso13855_intrusion_m(LOW_SLAB_TOP_M)]
-            + [iso13855_intrusion_m(s.height_m) for s in config.sensors if isinstance(s, ScannerSpec)]
+            + [iso13855_intrusion_m(s.height_m) for s in config.sensors
+               if isinstance(s, ScannerSpec)]
         )
         self.grid = FloorGrid.around(
             circle.center_xy_m, circle.radius_m + config.cap_m + reach + 0.2, config.cell_m
@@ -190,9 +191,11 @@ class SensorSuite:
         c0 = time.perf_counter()
         got_any = False
         for k, sensor in enumerate(self.sensors):
-            if t + 1e-9 < self._next_due[k]:
+            # due from half a tick before its period is up: a sensor at the tick rate takes
+            # every tick, a slower one its own rate to within a tick
+            if t + 0.5 / self.rate_hz < self._next_due[k]:
                 continue
-            self._next_due[k] += 1.0 / sensor.rate_hz
+            self._next_due[k] = t + 1.0 / sensor.rate_hz
             frame = sensor.capture(data, rng)
             if frame.dropped:
                 self.stats.dropped += 1
@@ -221,10 +224,7 @@ class SensorSuite:
             occupied = fuse([x[1] for x in latest], t_new, self.config.v_h_m_s, self.cells)
             d_occ, nearest_cell = separation_to_occupied(self.cells, occupied, self.config.cap_m)
         seen = points is not None
-        if self.config.occupancy:
-            d = min(d_ell, d_occ)
-        else:
-            d = d_ell if seen else 0.0
+        d = min(d_ell, d_occ) if self.config.occupancy else (d_ell if seen else 0.0)
         if d == d_occ and nearest_cell >= 0:
             nearest = self._xy[nearest_cell]
         cost = time.perf_counter() - c0
