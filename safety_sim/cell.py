@@ -77,7 +77,9 @@ def blocking_boxes(
     return tuple(boxes)
 
 
-def check_path(label: str, waypoints_xy_m: list[tuple[float, float]], boxes: tuple[Box2D, ...]) -> None:
+def check_path(
+    label: str, waypoints_xy_m: list[tuple[float, float]], boxes: tuple[Box2D, ...]
+) -> None:
     """Raise a one-line ScenarioError when the body about the walked polyline meets a box."""
     for i in range(len(waypoints_xy_m) - 1):
         a, b = np.asarray(waypoints_xy_m[i]), np.asarray(waypoints_xy_m[i + 1])

@@ -54,7 +54,8 @@ def empty_cell_coverage(loop: Any) -> Coverage:
     mujoco.mj_forward(model, data)
     rng = np.random.default_rng(0)
     cells = suite.cells
-    views = [fs.view(s.capture(data, rng)) for fs, s in zip(suite.free_space, suite.sensors)]
+    pairs = zip(suite.free_space, suite.sensors, strict=True)
+    views = [fs.view(s.capture(data, rng)) for fs, s in pairs]
     occupied = fuse(views, float(data.time), loop.scenario.controller.v_h_m_s, cells)
     d0, i = separation_to_occupied(cells, occupied, suite.config.cap_m)
     c = loop.scenario.controller

@@ -21,6 +21,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from safety_sim.braking import PANDA_LIMITS, brake_velocity, joint_stopping_times
+from safety_sim.cell import WallSpec, blocking_boxes, wall_box
 from safety_sim.compiled_loop import (
     EV_ENTRY,
     EV_FALLBACK,
@@ -60,7 +61,6 @@ from safety_sim.scene import (
     build_scene,
     human_prefix,
 )
-from safety_sim.cell import WallSpec, blocking_boxes, wall_box
 from safety_sim.sensing.specs import CameraSpec
 from safety_sim.separation import GroundTruthSource, SeparationMonitor, SeparationSource
 from safety_sim.setup_ik import HOME_Q_RAD, site_rotation, solve_pose
