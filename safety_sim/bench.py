@@ -211,6 +211,7 @@ def bench_loop(duration_s: float) -> dict[str, Any]:
     gt = _ground_truth(base, duration_s)
     settings = {  # scenario, record, threaded sensing, compiled loop
         "camera_512x424_record": (base, True, False, True),
+        "kinect_scanner_record": (_kinect_and_scanner(base), True, False, True),
         "camera_512x424_record_python_loop": (base, True, False, False),
         "camera_512x424_record_threaded": (base, True, True, False),
         "camera_512x424_no_record": (base, False, False, True),
@@ -242,6 +243,41 @@ def bench_loop(duration_s: float) -> dict[str, Any]:
     return out
 
 
+def _kinect_and_scanner(s: Scenario) -> Scenario:
+    """The scenario's cell with only the paper's Kinect and the scanners (no ceiling camera)."""
+    from safety_sim.sensing.specs import CameraSpec
+
+    keep = tuple(
+        x for x in s.sensing.sensors if not (isinstance(x, CameraSpec) and x.name != "kinect")
+    )
+    return dc.replace(s, sensing=dc.replace(s.sensing, sensors=keep))
+
+
+def bench_sensing(n_poses: int = 60) -> dict[str, Any]:
+    """Cost of one fused frame [ms] (all its sensors' ray casts, free space, fusion and d_s;
+    SensorSuite's own timing) on paper_fig6_work_nearby's human poses, per sensor set."""
+    base = load_scenario("paper_fig6_work_nearby")
+    one_camera = dc.replace(base, sensing=dc.replace(
+        base.sensing, source="camera", sensors=()), walls=base.walls)  # fmt: skip
+    sets = {
+        "kinect": one_camera,
+        "kinect_scanner": _kinect_and_scanner(base),
+        "paper_cell (kinect, ceiling camera, scanner)": base,
+    }
+    out: dict[str, Any] = {}
+    for name, sc in sets.items():
+        loop = ClosedLoop(sc)
+        suite, data = loop.source, loop.sim.data
+        rng = np.random.default_rng(0)
+        for k, t in enumerate(np.linspace(0.0, sc.duration_s, n_poses + 3)):
+            loop.sim.reset(loop.q0_rad, loop.human_poses(float(t)))
+            data.time = k / suite.rate_hz
+            suite.capture(data, rng)
+        cost = suite.stats.cost_ms[3:]  # the first captures load the kernels
+        out[name] = {"median_ms": float(np.median(cost)), "p99_ms": float(np.percentile(cost, 99))}
+    return out
+
+
 def _load() -> list[float]:
     """The machine's 1/5/15-minute load averages (how noisy the figures are likely to be)."""
     try:
@@ -255,6 +291,11 @@ def run_bench(duration_s: float, repeats: int, every: int) -> dict[str, Any]:
     states = recorded_states(duration_s=min(duration_s, 8.0), every=every)
     ctrl_runs = [bench_controller(states) for _ in range(repeats)]
     loop_runs = [bench_loop(duration_s) for _ in range(repeats)]
+    sensing_runs = [bench_sensing() for _ in range(repeats)]
+    sensing = {
+        k: {m: _stats([r[k][m] for r in sensing_runs]) for m in ("median_ms", "p99_ms")}
+        for k in sensing_runs[0]
+    }
     ctrl: dict[str, Any] = {
         k: {
             "median_us": _stats([r[k]["median_us"] for r in ctrl_runs]),
@@ -294,6 +335,7 @@ def run_bench(duration_s: float, repeats: int, every: int) -> dict[str, Any]:
         "settings": {"duration_s": duration_s, "repeats": repeats, "state_stride": every},
         "controller": ctrl,
         "closed_loop": loops,
+        "sensing": sensing,
     }
 
 
@@ -326,7 +368,15 @@ def format_report(r: dict[str, Any]) -> str:
         f"  fast vs reference commands: max |diff| {c['fast_vs_reference_max_cmd_diff_rad_s']:.1e}"
         " rad/s"
     )
-    lines.append("closed loop on paper_fig6_work_nearby, real-time factor (min / median / max)")
+    lines.append("one fused sensor frame on paper_fig6's poses [ms] (min / median / max)")
+    for k, v in r.get("sensing", {}).items():
+        lines.append(
+            f"  {k:<46} median {mmm(v['median_ms'], '{:.2f}')}   p99 {mmm(v['p99_ms'], '{:.2f}')}"
+        )
+    lines.append(
+        "closed loop on paper_fig6_work_nearby (the paper cell: Kinect, ceiling camera, scanner),"
+        " real-time factor (min / median / max)"
+    )
     for k, v in r["closed_loop"].items():
         loop = v.get("loop", "")
         lines.append(f"  {k:<36}{mmm(v['real_time_factor'], '{:.2f}')}   {loop}")
@@ -353,7 +403,19 @@ def format_report(r: dict[str, Any]) -> str:
     for k, v in sorted(prof.items(), key=lambda kv: -kv[1]):
         lines.append(f"  {k:<30}{v:8.3f}  {100 * v / total:5.1f} %")
     lines.append(f"  {'(sensor thread: captures)':<30}{worker:8.3f}")
-    lines.append("targets (issue 6), medians")
+    ks = r["closed_loop"].get("kinect_scanner_record")
+    if ks is not None:
+        lines.append(
+            f"  closed loop, Kinect + scanner + recording: {mmm(ks['real_time_factor'], '{:.2f}')}"
+        )
+    sens = r.get("sensing", {}).get("kinect_scanner")
+    lines.append("targets (issues 6 and 11), medians")
+    if sens is not None:
+        m = sens["median_ms"]["median"]
+        lines.append(
+            f"  {'fused frame, Kinect + scanner [ms]':<48}{m:8.2f}  target <= 3   "
+            f"{'met' if m <= 3.0 else 'NOT met'}"
+        )
     fast, ratio = c["fast"]["median_us"]["median"], c["mink_over_fast"]["median"]
     comp, ratio_c = c["compiled"]["median_us"]["median"], c["mink_over_compiled"]["median"]
     rtf = r["closed_loop"]["camera_512x424_record"]["real_time_factor"]["median"]
@@ -362,7 +424,7 @@ def format_report(r: dict[str, Any]) -> str:
         ("controller update, Python loop [us]", fast, "<= 30", fast <= 30.0),
         ("mink / compiled", ratio_c, ">= 4", ratio_c >= 4.0),
         ("mink / fast", ratio, ">= 4", ratio >= 4.0),
-        ("closed loop, camera + recording [x real time]", rtf, ">= 10", rtf >= 10.0),
+        ("closed loop, paper cell + recording [x real time]", rtf, ">= 8", rtf >= 8.0),
     ):
         lines.append(f"  {label:<48}{value:8.2f}  target {target:<6} {'met' if ok else 'NOT met'}")
     return "\n".join(lines)

@@ -179,10 +179,12 @@ class CellMap:
 
 @numba.njit(cache=True)
 def geodesic_distance(
-    passable: BoolArray, seed: FloatArray, ny: int, nx: int, cell_m: float
-) -> FloatArray:
+    passable: BoolArray, seed: FloatArray, ny: int, nx: int, cell_m: float,
+    cap_m: float = np.inf,
+) -> FloatArray:  # fmt: skip
     """8-neighbour path length [m] from the seeded cells (their ``seed`` value, inf elsewhere)
-    through ``passable`` cells, by chamfer sweeps repeated until nothing changes."""
+    through ``passable`` cells, by chamfer sweeps repeated until nothing changes; lengths over
+    ``cap_m`` are not propagated (they read inf)."""
     d = seed.copy()
     diag = math.sqrt(2.0) * cell_m
     changed = True
@@ -206,7 +208,7 @@ def geodesic_distance(
                                 w = cell_m if dx == 0 or dy == 0 else diag
                                 if d[y * nx + x] + w < best:
                                     best = d[y * nx + x] + w
-                    if best < d[i]:
+                    if best < d[i] and best <= cap_m:
                         d[i] = best
                         changed = True
     return d
@@ -462,8 +464,9 @@ def fuse(views: list[SensorView], t_new_s: float, v_h_m_s: float, cells: CellMap
     if cells.passable is None:
         near = chamfer_distance(standing, grid.ny, grid.nx, grid.cell_m)
     else:
+        cap = CHAMFER_FACTOR * float(np.max(reach)) + math.sqrt(2.0) * grid.cell_m + 1e-9
         near = geodesic_distance(
-            cells.passable, np.where(standing, 0.0, np.inf), grid.ny, grid.nx, grid.cell_m
+            cells.passable, np.where(standing, 0.0, np.inf), grid.ny, grid.nx, grid.cell_m, cap
         )
     return not_full & (near <= CHAMFER_FACTOR * reach + math.sqrt(2.0) * grid.cell_m + 1e-9)
 
