@@ -180,3 +180,28 @@ def test_behind_the_paper_cells_fences_is_far_by_walking():
     front = loop.source.grid.index_of(np.array([[2.0, 0.0]]))
     assert cells.reach_m[front] == pytest.approx(cells.ring_m[front], abs=1e-9)
     assert wall_box(loop.scenario.walls[0]).top_m == 2.0
+
+
+def test_a_frame_recomputes_only_the_columns_its_moving_geoms_touch(loop):
+    """The incremental tiers (static result + the columns the capsules' pixels touch) equal a
+    recomputation of every column."""
+    from safety_sim.sensing import occupancy
+    from safety_sim.sensing.sensors import DepthCamera
+
+    data = loop.sim.data
+    for t_s in (0.5, 2.0):
+        poses = _poses(1.2 + t_s, -0.4, 160.0, (0.9, -0.2, 1.0))
+        loop.sim.reset(loop.q0_rad + 0.2 * t_s, poses)
+        mujoco.mj_forward(loop.scene.model, data)
+        for fs, sensor in zip(loop.source.free_space, loop.source.sensors, strict=True):
+            if not isinstance(sensor, DepthCamera):
+                continue
+            frame = sensor.capture(data, np.random.default_rng(0))
+            full, low = fs.tiers(frame)
+            full_all, low_all = np.zeros_like(full), np.zeros_like(low)
+            occupancy._camera_free(
+                np.ascontiguousarray(frame.dist.ravel()), fs._all, fs.cells, fs.pix, fs.depth,
+                fs.tol, fs.static, fs.n_low, full_all, low_all,
+            )  # fmt: skip
+            np.testing.assert_array_equal(full, full_all)
+            np.testing.assert_array_equal(low, low_all)

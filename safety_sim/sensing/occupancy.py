@@ -262,14 +262,13 @@ def _sample_free(d: float, z: float, tol: float, z_static: float) -> bool:
 
 @numba.njit(cache=True)
 def _camera_free(
-    dist: FloatArray, cells: IntArray, pix: IntArray, depth: FloatArray, tol: FloatArray,
-    static: FloatArray, n_low: int, n_cells: int,
-) -> tuple[BoolArray, BoolArray]:  # fmt: skip
-    """Per cell: all samples free (the whole slab) and the lowest ``n_low`` free. Samples go up
-    from the floor; -1 marks one out of view or out of range (not free)."""
-    full = np.zeros(n_cells, dtype=np.bool_)
-    low = np.zeros(n_cells, dtype=np.bool_)
-    for c in range(cells.shape[0]):
+    dist: FloatArray, which: IntArray, cells: IntArray, pix: IntArray, depth: FloatArray,
+    tol: FloatArray, static: FloatArray, n_low: int, full: BoolArray, low: BoolArray,
+) -> None:  # fmt: skip
+    """For the candidate columns ``which``: all samples free (the whole slab) and the lowest
+    ``n_low`` free, into ``full``/``low`` (ny*nx,). Samples go up from the floor; -1 marks one
+    out of view or out of range (not free)."""
+    for c in which:
         k_bad = pix.shape[1]
         for k in range(pix.shape[1]):
             p = pix[c, k]
@@ -278,7 +277,31 @@ def _camera_free(
                 break
         full[cells[c]] = k_bad == pix.shape[1]
         low[cells[c]] = k_bad >= n_low
-    return full, low
+
+
+@numba.njit(cache=True)
+def _changed_columns(
+    dist: FloatArray, static: FloatArray, rects: IntArray, width: int, ptr: IntArray,
+    cols: IntArray, mark: BoolArray,
+) -> IntArray:  # fmt: skip
+    """The candidate columns with a sample on a pixel that differs from the static frame; such
+    pixels lie in the rectangles the cast wrote (``ptr``/``cols``: the columns per pixel)."""
+    out = []
+    for k in range(rects.shape[0]):
+        for v in range(rects[k, 0], rects[k, 1]):
+            for u in range(rects[k, 2], rects[k, 3]):
+                i = v * width + u
+                if dist[i] == static[i]:
+                    continue
+                for j in range(ptr[i], ptr[i + 1]):
+                    c = cols[j]
+                    if not mark[c]:
+                        mark[c] = True
+                        out.append(c)
+    result = np.array(out, dtype=np.int64)
+    for c in result:
+        mark[c] = False
+    return result
 
 
 @numba.njit(cache=True)
@@ -344,6 +367,21 @@ class FreeSpace:
         self.depth = np.ascontiguousarray(z.reshape(len(xy), nh)[cand])
         sigma = spec.faults.noise_std_at_1m_m * self.depth**2
         self.tol = FREE_TOL_M + NOISE_SIGMAS * sigma
+        # A frame differs from the empty cell only where the moving capsules are: the columns
+        # per pixel (CSR) let a frame recompute just the columns those pixels touch.
+        flat_c = np.repeat(np.arange(len(cand)), nh)[self.pix.ravel() >= 0]
+        flat_p = self.pix.ravel()[self.pix.ravel() >= 0]
+        order = np.argsort(flat_p, kind="stable")
+        self._cols = np.ascontiguousarray(flat_c[order])
+        self._ptr = np.searchsorted(flat_p[order], np.arange(w * h + 1)).astype(np.int64)
+        self._mark = np.zeros(len(cand), dtype=bool)
+        self._all = np.arange(len(cand), dtype=np.int64)
+        self._static_full = np.zeros(self.n_cells, dtype=bool)
+        self._static_low = np.zeros(self.n_cells, dtype=bool)
+        _camera_free(
+            self.static, self._all, self.cells, self.pix, self.depth, self.tol, self.static,
+            self.n_low, self._static_full, self._static_low,
+        )  # fmt: skip
 
     def _scanner(self, sc: LaserScanner, xy: FloatArray) -> None:
         spec = sc.spec
@@ -389,9 +427,19 @@ class FreeSpace:
             return np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
         dist = np.ascontiguousarray(frame.dist.ravel())
         if isinstance(self.sensor, DepthCamera):
-            return _camera_free(
-                dist, self.cells, self.pix, self.depth, self.tol, self.static, self.n_low, n
-            )
+            full, low = self._static_full.copy(), self._static_low.copy()
+            if np.shares_memory(frame.dist, self.sensor._t):  # no fault touched the frame
+                which = _changed_columns(
+                    dist, self.static, self.sensor.last_rects, self.sensor.shape[1],
+                    self._ptr, self._cols, self._mark,
+                )  # fmt: skip
+            else:
+                which = self._all
+            _camera_free(
+                dist, which, self.cells, self.pix, self.depth, self.tol, self.static,
+                self.n_low, full, low,
+            )  # fmt: skip
+            return full, low
         low = _scanner_free(
             dist, self.cells, self.beam0, self.beam1, self.far, self.tol_m, self.static, n
         )
