@@ -76,6 +76,18 @@ def test_world_entities_exist(recorded) -> None:
     assert "TextDocument:text" in entities["summary"].static_components
 
 
+def test_possibly_occupied_space_and_scans_are_recorded(recorded) -> None:
+    """What the robot slows for: the possibly occupied cells and the scanner's hits, per frame
+    (the paper cell has a scanner; at t < 0.5 s the person stands outside the seen corridor's
+    far end, which is possibly occupied)."""
+    _, _, grab, entities = recorded
+    for path in (paths.OCCUPIED, paths.SCAN):
+        assert entities[path].temporal_rows == len(grab.frames), path
+        assert "Points3D:colors" in entities[path].static_components, path
+    assert any(f.occupied_xy_m is not None and len(f.occupied_xy_m) for f in grab.frames)
+    assert any(f.scan_points_m is not None and len(f.scan_points_m) for f in grab.frames)
+
+
 def test_only_the_sim_time_timeline(recorded) -> None:
     from rerun.chunk import RrdReader
 
