@@ -92,8 +92,8 @@ EV_STALE, EV_RECOVERED, EV_FALLBACK, EV_ENTRY, EV_CONTACT = range(5)
 RULES = {"paper": 0, "conservative": 1, "held": 2}
 # Slots of the loop's scalar state ``S`` (float64).
 (S_MIN_SEP, S_ENTERED, S_TOUCHED, S_WAS_STALE, S_STALE_SEEN, S_DFP, S_HSPEED, S_D3,
- S_HAVE_PREV, S_SKIP, S_HEAD, S_CURRENT, S_FRAMES_USED, S_FALLBACKS, S_RESTARTS, S_LIMITED,
- S_SATURATED, N_STATE) = range(18)  # fmt: skip
+ S_HAVE_PREV, S_SKIP, S_SKIP_MIN, S_MIN_D, S_HEAD, S_CURRENT, S_FRAMES_USED, S_FALLBACKS,
+ S_RESTARTS, S_LIMITED, S_SATURATED, N_STATE) = range(20)  # fmt: skip
 # Where the kernel's time goes [µs], accumulated in ``T``: the runner's profile sections.
 T_HUMAN, T_PHYSICS, T_GROUND_TRUTH, T_POLICY, T_CONTROLLER, T_ROBOT, T_LOG, N_TIMERS = range(8)
 TIMER_SECTIONS = (
@@ -107,6 +107,12 @@ TIMER_SECTIONS = (
 )
 # Monitor parameters ``M``: v_h, Δt, t_acq, frame period, stale timeout, rule code.
 M_VH, M_DT, M_TACQ, M_PERIOD, M_STALE, M_RULE = range(6)
+
+
+def contact_arrays(contact: ContactMonitor) -> tuple[Any, ...]:
+    """What :func:`_capped_distance` and :func:`_exact` read of a ContactMonitor."""
+    c, pairs = contact, (np.asarray(p) for p in (contact._pair_h, contact._pair_r, contact._pair_e))
+    return (c._hg, c._rg, c._rhr, c._hseg, c._rrad, *pairs, c._fromto, float(c.SKIP_SLACK_M))
 
 
 def compiled_form(loop: Any, threaded: bool) -> str | None:
@@ -181,18 +187,9 @@ class CompiledSteps:
             human_truth._centre,
             float(human_truth.circle.radius_m),
             human_truth._prev_ends,
+            human_truth._prev_mat,
         )
-        self._contact = (
-            contact._hg,
-            contact._rg,
-            contact._rhr,
-            contact._hseg,
-            contact._rrad,
-            np.asarray(contact._pair_h, dtype=np.int64),
-            np.asarray(contact._pair_r, dtype=np.int64),
-            contact._fromto,
-            float(contact.SKIP_SLACK_M),
-        )
+        self._contact = contact_arrays(contact)
         rule = RULES[mon.rule]
         self._mon_params = np.array(
             [mon.v_h_m_s, mon.dt_s, mon.t_acq_s, mon.frame_period_s, mon.stale_timeout_s, rule]
@@ -248,7 +245,8 @@ class CompiledSteps:
         S[S_MIN_SEP] = np.inf
         S[S_WAS_STALE] = 1.0  # the bring-up before the first frame is not a stale event
         S[S_HAVE_PREV] = float(human_truth._have_prev)
-        S[S_SKIP] = float(contact._skip)
+        S[S_SKIP], S[S_SKIP_MIN] = float(contact._skip), float(contact._skip_min)
+        S[S_MIN_D] = contact.min_distance_m
         S[S_CURRENT] = -1.0
         self.state = S
         self._clock = np.zeros(2, dtype=np.int64)
@@ -303,7 +301,8 @@ class CompiledSteps:
         c.restarts += int(S[S_RESTARTS])
         S[S_FALLBACKS] = S[S_RESTARTS] = 0.0
         c.reference.load_state(self._ref_state)
-        loop.contact._skip = int(S[S_SKIP])
+        loop.contact._skip, loop.contact._skip_min = int(S[S_SKIP]), int(S[S_SKIP_MIN])
+        loop.contact.min_distance_m = float(S[S_MIN_D])
         self.human_truth._have_prev = bool(S[S_HAVE_PREV])
         cur = int(S[S_CURRENT])
         head = int(S[S_HEAD])
@@ -336,32 +335,46 @@ def _now_us(buf: NDArray[np.int64]) -> float:
 
 @njit(cache=True)
 def _capped_distance(m, d, xpos, xmat, contact, S, cap_m):  # type: ignore[no-untyped-def]
-    """ContactMonitor.capped_distance (CLOSING_M_PER_CALL), its skip counter in S."""
-    hg, rg, rhr = contact[0], contact[1], contact[2]
-    if S[S_SKIP] > 0:
-        S[S_SKIP] -= 1
+    """ContactMonitor.capped_distance (CLOSING_M_PER_CALL), its skip counters and minimum in S."""
+    low = S[S_MIN_D]
+    need_cap, need_min = S[S_SKIP] <= 0.0, S[S_SKIP_MIN] <= 0.0
+    if not need_cap:
+        S[S_SKIP] -= 1.0
+        need_min = need_min and low > cap_m
+    if not need_min and S[S_SKIP_MIN] > 0.0:
+        S[S_SKIP_MIN] -= 1.0
+    if not (need_cap or need_min):
         return cap_m
-    lb, lb_min = _sphere_bounds_kernel(xpos, hg, rg, rhr)
-    if lb_min >= cap_m:
-        S[S_SKIP] = float(int((lb_min - cap_m) / CLOSING_M_PER_CALL))
-        return cap_m
-    return _exact(m, d, xpos, xmat, contact, lb, cap_m)
+    lb, bound = _sphere_bounds_kernel(xpos, contact[0], contact[1], contact[2])
+    limit = ((low if low > cap_m else cap_m) if need_min else cap_m) if need_cap else low
+    if bound < limit:
+        bound = _exact(m, d, xpos, xmat, contact, lb, limit)
+        if need_min:
+            S[S_MIN_D] = bound if bound < low else low  # Python's min(low, bound)
+    if need_cap and bound >= cap_m:
+        S[S_SKIP] = float(int((bound - cap_m) / CLOSING_M_PER_CALL))
+    if need_min and bound >= S[S_MIN_D]:
+        S[S_SKIP_MIN] = float(int((bound - S[S_MIN_D]) / CLOSING_M_PER_CALL))
+    return cap_m if (not need_cap or cap_m < bound) else bound  # min(bound, cap_m) if need_cap
 
 
 @njit(cache=True)
 def _exact(m, d, xpos, xmat, contact, lb, cap_m):  # type: ignore[no-untyped-def]
-    """ContactMonitor._exact: mj_geomDistance over the candidates, nearest first."""
-    hg, rg, _, hseg, rrad, pair_h, pair_r, fromto, slack = contact
+    """ContactMonitor._exact: mj_geomDistance − margin over the candidates, nearest first."""
+    hg, rg, _, hseg, rrad, pair_h, pair_r, pair_e, fromto, slack = contact
     cand, tight = _candidates_kernel(xpos, xmat, hg, rg, hseg, rrad, lb, cap_m)
     best = cap_m
     for k in range(len(cand)):
         if tight[k] >= best + slack:
             break
         p = cand[k]
+        e = pair_e[p]
         dist = mjc.mj_geomDistance(
-            mjc.ptr(m), mjc.ptr(d), pair_h[p], pair_r[p], best, mjc.ptr(fromto.ctypes.data)
+            mjc.ptr(m), mjc.ptr(d), pair_h[p], pair_r[p], best + e, mjc.ptr(fromto.ctypes.data)
         )
-        best = dist if dist < best else best  # Python's min(best, d)
+        if dist < best + e:  # else dist = distmax: not nearer
+            dist -= e
+            best = dist if dist < best else best  # Python's min(best, d - e)
     return best
 
 
@@ -390,7 +403,7 @@ def _run_steps(  # type: ignore[no-untyped-def]
     """The runner's step for i0..i1 (see :meth:`CompiledSteps.run`); returns the number of
     event rows written."""
     m, d, dt, mocap_pos, mocap_quat, mocap_rows, qpos, qvel, qpos_adr, dof = sim
-    xpos, xmat, gsize, hgeoms, centre, circle_r, prev_ends = gt
+    xpos, xmat, gsize, hgeoms, centre, circle_r, prev_ends, prev_mat = gt
     W = ctrl[7]
     lim3, rdt, h2, kv, nv_vec, nv_res, bias, tau_max, act, data_ctrl = robot
     consts, lag = policy
@@ -420,17 +433,21 @@ def _run_steps(  # type: ignore[no-untyped-def]
             mjc.mj_step1(mjc.ptr(m), mjc.ptr(d))
             c2 = _now_us(clock)
             d_fp, h_speed = _human_step_kernel(
-                xpos, xmat, gsize, hgeoms, centre, circle_r, prev_ends, S[S_HAVE_PREV] > 0.0, dt
-            )
+                xpos, xmat, gsize, hgeoms, centre, circle_r, prev_ends, prev_mat,
+                S[S_HAVE_PREV] > 0.0, dt,
+            )  # fmt: skip
             S[S_HAVE_PREV] = 1.0
             d3 = _capped_distance(m, d, xpos, xmat, contact, S, near_m)
             if i % exact_every == 0 and d3 >= near_m:
-                cap = min(S[S_MIN_SEP], 10.0)
+                # ContactMonitor.distance: min(cap, the distance now, the minimum so far)
+                cap = min(min(S[S_MIN_SEP], 10.0), S[S_MIN_D])
                 lb, _ = _sphere_bounds_kernel(xpos, contact[0], contact[1], contact[2])
                 d_far = _exact(m, d, xpos, xmat, contact, lb, cap)
                 S[S_MIN_SEP] = min(S[S_MIN_SEP], d_far)
                 v = float(int((d_far - near_m) / CLOSING_M_PER_CALL))  # note_lower_bound
                 S[S_SKIP] = v if v > S[S_SKIP] else S[S_SKIP]
+                v = float(int((d_far - S[S_MIN_D]) / CLOSING_M_PER_CALL))
+                S[S_SKIP_MIN] = v if v > S[S_SKIP_MIN] else S[S_SKIP_MIN]
             if d3 < near_m:
                 S[S_MIN_SEP] = min(S[S_MIN_SEP], d3)
             S[S_DFP], S[S_HSPEED], S[S_D3] = d_fp, h_speed, d3

@@ -1,11 +1,23 @@
 """Ground truth from the simulator's geometry: what safety claims are checked against.
 
-Never the controller's belief: the human's capsules as placed in ``MjData``, the robot's
-collision meshes, and measured joint velocities.
+Never the controller's belief: the human's capsules as placed in ``MjData``, the robot's geometry
+and measured joint velocities; each figure is exact or errs on the unsafe side.
+
+- The robot: its collision geoms, each grown by a margin to contain every triangle of its body's
+  visual meshes (:func:`visual_margins`). Menagerie's visual meshes stick out of the collision
+  hulls by up to 6.5 mm (link5, whose three hulls cut its corners; under 1 mm elsewhere). A
+  pair's distance is then ``mj_geomDistance`` − margin: at most the distance to either mesh, at
+  least the distance to their union − margin. Distances to the visual meshes themselves would
+  cost up to ~300 µs a pair (44k vertices, no hull); the margins cost nothing per step.
+- ``ContactMonitor.min_distance_m``: the exact minimum over every step, not only sampled ones.
+- The human's speed bounds its capsules' fastest surface point between two poses: per capsule,
+  the faster end point's displacement + radius × ‖R₁ − R₀‖₂ (= 2 sin(θ/2) for a turn by θ),
+  exact for a capsule spinning about its axis or swinging about an end point.
 """
 
 from __future__ import annotations
 
+import weakref
 from typing import NamedTuple
 
 import mujoco
@@ -19,6 +31,8 @@ FloatArray = NDArray[np.float64]
 # How much nearer the human and the robot can get per 1 ms step [m]: 4 m/s each, above anything
 # the scenarios script (fast intrusions included); ContactMonitor skips provably far steps by it.
 CLOSING_M_PER_CALL = 0.008
+# Distances beyond this are reported as this [m] (the minimum's starting value).
+FAR_M = 10.0
 
 
 class Capsules(NamedTuple):
@@ -157,8 +171,8 @@ def footprint_outline_xy(capsules: Capsules, n_per_disc: int = 16) -> FloatArray
 
 class HumanGroundTruth:
     """Per control step, from ``MjData``: the footprint distance [m] (:func:`footprint_distance`)
-    and the human's speed [m/s], the fastest capsule endpoint's displacement since the previous
-    call over ``dt_s`` (0 at the first call).
+    and the human's speed [m/s], the fastest capsule surface point's displacement bound since
+    the previous call (the module's docstring) over ``dt_s`` (0 at the first call).
 
     One kernel per step (capsules, footprint and speed) instead of three calls and a few numpy
     operations; :meth:`step_reference` is the straightforward formulation (the tests compare).
@@ -175,83 +189,206 @@ class HumanGroundTruth:
         self.geoms = np.ascontiguousarray(geoms, dtype=np.int64)
         self._centre = np.ascontiguousarray(circle.center_xy_m, dtype=float)
         self._prev_ends = np.zeros((2 * len(geoms), 3))
+        self._prev_mat = np.zeros((len(geoms), 9))
         self._have_prev = False
-        self._prev_reference: FloatArray | None = None
+        self._prev_reference: tuple[FloatArray, FloatArray] | None = None
 
     def step(self, data: mujoco.MjData) -> tuple[float, float]:
         """(footprint distance [m], human speed [m/s]) at the state in ``data``."""
         d_fp, speed = _human_step_kernel(
-            data.geom_xpos,
-            data.geom_xmat,
-            self.model.geom_size,
-            self.geoms,
-            self._centre,
-            self.circle.radius_m,
-            self._prev_ends,
-            self._have_prev,
-            self.dt_s,
-        )
+            data.geom_xpos, data.geom_xmat, self.model.geom_size, self.geoms, self._centre,
+            self.circle.radius_m, self._prev_ends, self._prev_mat, self._have_prev, self.dt_s,
+        )  # fmt: skip
         self._have_prev = True
         return d_fp, speed
 
     def step_reference(self, data: mujoco.MjData) -> tuple[float, float]:
-        """The straightforward formulation of :meth:`step` (keeps its own previous endpoints)."""
+        """The straightforward formulation of :meth:`step` (keeps its own previous pose)."""
         caps = human_capsules_reference(self.model, data, self.geoms)
         d_fp = footprint_distance_reference(caps, self.circle)
         ends = caps.endpoints_m
+        mat = data.geom_xmat[self.geoms].reshape(len(self.geoms), 9)
         speed = 0.0
         if self._prev_reference is not None:
-            step = ends - self._prev_reference
-            speed = float(np.sqrt((step * step).sum(1).max())) / self.dt_s
-        self._prev_reference = ends
+            step, turn = ends - self._prev_reference[0], mat - self._prev_reference[1]
+            sq, k = (step * step).sum(1), len(caps.radius_m)
+            end = np.sqrt(np.maximum(sq[:k], sq[k:]))  # the faster end point of each capsule
+            rot = sum(turn[:, j] * turn[:, j] for j in range(9))  # left to right, as the kernel
+            surface = end + caps.radius_m * np.sqrt(0.5 * rot)  # ‖ΔR‖₂ = ‖ΔR‖_F / √2
+            speed = float(surface.max()) / self.dt_s
+        self._prev_reference = (ends, mat.copy())
         return d_fp, speed
 
 
 @njit(cache=True)
 def _human_step_kernel(
-    xpos: FloatArray,
-    xmat: FloatArray,
-    size: FloatArray,
-    geoms: NDArray[np.int64],
-    centre: FloatArray,
-    circle_radius_m: float,
-    prev_ends: FloatArray,
-    have_prev: bool,
-    dt: float,
-) -> tuple[float, float]:
+    xpos: FloatArray, xmat: FloatArray, size: FloatArray, geoms: NDArray[np.int64],
+    centre: FloatArray, circle_radius_m: float, prev_ends: FloatArray, prev_mat: FloatArray,
+    have_prev: bool, dt: float,
+) -> tuple[float, float]:  # fmt: skip
     """HumanGroundTruth.step: the capsules' endpoints (``_capsules_kernel``), the footprint
-    distance (``_footprint_kernel``) and the largest endpoint displacement since ``prev_ends``
-    (2k, 3) over ``dt`` [s], which it then overwrites with the new endpoints. The squares are
-    summed left to right, as numpy's ``(step * step).sum(1)`` does for three columns (the
-    runner's former ``einsum`` differed from both by an ulp at times)."""
+    distance (``_footprint_kernel``) and the surface-speed bound since ``prev_ends`` (2k, 3) and
+    ``prev_mat`` (k, 9) over ``dt`` [s], which it then overwrites with the new pose: per capsule
+    |Δ end point| (the faster one) + radius · ‖ΔR‖_F / √2, the squares summed left to right as
+    numpy's ``(step * step).sum(1)`` does for three columns and as the reference for nine."""
     ends, radius = _capsules_kernel(xpos, xmat, size, geoms)
     k = len(radius)
     d_fp = _footprint_kernel(ends[:k], ends[k:], radius, centre, circle_radius_m)
     speed = 0.0
     if have_prev:
         worst = -np.inf
-        for i in range(2 * k):
-            d0 = ends[i, 0] - prev_ends[i, 0]
-            d1 = ends[i, 1] - prev_ends[i, 1]
-            d2 = ends[i, 2] - prev_ends[i, 2]
-            s = d0 * d0 + d1 * d1 + d2 * d2
+        for i in range(k):
+            sq_a, sq_b, rot = 0.0, 0.0, 0.0
+            for c in range(3):
+                da, db = ends[i, c] - prev_ends[i, c], ends[k + i, c] - prev_ends[k + i, c]
+                sq_a, sq_b = sq_a + da * da, sq_b + db * db
+            sq = sq_a if (sq_a >= sq_b or sq_a != sq_a) else sq_b  # np.maximum keeps NaN
+            for j in range(9):
+                t = xmat[geoms[i], j] - prev_mat[i, j]
+                rot += t * t
+            s = np.sqrt(sq) + radius[i] * np.sqrt(0.5 * rot)
             if s > worst or s != s:  # np.max keeps NaN
                 worst = s
-        speed = np.sqrt(worst) / dt
+        speed = worst / dt
     prev_ends[:, :] = ends
+    for i in range(k):
+        prev_mat[i] = xmat[geoms[i]]
     return d_fp, speed
 
 
-class ContactMonitor:
-    """Human-robot distance [m] with ``mj_geomDistance``, culled by bounding spheres.
+# The largest margin [m] a robot geom grows by for a visual geom; one needing more is judged as is.
+MAX_MARGIN_M = 0.02
+_MARGINS: weakref.WeakKeyDictionary[mujoco.MjModel, dict] = weakref.WeakKeyDictionary()
 
-    Exact distances are computed only for pairs whose bounding spheres come closer than
-    ``near_m``, so a far human costs a few microseconds per step. Among those, pairs are visited
-    nearest first by a tighter bound (the human capsule's segment against the robot geom's
-    bounding sphere), and once that bound is not below the best distance so far the rest are
-    skipped: they cannot lower the minimum. ``mj_geomDistance``'s result does not depend on its
+
+def visual_margins(
+    model: mujoco.MjModel, robot_geoms: NDArray[np.int_]
+) -> tuple[FloatArray, NDArray[np.int_]]:
+    """Margins e [m] (len(robot_geoms),) such that the robot geoms grown by them (K ⊕ ball(e_K))
+    contain every triangle of the other geoms of their bodies (the visual meshes), and the
+    other geoms no grown geom covers (not a mesh, no mesh or box geom on the body, or farther
+    than ``MAX_MARGIN_M``), to be judged as they are. Cached per model.
+
+    Per triangle T and mesh or box geom K of its body (its convex hull, as ``mj_geomDistance``
+    sees it), e(T, K) = the largest distance of T's vertices to K: the convex K ⊕ ball(e)
+    contains T. T goes to the K of least e(T, K); e_K = the largest e(T, K) it got + 1e-9 m.
+    """
+    key = tuple(int(g) for g in robot_geoms)
+    if key in _MARGINS.setdefault(model, {}):
+        return tuple(x.copy() for x in _MARGINS[model][key])  # type: ignore[return-value]
+    from scipy.spatial import ConvexHull
+
+    bodies = model.geom_bodyid[list(key)]
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)  # any pose: a body's geoms keep their relative places
+
+    def shape(g: int) -> tuple[FloatArray, NDArray[np.int_]] | None:  # a mesh's or a box's
+        mid = model.geom_dataid[g]
+        if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
+            v0, f0 = model.mesh_vertadr[mid], model.mesh_faceadr[mid]
+            local = model.mesh_vert[v0 : v0 + model.mesh_vertnum[mid]].astype(float)
+            tris = model.mesh_face[f0 : f0 + model.mesh_facenum[mid]]
+        elif model.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+            corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * 3)).reshape(3, -1).T
+            local, tris = corners * model.geom_size[g], ConvexHull(corners).simplices
+        else:
+            return None
+        return data.geom_xpos[g] + local @ data.geom_xmat[g].reshape(3, 3).T, tris
+
+    hulls = {j: ConvexHull(got[0]) for j, g in enumerate(key) if (got := shape(g)) is not None}
+    margin, extra = np.zeros(len(key)), []
+    for g in (g for g in range(model.ngeom) if g not in key and model.geom_bodyid[g] in bodies):
+        ks, got = [j for j in hulls if bodies[j] == model.geom_bodyid[g]], shape(g)
+        verts, tris = got if got is not None else (np.zeros((0, 3)), np.zeros((0, 3), dtype=int))
+        dist = [_hull_distances(verts, hulls[j].equations, hulls[j].points[hulls[j].simplices])
+                for j in ks]  # fmt: skip
+        per_tri = np.stack(dist)[:, tris].max(axis=2) if dist and len(tris) else None
+        if per_tri is None or per_tri.min(axis=0).max() > MAX_MARGIN_M:  # (pieces, triangles)
+            extra.append(g)
+            continue
+        best, need = per_tri.argmin(axis=0), per_tri.min(axis=0)
+        for col, j in enumerate(ks):
+            margin[j] = max(margin[j], float(need[best == col].max(initial=0.0)) + 1e-9)
+    _MARGINS[model][key] = (margin, np.array(extra, dtype=int))
+    return margin.copy(), np.array(extra, dtype=int)
+
+
+@njit(cache=True)
+def _hull_distances(points: FloatArray, planes: FloatArray, tris: FloatArray) -> FloatArray:
+    """Distance [m] of each point (n, 3) to the convex hull with facet planes (F, 4) (n·x + o ≤ 0
+    inside, |n| = 1) and triangles (F, 3, 3); 0 inside. The hull's nearest point lies on a facet
+    the point is outside of: the most violated plane's distance if the foot of the perpendicular
+    is in the hull, else the least distance to those facets (+1e-12 m for rounding)."""
+    out = np.zeros(len(points))
+    viol = np.empty(len(planes))
+    for i in range(len(points)):
+        p = (points[i, 0], points[i, 1], points[i, 2])
+        for j in range(len(planes)):
+            viol[j] = _dot(p, (planes[j, 0], planes[j, 1], planes[j, 2])) + planes[j, 3]
+        jm = np.argmax(viol)
+        s = viol[jm]
+        if s <= 0.0:
+            continue
+        q = (p[0] - s * planes[jm, 0], p[1] - s * planes[jm, 1], p[2] - s * planes[jm, 2])
+        out[i] = s
+        for j in range(len(planes)):
+            if _dot(q, (planes[j, 0], planes[j, 1], planes[j, 2])) + planes[j, 3] > 1e-12:
+                out[i] = np.inf
+                for t in range(len(planes)):
+                    if viol[t] > 0.0:
+                        out[i] = min(out[i], _point_triangle_distance(p, tris[t]))
+                break
+        out[i] += 1e-12
+    return out
+
+
+@njit(cache=True)
+def _dot(x: tuple[float, float, float], y: tuple[float, float, float]) -> float:
+    return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
+
+
+@njit(cache=True)
+def _segment_sq(w: tuple[float, float, float], u: tuple[float, float, float]) -> float:
+    # min over t ∈ [0, 1] of |w − t·u|²
+    uu = _dot(u, u)
+    t = min(max(_dot(w, u) / uu, 0.0), 1.0) if uu > 0.0 else 0.0
+    r = (w[0] - t * u[0], w[1] - t * u[1], w[2] - t * u[2])
+    return _dot(r, r)
+
+
+@njit(cache=True)
+def _point_triangle_distance(p: tuple[float, float, float], tri: FloatArray) -> float:
+    """Distance [m] from p to the triangle tri (3, 3): to the nearest point of its plane if that
+    is inside it (barycentric coordinates ≥ 0), else to the nearest edge."""
+    a, b, c = tri[0], tri[1], tri[2]
+    u, v = (b[0] - a[0], b[1] - a[1], b[2] - a[2]), (c[0] - a[0], c[1] - a[1], c[2] - a[2])
+    w = (p[0] - a[0], p[1] - a[1], p[2] - a[2])
+    uu, uv, vv, wu, wv = _dot(u, u), _dot(u, v), _dot(v, v), _dot(w, u), _dot(w, v)
+    det = uu * vv - uv * uv
+    s, t = ((vv * wu - uv * wv) / det, (uu * wv - uv * wu) / det) if det > 0.0 else (-1.0, -1.0)
+    if s >= 0.0 and t >= 0.0 and s + t <= 1.0:
+        r = (w[0] - s * u[0] - t * v[0], w[1] - s * u[1] - t * v[1], w[2] - s * u[2] - t * v[2])
+        return np.sqrt(_dot(r, r))
+    wb, bc = (p[0] - b[0], p[1] - b[1], p[2] - b[2]), (c[0] - b[0], c[1] - b[1], c[2] - b[2])
+    return np.sqrt(min(_segment_sq(w, u), _segment_sq(w, v), _segment_sq(wb, bc)))
+
+
+class ContactMonitor:
+    """Human-robot distance [m]: ``mj_geomDistance`` − the robot geom's margin per pair (``visual``:
+    :func:`visual_margins`, the other geoms of the bodies that no margin covers as extra robot
+    geoms), culled by bounding spheres (grown by the margins).
+
+    Exact distances are computed only for pairs whose bounding spheres come closer than the cap,
+    so a far human costs a few microseconds per step. Among those, pairs are visited nearest
+    first by a tighter bound (the human capsule's segment against the robot geom's bounding
+    sphere), and once that bound is not below the best distance so far the rest are skipped:
+    they cannot lower the minimum. ``mj_geomDistance``'s result does not depend on its
     ``distmax`` when the distance is below it, so the order does not change the floats either
     (the tests check both against every pair in index order).
+
+    ``min_distance_m``: the exact minimum over every :meth:`capped_distance` call (one a step, one
+    monitor a run), at most ``FAR_M``; :meth:`distance` reports it too, so a caller sampling the
+    distance every few steps gets the minimum of the steps in between as well.
     """
 
     # Skip a pair only when its bound exceeds the best distance by this much [m]: covers
@@ -264,33 +401,35 @@ class ContactMonitor:
         human_geoms: NDArray[np.int_],
         robot_geoms: NDArray[np.int_],
         near_m: float = 0.05,
+        visual: bool = True,
     ) -> None:
         self.model = model
-        self.human_geoms, self.robot_geoms = human_geoms, robot_geoms
+        margin = np.zeros(len(robot_geoms))
+        if visual:
+            margin, extra = visual_margins(model, robot_geoms)
+            robot_geoms = np.concatenate([np.asarray(robot_geoms), extra]).astype(int)
+            margin = np.concatenate([margin, np.zeros(len(extra))])  # extras: as they are
+        self.margin_m, self.human_geoms, self.robot_geoms = margin, human_geoms, robot_geoms
         self.near_m = near_m
-        self._sel_h = _as_slice(human_geoms)
-        self._sel_r = _as_slice(robot_geoms)
+        self._sel_h, self._sel_r = _as_slice(human_geoms), _as_slice(robot_geoms)
         self._rh = model.geom_rbound[human_geoms][:, None]
-        self._rr = model.geom_rbound[robot_geoms][None, :]
+        self._rr = (model.geom_rbound[robot_geoms] + margin)[None, :]
         self._rhr = self._rh + self._rr
         self._hg = np.ascontiguousarray(human_geoms, dtype=np.int64)
         self._rg = np.ascontiguousarray(robot_geoms, dtype=np.int64)
-        # geom ids of the pairs in lower_bounds' flattened (h, r) order, as Python ints
+        # geom ids and margins of the pairs in lower_bounds' flattened (h, r) order (Python's)
         self._pair_h = [int(h) for h in human_geoms for _ in robot_geoms]
         self._pair_r = [int(r) for _ in human_geoms for r in robot_geoms]
+        self._pair_e = [float(e) for _ in human_geoms for e in margin]
         # The tighter bound's shapes: per human geom (half-length, radius) of its segment (a
         # capsule's own; a point of radius rbound for any other type), per robot geom rbound.
         capsule = model.geom_type[human_geoms] == mujoco.mjtGeom.mjGEOM_CAPSULE
-        self._hseg = np.stack(
-            [
-                np.where(capsule, model.geom_size[human_geoms, 1], 0.0),
-                np.where(capsule, model.geom_size[human_geoms, 0], self._rh[:, 0]),
-            ],
-            axis=1,
-        )
-        self._rrad = np.ascontiguousarray(self._rr[0])
-        self._fromto = np.zeros(6)
-        self._skip = 0
+        half = np.where(capsule, model.geom_size[human_geoms, 1], 0.0)
+        radius = np.where(capsule, model.geom_size[human_geoms, 0], self._rh[:, 0])
+        self._hseg = np.stack([half, radius], axis=1)
+        self._rrad, self._fromto = np.ascontiguousarray(self._rr[0]), np.zeros(6)
+        self._skip = self._skip_min = 0
+        self.min_distance_m = FAR_M
 
     def lower_bounds(self, data: mujoco.MjData) -> FloatArray:
         """Sphere lower bounds of every pair's distance [m], shape (h, r).
@@ -300,18 +439,17 @@ class ContactMonitor:
 
     def lower_bounds_reference(self, data: mujoco.MjData) -> FloatArray:
         """The straightforward formulation of :meth:`lower_bounds`."""
-        ph = data.geom_xpos[self._sel_h][:, None, :]
-        pr = data.geom_xpos[self._sel_r][None, :, :]
-        diff = ph - pr
+        diff = data.geom_xpos[self._sel_h][:, None, :] - data.geom_xpos[self._sel_r][None, :, :]
         return np.sqrt((diff * diff).sum(2)) - self._rhr
 
     def distance(self, data: mujoco.MjData, cap_m: float) -> float:
-        """min(true distance, cap_m) [m]: exact for pairs whose bound is below ``cap_m``."""
-        return self._exact(data, self.lower_bounds(data), cap_m)
+        """min(cap_m, the distance now, ``min_distance_m``) [m]: exact for pairs whose bound is
+        below that; on a fresh monitor min(true distance, cap_m) for any cap_m ≤ FAR_M."""
+        return self._exact(data, self.lower_bounds(data), min(cap_m, self.min_distance_m))
 
     def segment_bounds(self, data: mujoco.MjData) -> FloatArray:
         """Lower bounds of every pair's distance [m], shape (h, r), at least the sphere bounds:
-        |c_r − segment_h| − radius_h − rbound_r."""
+        |c_r − segment_h| − radius_h − rbound_r − margin_r."""
         everyone = np.full((len(self._hg), len(self._rg)), -np.inf)
         idx, bound = self._candidates(data, everyone, np.inf)
         out = np.empty(everyone.size)
@@ -328,20 +466,14 @@ class ContactMonitor:
         )
 
     def distance_reference(self, data: mujoco.MjData, cap_m: float) -> float:
-        """The straightforward formulation of :meth:`distance`: every pair below ``cap_m``, in
-        index order, without skipping."""
+        """The straightforward formulation of :meth:`distance` on a fresh monitor: every pair
+        below ``cap_m``, in index order, without skipping."""
         lb = self.lower_bounds_reference(data)
         best = cap_m
         for i, j in zip(*np.nonzero(lb < cap_m), strict=True):
-            d = mujoco.mj_geomDistance(
-                self.model,
-                data,
-                int(self.human_geoms[i]),
-                int(self.robot_geoms[j]),
-                best,
-                self._fromto,
-            )
-            best = min(best, d)
+            e, h, r = float(self.margin_m[j]), int(self.human_geoms[i]), int(self.robot_geoms[j])
+            d = mujoco.mj_geomDistance(self.model, data, h, r, best + e, self._fromto)
+            best = min(best, d - e) if d < best + e else best  # d = distmax: not nearer
         return float(best)
 
     def _exact(self, data: mujoco.MjData, lb: FloatArray, cap_m: float) -> float:
@@ -349,44 +481,56 @@ class ContactMonitor:
         cand, tight = self._candidates(data, lb, cap_m)  # the reference's pairs, nearest first
         best = cap_m
         model, fromto, slack = self.model, self._fromto, self.SKIP_SLACK_M
-        pair_h, pair_r = self._pair_h, self._pair_r
+        pair_h, pair_r, pair_e = self._pair_h, self._pair_r, self._pair_e
         for p, bound in zip(cand.tolist(), tight.tolist(), strict=True):
             if bound >= best + slack:  # sorted: no later pair can lower the minimum either
                 break
-            d = mujoco.mj_geomDistance(model, data, pair_h[p], pair_r[p], best, fromto)
-            best = min(best, d)
+            e = pair_e[p]
+            d = mujoco.mj_geomDistance(model, data, pair_h[p], pair_r[p], best + e, fromto)
+            best = min(best, d - e) if d < best + e else best  # d = distmax: not nearer
         return float(best)
 
     def capped_distance(
         self, data: mujoco.MjData, cap_m: float, closing_m_per_call: float = CLOSING_M_PER_CALL
     ) -> float:
-        """``distance(data, cap_m)`` for a call every step, skipping provably-far steps.
-
-        While the sphere bounds say every pair is at least ``cap_m + k·closing`` apart, the next
-        k calls return ``cap_m`` without any work: ``closing_m_per_call`` bounds how much nearer
-        human and robot can get per call (8 mm per 1 ms step: 4 m/s each, above anything the
-        scenarios script, fast intrusions included).
+        """min(true distance, cap_m) for a call every step, skipping provably-far steps; keeps
+        ``min_distance_m``. While the sphere bounds say every pair is at least cap_m + k·closing
+        apart, the next k calls return ``cap_m`` without any work (``_skip``); at least
+        min_distance_m + k·closing, the next k calls cannot lower it (``_skip_min``).
+        ``closing_m_per_call`` bounds how much nearer human and robot can get per call (8 mm per
+        1 ms step: 4 m/s each, above anything the scenarios script, fast intrusions included).
         """
-        if self._skip > 0:
+        low = self.min_distance_m
+        need_cap, need_min = self._skip <= 0, self._skip_min <= 0
+        if not need_cap:
             self._skip -= 1
+            need_min = need_min and low > cap_m  # else the distance is ≥ cap_m ≥ the minimum
+        if not need_min and self._skip_min > 0:
+            self._skip_min -= 1
+        if not (need_cap or need_min):
             return cap_m
-        lb, lb_min = _sphere_bounds_kernel(data.geom_xpos, self._hg, self._rg, self._rhr)
-        if lb_min >= cap_m:
-            self._skip = int((lb_min - cap_m) / closing_m_per_call)
-            return cap_m
-        return self._exact(data, lb, cap_m)
+        lb, bound = _sphere_bounds_kernel(data.geom_xpos, self._hg, self._rg, self._rhr)
+        limit = (max(cap_m, low) if need_min else cap_m) if need_cap else low
+        if bound < limit:
+            bound = self._exact(data, lb, limit)  # min(distance, limit): the tightest bound
+            if need_min:
+                self.min_distance_m = min(low, bound)
+        if need_cap and bound >= cap_m:
+            self._skip = int((bound - cap_m) / closing_m_per_call)
+        if need_min and bound >= self.min_distance_m:
+            self._skip_min = int((bound - self.min_distance_m) / closing_m_per_call)
+        return min(bound, cap_m) if need_cap else cap_m
 
     def note_lower_bound(
-        self,
-        distance_m: float,
-        cap_m: float,
-        closing_m_per_call: float = CLOSING_M_PER_CALL,
-    ) -> None:
+        self, distance_m: float, cap_m: float, closing: float = CLOSING_M_PER_CALL
+    ):
         """A known lower bound of the true distance lets ``capped_distance`` skip more calls."""
-        self._skip = max(self._skip, int((distance_m - cap_m) / closing_m_per_call))
+        self._skip = max(self._skip, int((distance_m - cap_m) / closing))
+        self._skip_min = max(self._skip_min, int((distance_m - self.min_distance_m) / closing))
 
     def in_contact(self, data: mujoco.MjData) -> bool:
-        return self.distance(data, self.near_m) <= 0.0
+        """Contact at ``data`` alone (distance ≤ 0)."""
+        return self._exact(data, self.lower_bounds(data), self.near_m) <= 0.0
 
 
 @njit(cache=True)

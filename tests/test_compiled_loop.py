@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -15,6 +16,7 @@ from safety_sim.braking import PANDA_LIMITS
 from safety_sim.control import kernels as kn
 from safety_sim.control.controller import fallback_command
 from safety_sim.control.fast import solve_eq10
+from safety_sim.ground_truth import CLOSING_M_PER_CALL, ContactMonitor
 from safety_sim.scenario import load_scenario
 from tests.helpers import ColumnGrabber
 
@@ -171,3 +173,41 @@ def test_a_chunk_that_does_not_exist_is_refused():
     for args in ((0, 0, True, True), (5, 3, False, False)):
         with pytest.raises(ValueError, match="no such chunk"):
             engine.run(*args)
+
+
+def test_capped_distance_kernel_is_the_monitor(scene):
+    """The kernel's capped distance, skip counters and running minimum equal ContactMonitor's
+    at every step of a walk that dips between samples, leaves, comes back into contact and
+    leaves again, with the runner's sampled distance every 20 steps in both."""
+    m, ix = scene.model, scene.index
+    d = mujoco.MjData(m)
+    mon = ContactMonitor(m, ix.human_geoms, ix.robot_collision_geoms)
+    arrays = cl.contact_arrays(ContactMonitor(m, ix.human_geoms, ix.robot_collision_geoms))
+    S = np.zeros(cl.N_STATE)
+    S[cl.S_MIN_D], S[cl.S_MIN_SEP] = mon.min_distance_m, np.inf
+    dip = 0.9 - 0.007 * np.r_[np.arange(11), np.arange(9, -1, -1)]
+    xs = np.r_[dip, np.linspace(0.9, 2.5, 250), np.linspace(2.5, 0.0, 350), np.linspace(0, 2, 300)]
+    assert np.abs(np.diff(xs)).max() <= CLOSING_M_PER_CALL
+    min_sep, kinds = np.inf, set()
+    for i, x in enumerate(xs):
+        d.mocap_pos[:, 0] = x
+        mujoco.mj_kinematics(m, d)
+        kinds.add((mon._skip > 0, mon._skip_min > 0))
+        a = mon.capped_distance(d, 0.05)
+        b = cl._capped_distance(m._address, d._address, d.geom_xpos, d.geom_xmat, arrays, S, 0.05)
+        if i % 20 == 0 and a >= 0.05:  # the runner's sample, and the kernel's
+            d_far = mon.distance(d, min(min_sep, 10.0))
+            min_sep = min(min_sep, d_far)
+            mon.note_lower_bound(d_far, 0.05)
+            cap = min(min(S[cl.S_MIN_SEP], 10.0), S[cl.S_MIN_D])
+            lb = mon.lower_bounds(d)
+            e_far = cl._exact(m._address, d._address, d.geom_xpos, d.geom_xmat, arrays, lb, cap)
+            S[cl.S_MIN_SEP] = min(S[cl.S_MIN_SEP], e_far)
+            S[cl.S_SKIP] = max(S[cl.S_SKIP], float(int((e_far - 0.05) / CLOSING_M_PER_CALL)))
+            far = float(int((e_far - S[cl.S_MIN_D]) / CLOSING_M_PER_CALL))
+            S[cl.S_SKIP_MIN] = max(S[cl.S_SKIP_MIN], far)
+            assert d_far == e_far
+        state = (S[cl.S_SKIP], S[cl.S_SKIP_MIN], S[cl.S_MIN_D])
+        assert (a, mon._skip, mon._skip_min, mon.min_distance_m) == (b, *state)
+    assert mon.min_distance_m < 0.0 and min_sep == mon.min_distance_m
+    assert kinds == {(False, False), (True, False), (False, True), (True, True)}
