@@ -267,7 +267,8 @@ def bench_sensing(n_poses: int = 60) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for name, sc in sets.items():
         loop = ClosedLoop(sc)
-        suite, data = loop.source, loop.sim.data
+        suite: Any = loop.source
+        data = loop.sim.data
         rng = np.random.default_rng(0)
         for k, t in enumerate(np.linspace(0.0, sc.duration_s, n_poses + 3)):
             loop.sim.reset(loop.q0_rad, loop.human_poses(float(t)))

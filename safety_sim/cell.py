@@ -11,6 +11,7 @@ scripts are checked against the blocking boxes when the scenario loads: a walk w
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,13 +66,14 @@ def obstacle_box(pos_m: tuple[float, float, float], half_m: tuple[float, float, 
 
 
 def blocking_boxes(
-    walls: tuple[WallSpec, ...], obstacles: tuple[tuple[FloatArray, FloatArray], ...]
+    walls: tuple[WallSpec, ...],
+    obstacles: Sequence[tuple[Sequence[float], Sequence[float]]],
 ) -> tuple[Box2D, ...]:
     """The boxes a person cannot pass: every wall, and the obstacles at least BLOCKING_TOP_M tall
     (``obstacles``: (centre (3,), half sizes (3,)) pairs [m])."""
     boxes = [wall_box(w) for w in walls]
     for pos, half in obstacles:
-        box = obstacle_box(tuple(pos), tuple(half))  # type: ignore[arg-type]
+        box = obstacle_box((pos[0], pos[1], pos[2]), (half[0], half[1], half[2]))
         if box.top_m >= BLOCKING_TOP_M:
             boxes.append(box)
     return tuple(boxes)

@@ -656,6 +656,8 @@ def run_scenario(
                 ob.on_steps(log.view(flushed, log.n))
         bar.update(log.n * dt, final=True)
         wall_loop = time.perf_counter() - wall_loop0
+        # the monitor's exact minimum over every step, the last <20 unsampled ones included
+        min_sep = min(min_sep, loop.contact.min_distance_m)
         summary = summarise(loop, log, events, wall_loop, time.perf_counter() - wall0, min_sep)
         summary["profile_s"] = {k: round(v, 4) for k, v in prof.items()}
         summary["warm_up_s"] = warm_up_s

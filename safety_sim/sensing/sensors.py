@@ -146,6 +146,8 @@ class RaySensor:
 class DepthCamera(RaySensor):
     """A pinhole depth camera (:class:`CameraSpec`)."""
 
+    spec: CameraSpec
+
     def __init__(
         self, spec: CameraSpec, model: mujoco.MjModel, data: mujoco.MjData, caps: MovingCapsules
     ) -> None:
@@ -199,6 +201,8 @@ class DepthCamera(RaySensor):
 
 class LaserScanner(RaySensor):
     """A 2D laser scanner (:class:`ScannerSpec`): one row of horizontal unit rays."""
+
+    spec: ScannerSpec
 
     def __init__(
         self, spec: ScannerSpec, model: mujoco.MjModel, data: mujoco.MjData, caps: MovingCapsules

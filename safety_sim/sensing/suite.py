@@ -48,10 +48,13 @@ from safety_sim.sensing.sensors import (
     build_sensor,
 )
 from safety_sim.sensing.specs import CameraSpec
+from safety_sim.sensing.ellipse import Ellipse2D
 from safety_sim.separation import SeparationReading, grouped_separation, split_by_owner
 from safety_sim.workspace import WorkspaceCircle
 
 FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
 BACKGROUND_TOL_M = 0.05  # realistic classifier: nearer than the empty cell by this much
 
 
@@ -140,7 +143,7 @@ class SensorSuite:
         self.latency_s = max(s.spec.latency_s for s in self.sensors)
         self._next_due = [0.0] * len(self.sensors)
         self._latest: list[tuple[float, SensorView] | None] = [None] * len(self.sensors)
-        self._human_points: list[FloatArray | None] = [None] * len(self.sensors)
+        self._human_points: list[tuple[FloatArray, IntArray] | None] = [None] * len(self.sensors)
         self.stats = SuiteStats()
         self.last_frame: OccupancyView | None = None
         self._depth: FloatArray | None = None
@@ -149,7 +152,7 @@ class SensorSuite:
         self._xy = self.grid.centers()
 
     # --- per frame -----------------------------------------------------------------------
-    def _points_of(self, sensor: RaySensor, frame: RayFrame) -> tuple[FloatArray, FloatArray]:
+    def _points_of(self, sensor: RaySensor, frame: RayFrame) -> tuple[FloatArray, IntArray]:
         """The human points of a camera frame [m] (N, 3) and their owners (N,).
 
         ``ideal``: the rays whose first hit is a person's capsule, searched only in the pixel
@@ -175,7 +178,7 @@ class SensorSuite:
         pts = sensor.origin_m + dist[mask][:, None] * sensor.rays[mask]
         return pts, np.zeros(len(pts), dtype=np.int64)
 
-    def _ellipse(self) -> tuple[float, object, FloatArray | None, FloatArray | None]:
+    def _ellipse(self) -> tuple[float, Ellipse2D | None, FloatArray | None, FloatArray | None]:
         pts = [p for p in self._human_points if p is not None and len(p[0])]
         if not pts:
             return np.inf, None, None, None
@@ -240,7 +243,7 @@ class SensorSuite:
             cost_s=cost,
         )  # fmt: skip
 
-    def _record(self, t_s: float, occupied: FloatArray | None, nearest: FloatArray | None) -> None:
+    def _record(self, t_s: float, occupied: BoolArray | None, nearest: FloatArray | None) -> None:
         if occupied is None:
             xy = np.empty((0, 2))
         else:
