@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 
 from safety_sim.cell import Box2D
 from safety_sim.ground_truth import footprint_outline_xy, human_capsules
+from safety_sim.sensing.ellipse import Ellipse2D
 from safety_sim.sensing.occupancy import (
     LOW_SLAB_TOP_M,
     CellMap,
@@ -48,7 +49,6 @@ from safety_sim.sensing.sensors import (
     build_sensor,
 )
 from safety_sim.sensing.specs import CameraSpec
-from safety_sim.sensing.ellipse import Ellipse2D
 from safety_sim.separation import SeparationReading, grouped_separation, split_by_owner
 from safety_sim.workspace import WorkspaceCircle
 
