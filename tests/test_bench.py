@@ -18,6 +18,7 @@ def test_bench_prints_and_writes_every_figure(tmp_path, capsys):
     loops = r["closed_loop"]
     assert set(loops) == {
         "camera_512x424_record",
+        "kinect_scanner_record",
         "camera_512x424_record_python_loop",
         "camera_512x424_record_threaded",
         "camera_512x424_no_record",
@@ -32,6 +33,13 @@ def test_bench_prints_and_writes_every_figure(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "mink / fast" in text and "where the time goes" in text and "targets" in text
     assert "compiled / python loop" in text
+    sensing = r["sensing"]  # one fused frame per sensor set
+    assert set(sensing) == {
+        "kinect", "kinect_scanner", "paper_cell (kinect, ceiling camera, scanner)"
+    }  # fmt: skip
+    for v in sensing.values():
+        assert 0 < v["median_ms"]["median"] <= v["p99_ms"]["median"]
+    assert "one fused sensor frame" in text and "fused frame, Kinect + scanner" in text
 
 
 def test_bench_rejects_bad_arguments(capsys):
