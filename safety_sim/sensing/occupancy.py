@@ -281,23 +281,18 @@ def _camera_free(
 
 @numba.njit(cache=True)
 def _changed_columns(
-    dist: FloatArray, static: FloatArray, rects: IntArray, width: int, ptr: IntArray,
-    cols: IntArray, mark: BoolArray,
-) -> IntArray:  # fmt: skip
-    """The candidate columns with a sample on a pixel that differs from the static frame; such
-    pixels lie in the rectangles the cast wrote (``ptr``/``cols``: the columns per pixel)."""
+    written: IntArray, n_written: int, ptr: IntArray, cols: IntArray, mark: BoolArray
+) -> IntArray:
+    """The candidate columns with a sample on a ray the cast changed from the static frame
+    (``ptr``/``cols``: the columns per pixel, CSR)."""
     out = []
-    for k in range(rects.shape[0]):
-        for v in range(rects[k, 0], rects[k, 1]):
-            for u in range(rects[k, 2], rects[k, 3]):
-                i = v * width + u
-                if dist[i] == static[i]:
-                    continue
-                for j in range(ptr[i], ptr[i + 1]):
-                    c = cols[j]
-                    if not mark[c]:
-                        mark[c] = True
-                        out.append(c)
+    for j in range(n_written):
+        i = written[j]
+        for q in range(ptr[i], ptr[i + 1]):
+            c = cols[q]
+            if not mark[c]:
+                mark[c] = True
+                out.append(c)
     result = np.array(out, dtype=np.int64)
     for c in result:
         mark[c] = False
@@ -429,10 +424,10 @@ class FreeSpace:
         if isinstance(self.sensor, DepthCamera):
             full, low = self._static_full.copy(), self._static_low.copy()
             if np.shares_memory(frame.dist, self.sensor._t):  # no fault touched the frame
+                sensor = self.sensor
                 which = _changed_columns(
-                    dist, self.static, self.sensor.last_rects, self.sensor.shape[1],
-                    self._ptr, self._cols, self._mark,
-                )  # fmt: skip
+                    sensor.written, sensor.n_written, self._ptr, self._cols, self._mark
+                )
             else:
                 which = self._all
             _camera_free(

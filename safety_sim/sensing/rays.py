@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
 
 GROUP_STATIC = 0  # scene.py: floor, walls, obstacles
 ROBOT_PAD_M = 0.01  # visual meshes exceed the collision meshes by up to 6.5 mm
@@ -134,17 +135,16 @@ def static_hits(
 
 
 @numba.njit(cache=True)
-def restore_rects(
-    t: FloatArray, g: IntArray, static_t: FloatArray, static_g: IntArray, rects: IntArray,
-    width: int,
+def restore_written(
+    t: FloatArray, g: IntArray, static_t: FloatArray, static_g: IntArray, mark: BoolArray,
+    written: IntArray, n_written: int,
 ) -> None:  # fmt: skip
-    """Put the static hits back in the rectangles a previous cast changed (N,)."""
-    for k in range(rects.shape[0]):
-        for v in range(rects[k, 0], rects[k, 1]):
-            for u in range(rects[k, 2], rects[k, 3]):
-                i = v * width + u
-                t[i] = static_t[i]
-                g[i] = static_g[i]
+    """Put the static hits back on the rays a cast changed, and clear their marks."""
+    for j in range(n_written):
+        i = written[j]
+        t[i] = static_t[i]
+        g[i] = static_g[i]
+        mark[i] = False
 
 
 @numba.njit(cache=True)
@@ -188,11 +188,16 @@ def cast_capsules(
     max_t: float,
     t_out: FloatArray,
     id_out: IntArray,
-) -> None:
+    mark: BoolArray,
+    written: IntArray,
+    n_written: int,
+) -> int:
     """Lower ``t_out``/``id_out`` (N,) where capsule k (a[k]→b[k], radius[k], geom[k]) is hit
     first and no farther than ``max_t`` (the sensor's range), testing only the rays of its
     rectangle ``rects[k] = (v0, v1, u0, u1)`` (half-open rows
     and columns of the (N / width, width) ray grid). Rays are (N, 3), not necessarily unit.
+    Every ray it changes is listed once in ``written[n_written:]`` (``mark`` (N,) says which
+    are listed); returns the new count.
 
     A ray from outside a (convex) capsule hits it at the first root >= 0 of the infinite
     cylinder within the segment's span, else at the nearer end sphere; from inside, at 0."""
@@ -221,6 +226,10 @@ def cast_capsules(
                     if t_out[i] > 0.0:
                         t_out[i] = 0.0
                         id_out[i] = geom[k]
+                        if not mark[i]:
+                            mark[i] = True
+                            written[n_written] = i
+                            n_written += 1
                     continue
                 dx, dy, dz = rays[i, 0], rays[i, 1], rays[i, 2]
                 dd = dx * dx + dy * dy + dz * dz
@@ -257,3 +266,8 @@ def cast_capsules(
                 if t < t_out[i] and t <= max_t:
                     t_out[i] = t
                     id_out[i] = geom[k]
+                    if not mark[i]:
+                        mark[i] = True
+                        written[n_written] = i
+                        n_written += 1
+    return n_written

@@ -25,7 +25,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from safety_sim.sensing.rays import MovingCapsules, cast_capsules, restore_rects, static_hits
+from safety_sim.sensing.rays import MovingCapsules, cast_capsules, restore_written, static_hits
 from safety_sim.sensing.specs import CameraSpec, Faults, ScannerSpec, SensorSpec
 
 __all__ = ["CameraSpec", "Faults", "ScannerSpec", "SensorSpec", "DepthCamera", "LaserScanner"]
@@ -89,6 +89,11 @@ class RaySensor:
         t[t > self.max_range_m] = np.inf
         self.static_t, self.static_geom = t, g
         self._t, self._g = t.copy(), g.copy()
+        # the rays the last cast changed from the static hits, listed once each
+        self._mark = np.zeros(len(t), dtype=bool)
+        self.written = np.zeros(len(t), dtype=np.int64)
+        self.n_written = 0
+        self.version = 0  # casts so far: a frame's buffers are valid while it is unchanged
         self.last_rects = np.zeros((0, 4), dtype=np.int64)
 
     @property
@@ -105,14 +110,17 @@ class RaySensor:
         The arrays are the sensor's buffers, overwritten by the next cast."""
         t, g = self._t, self._g
         # the static hits back where the previous cast wrote (faults work on copies)
-        restore_rects(t, g, self.static_t, self.static_geom, self.last_rects, self.shape[1])
+        restore_written(
+            t, g, self.static_t, self.static_geom, self._mark, self.written, self.n_written
+        )
         a, b = self.capsules.world(data)
         r = self.capsules.radius_m
         self.last_rects = self.rects(a, b, r)
-        cast_capsules(
+        self.n_written = cast_capsules(
             self.origin_m, self.rays, self.shape[1], self.last_rects, a, b, r,
-            self.capsules.geom_id, self.max_range_m, t, g,
+            self.capsules.geom_id, self.max_range_m, t, g, self._mark, self.written, 0,
         )  # fmt: skip
+        self.version += 1
         return t, g
 
     def noise_std(self, t: FloatArray) -> FloatArray | float:

@@ -20,6 +20,7 @@ kept as the negative twin of the coverage tests: a person no camera sees does no
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import mujoco
@@ -91,8 +92,22 @@ class OccupancyView:
 
     occupied_xy_m: FloatArray
     nearest_xy_m: FloatArray | None
-    depth_m: FloatArray | None
+    depth_source: Callable[[], FloatArray | None] | None
     scan_points_m: FloatArray | None = None  # (S, 3) the scanners' newest hits
+
+    @property
+    def depth_m(self) -> FloatArray | None:
+        """The first camera's depth image [m] (H, W) float32, made when read (a recorder keeps
+        one frame in ten); None once that camera has taken a newer frame."""
+        return None if self.depth_source is None else self.depth_source()
+
+
+def _depth_reader(sensor: RaySensor, frame: RayFrame) -> Callable[[], FloatArray | None]:
+    """A frame's depth image as float32 when asked, while the sensor's buffer still holds it."""
+    if not np.shares_memory(frame.dist, sensor._t):  # a fault's own copy: it stays valid
+        return lambda: frame.dist.astype(np.float32)
+    version = sensor.version
+    return lambda: frame.dist.astype(np.float32) if sensor.version == version else None
 
 
 class SensorSuite:
@@ -146,7 +161,7 @@ class SensorSuite:
         self._human_points: list[tuple[FloatArray, IntArray] | None] = [None] * len(self.sensors)
         self.stats = SuiteStats()
         self.last_frame: OccupancyView | None = None
-        self._depth: FloatArray | None = None
+        self._depth: Callable[[], FloatArray | None] | None = None
         self._depth_sensor: int | None = None  # the first camera's images go to the recorder
         self._scan: dict[int, FloatArray] = {}
         self._xy = self.grid.centers()
@@ -212,7 +227,7 @@ class SensorSuite:
                 self._human_points[k] = self._points_of(sensor, frame)
                 if self._depth_sensor in (None, k):
                     self._depth_sensor = k
-                    self._depth = frame.dist.astype(np.float32)
+                    self._depth = _depth_reader(sensor, frame)
         if not got_any or any(x is None for x in self._latest):
             # nothing new, or a sensor without a first frame: no reading (the monitor ages the
             # last one; before the first full set it holds the robot)
