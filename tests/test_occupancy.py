@@ -7,6 +7,7 @@ twin (frames taken without the person) that shows the check catches a missed per
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import mujoco
@@ -205,3 +206,22 @@ def test_a_frame_recomputes_only_the_columns_its_moving_geoms_touch(loop):
             )  # fmt: skip
             np.testing.assert_array_equal(full, full_all)
             np.testing.assert_array_equal(low, low_all)
+
+
+def test_a_fused_reading_is_usable_only_when_every_frame_in_it_is():
+    """A slow sensor's frame (latency 0.1 s) delays the fused reading: no frame is used before
+    its own latency is over."""
+    from safety_sim.sensing.specs import ScannerSpec
+
+    base = load_scenario("paper_fig5_approach")
+    slow = tuple(
+        dataclasses.replace(s, latency_s=0.1) if isinstance(s, ScannerSpec) else s
+        for s in base.sensing.sensors
+    )
+    sc = dataclasses.replace(base, sensing=dataclasses.replace(base.sensing, sensors=slow))
+    loop = ClosedLoop(sc)
+    loop.sim.reset(loop.q0_rad, loop.human_poses(0.0))
+    mujoco.mj_forward(loop.scene.model, loop.sim.data)
+    reading = loop.source.capture(loop.sim.data, np.random.default_rng(0))
+    assert not reading.dropped
+    assert reading.latency_s == pytest.approx(0.1)

@@ -11,8 +11,9 @@ one; its free space (:mod:`occupancy`) replaces that sensor's previous one. The 
 - ``d_occupied``: the distance from the circle to the nearest accessible cell that no sensor saw
   free recently enough (:func:`occupancy.fused_possibly_occupied`), capped at ``cap_m``.
 
-The reading's capture time is the newest fused frame's, its latency that frame's; older frames
-entered the fusion already aged to it. With ``occupancy = False`` the second term is dropped and a
+The reading's capture time is the newest fused frame's; it becomes usable when the last of the
+fused frames does (each after its own latency); older frames entered the fusion already aged to
+the newest. With ``occupancy = False`` the second term is dropped and a
 frame with no human point reads d_s = 0 (the testbed's behaviour before the free-space rule,
 kept as the negative twin of the coverage tests: a person no camera sees does not count).
 """
@@ -234,7 +235,8 @@ class SensorSuite:
             return SeparationReading(t, self.latency_s, False, np.inf, dropped=True)
         latest = [x for x in self._latest if x is not None]
         t_new = max(x[1].t_s for x in latest)
-        latency = max(x[0] for x in latest if x[1].t_s == t_new)
+        # usable once every fused frame is: no frame is used before its own latency is over
+        latency = max(x[1].t_s + x[0] for x in latest) - t_new
         d_ell, ellipse, nearest, points = self._ellipse()
         d_occ, nearest_cell = np.inf, -1
         occupied = None
