@@ -225,3 +225,24 @@ def test_a_fused_reading_is_usable_only_when_every_frame_in_it_is():
     reading = loop.source.capture(loop.sim.data, np.random.default_rng(0))
     assert not reading.dropped
     assert reading.latency_s == pytest.approx(0.1)
+
+
+def test_the_summarys_true_distance_is_the_exact_footprints(loop):
+    """Against a dense outline of every capsule's footprint (discs sampled at 1° on their
+    boundary, the segments between)."""
+    from safety_sim.ground_truth import human_capsules
+
+    model, data = loop.scene.model, loop.sim.data
+    loop.sim.reset(loop.q0_rad, _poses(1.5, 0.6, 200.0, (0.8, 0.3, 0.9)))
+    mujoco.mj_forward(model, data)
+    caps = human_capsules(model, data, loop.scene.index.human_geoms)
+    ang = np.radians(np.arange(360))
+    ring = np.column_stack([np.cos(ang), np.sin(ang)])
+    pts = []
+    for a, b, r in zip(caps.a_m[:, :2], caps.b_m[:, :2], caps.radius_m, strict=True):
+        for s in np.linspace(0.0, 1.0, 50):
+            pts.append(a + s * (b - a) + r * ring)
+    pts = np.concatenate(pts)
+    ws = loop.workspace
+    brute = np.min(np.linalg.norm(pts - ws.center_xy_m, axis=1)) - ws.radius_m
+    assert loop.source._true_distance(data) == pytest.approx(max(brute, 0.0), abs=2e-4)

@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from safety_sim.cell import Box2D
-from safety_sim.ground_truth import footprint_outline_xy, human_capsules
+from safety_sim.ground_truth import human_capsules
 from safety_sim.sensing.ellipse import Ellipse2D
 from safety_sim.sensing.occupancy import (
     LOW_SLAB_TOP_M,
@@ -271,12 +271,18 @@ class SensorSuite:
         self.last_frame = OccupancyView(xy, nearest, self._depth, scan)
 
     def _true_distance(self, data: mujoco.MjData) -> float:
-        """The exact footprint's d_s [m] (the summary's sensing error; never used for control)."""
+        """The exact footprint's distance to the workspace circle [m] (the summary's sensing
+        error; never used for control): each capsule's floor projection is the hull of two
+        discs, so its distance is the centre's distance to the projected segment minus the
+        radius and the circle's radius."""
         caps = human_capsules(self.model, data, self.human_geoms)
-        outline = footprint_outline_xy(caps)
-        n_ring = len(outline) // (2 * len(self.human_geoms))
-        owner = np.repeat(np.concatenate([self.owner, self.owner]), n_ring)
-        return grouped_separation(split_by_owner(outline, owner), self.circle)[0]
+        c = np.asarray(self.circle.center_xy_m, dtype=float)
+        a, b = caps.a_m[:, :2] - c, caps.b_m[:, :2] - c
+        ab = b - a
+        den = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
+        u = np.clip(-np.einsum("ij,ij->i", a, ab) / den, 0.0, 1.0)
+        d = np.linalg.norm(a + u[:, None] * ab, axis=1) - caps.radius_m - self.circle.radius_m
+        return float(max(np.min(d), 0.0))
 
     def summary(self) -> dict[str, object]:
         s = self.stats
