@@ -21,7 +21,6 @@ from typing import Any, TextIO
 import numpy as np
 
 from safety_sim.braking import PANDA_LIMITS, brake_velocity, joint_stopping_times
-from safety_sim.cell import WallSpec, blocking_boxes, wall_box
 from safety_sim.compiled_loop import (
     EV_ENTRY,
     EV_FALLBACK,
@@ -56,13 +55,12 @@ from safety_sim.scenario import Scenario
 from safety_sim.scene import (
     EE_SITE,
     BoxObstacle,
-    CameraPose,
     SceneConfig,
     build_scene,
     human_prefix,
 )
-from safety_sim.sensing.specs import CameraSpec
-from safety_sim.separation import GroundTruthSource, SeparationMonitor, SeparationSource
+from safety_sim.sensing.build import make_source, recorded_camera_pose, wall_obstacle
+from safety_sim.separation import SeparationMonitor, SeparationSource
 from safety_sim.setup_ik import HOME_Q_RAD, site_rotation, solve_pose
 from safety_sim.sim import Simulation
 from safety_sim.trajectory import (
@@ -198,11 +196,9 @@ class ClosedLoop:
         self.scene = cached_scene(
             SceneConfig(
                 robot_variant=scenario.robot.variant,
-                camera=CameraPose(
-                    pos_m=sn.camera_pos_m, target_m=sn.camera_target_m, fovy_deg=sn.fov_y_deg
-                ),
+                camera=recorded_camera_pose(sn, scenario.controller.t_acq_s),
                 obstacles=tuple(BoxObstacle(o.pos_m, o.half_size_m) for o in scenario.obstacles)
-                + tuple(_wall_obstacle(w) for w in scenario.walls),
+                + tuple(wall_obstacle(w) for w in scenario.walls),
                 n_humans=1 + len(scenario.other_humans),
             )
         )
@@ -263,55 +259,9 @@ class ClosedLoop:
         return poses
 
     def _make_source(self) -> SeparationSource:
-        sc, ix, model = self.scenario, self.scene.index, self.scene.model
-        sn, c = sc.sensing, sc.controller
-        if sn.source == "ground_truth":
-            return GroundTruthSource(
-                model,
-                ix.human_geoms,
-                self.workspace,
-                rate_hz=sn.rate_hz,
-                latency_s=c.t_acq_s,
-                owner=ix.human_geom_owner,
-            )
-        from safety_sim.sensing.suite import SensorSuite, SuiteConfig
-
-        obstacles = tuple((o.pos_m, o.half_size_m) for o in sc.obstacles)
-        starts = np.array([h.start_xy_m for h in (sc.human, *sc.other_humans)], dtype=float)
-        return SensorSuite(
-            model,
-            self.sim.data,
-            ix.human_geoms,
-            ix.robot_collision_geoms,
-            self.workspace,
-            SuiteConfig(
-                sensors=sn.sensor_specs(c.t_acq_s),
-                v_h_m_s=c.v_h_m_s,
-                occupancy=sn.occupancy,
-                classifier=sn.classifier,
-            ),
-            blocking=blocking_boxes(sc.walls, obstacles),
-            seeds_xy_m=starts,
-            owner=ix.human_geom_owner,
+        return make_source(
+            self.scenario, self.scene.model, self.sim.data, self.scene.index, self.workspace
         )
-
-
-def _first_camera_pose(sn: Any, t_acq_s: float) -> CameraPose:
-    """The scene's MuJoCo camera (the one the recording shows): the first camera sensor's."""
-    cams = [s for s in sn.sensor_specs(t_acq_s) if isinstance(s, CameraSpec)]
-    if not cams:
-        return CameraPose()
-    return CameraPose(pos_m=cams[0].pos_m, target_m=cams[0].target_m, fovy_deg=cams[0].fov_y_deg)
-
-
-def _wall_obstacle(w: WallSpec) -> BoxObstacle:
-    """A wall as a static box standing on the floor."""
-    box = wall_box(w)
-    return BoxObstacle(
-        (box.center_xy_m[0], box.center_xy_m[1], w.height_m / 2),
-        (box.half_xy_m[0], box.half_xy_m[1], w.height_m / 2),
-        box.yaw_rad,
-    )
 
 
 def derive_columns(cols: dict[str, np.ndarray], limits: Any, dt_s: float, t_acq_s: float) -> None:
