@@ -246,3 +246,41 @@ def test_the_summarys_true_distance_is_the_exact_footprints(loop):
     ws = loop.workspace
     brute = np.min(np.linalg.norm(pts - ws.center_xy_m, axis=1)) - ws.radius_m
     assert loop.source._true_distance(data) == pytest.approx(max(brute, 0.0), abs=2e-4)
+
+
+def test_the_bounded_geodesic_gives_the_full_ones_band():
+    """fuse runs the reach's geodesic only around the band cells the straight chamfer would
+    make possibly occupied; on the band it equals a geodesic over the whole grid."""
+    import math
+
+    from safety_sim.sensing.occupancy import geodesic_distance
+
+    loop = ClosedLoop(load_scenario("paper_fig6_work_nearby"))
+    suite, data, cells = loop.source, loop.sim.data, loop.source.cells
+    g = suite.grid
+    for t_s in (1.0, 4.0, 12.0):
+        loop.sim.reset(loop.q0_rad, loop.human_poses(t_s))
+        mujoco.mj_forward(loop.scene.model, data)
+        pairs = zip(suite.free_space, suite.sensors, strict=True)
+        views = [fs.view(s.capture(data, np.random.default_rng(0))) for fs, s in pairs]
+        fused = fuse(views, float(data.time), 1.6, cells)
+        # the reference: the same rule with the geodesic over the whole grid
+        standing = cells.standable.copy()
+        not_full = np.ones(g.nx * g.ny, dtype=bool)
+        reach = np.full(g.nx * g.ny, max(v.reach_m for v in views))
+        outside = (cells.ring_m > 0.0) & cells.open_floor
+        for v in views:
+            not_low = occupancy_grow(~v.low & outside, g)
+            standing &= not_low
+            not_full &= occupancy_grow(~v.full & outside, g)
+            reach = np.where(not_low, reach, np.minimum(reach, v.reach_m))
+        near = geodesic_distance(cells.passable, np.where(standing, 0.0, np.inf), g.ny, g.nx,
+                                 g.cell_m)  # fmt: skip
+        ref = not_full & (near <= CHAMFER_FACTOR * reach + math.sqrt(2.0) * g.cell_m + 1e-9)
+        np.testing.assert_array_equal(fused[cells.band], ref[cells.band])
+
+
+def occupancy_grow(mask, grid):
+    from safety_sim.sensing.occupancy import grow_by_one
+
+    return grow_by_one(mask, grid.ny, grid.nx)

@@ -126,6 +126,8 @@ class CellMap:
         standable: where a person may stand (ny*nx,): accessible, outside the circle, not in a
             blocking box.
         open_floor: cells not in a blocking box (grown by half a cell diagonal) (ny*nx,).
+        band: accessible cells outside the circle nearer than ``band_m`` by ``reach_m``: the
+            cells d_s is read from (farther ones read as the cap).
     """
 
     grid: FloorGrid
@@ -135,6 +137,7 @@ class CellMap:
     passable: BoolArray | None
     standable: BoolArray
     open_floor: BoolArray
+    band: BoolArray
 
     @staticmethod
     def build(
@@ -143,6 +146,7 @@ class CellMap:
         circle_radius_m: float,
         blocking: tuple[Box2D, ...] = (),
         seeds_xy_m: FloatArray | None = None,
+        band_m: float = np.inf,
     ) -> CellMap:
         xy = grid.centers()
         ring = np.linalg.norm(xy - np.asarray(circle_center_xy_m, float), axis=1) - circle_radius_m
@@ -174,7 +178,10 @@ class CellMap:
         accessible = np.isfinite(reach)
         standable = accessible & (ring > 0.0) & passable
         reach_passable = passable & (ring > 0.0) if blocking else None
-        return CellMap(grid, ring, reach, accessible, reach_passable, standable, passable)
+        band = accessible & (ring > 0.0) & (reach < band_m)
+        return CellMap(
+            grid, ring, reach, accessible, reach_passable, standable, passable, band
+        )
 
 
 @numba.njit(cache=True)
@@ -327,8 +334,13 @@ class FreeSpace:
     scanner only the low one (H its scan height; nothing is whole-slab free).
     """
 
-    def __init__(self, sensor: RaySensor, grid: FloorGrid) -> None:
+    def __init__(
+        self, sensor: RaySensor, grid: FloorGrid, used: BoolArray | None = None
+    ) -> None:
+        """``used``: the cells whose evidence the fusion reads (outside the circle, not in a
+        wall; :func:`fuse` masks the others), None for all; the others read not free."""
         self.sensor, self.grid = sensor, grid
+        self._used = np.ones(grid.nx * grid.ny, dtype=bool) if used is None else used
         self.n_cells = grid.nx * grid.ny
         self.static = np.ascontiguousarray(sensor.static_t)
         xy = grid.centers()
@@ -354,7 +366,7 @@ class FreeSpace:
             ok &= (u >= 0) & (u < w) & (v >= 0) & (v < h)
         ok = ok.reshape(len(xy), nh)
         self.n_low = int(np.sum(SAMPLE_HEIGHTS_M <= LOW_SLAB_TOP_M + 1e-9))
-        cand = np.flatnonzero(ok[:, : self.n_low].all(axis=1))
+        cand = np.flatnonzero(ok[:, : self.n_low].all(axis=1) & self._used)
         ui = np.floor(np.nan_to_num(u.reshape(len(xy), nh)[cand])).astype(np.int64)
         vi = np.floor(np.nan_to_num(v.reshape(len(xy), nh)[cand])).astype(np.int64)
         self.cells = cand.astype(np.int64)
@@ -390,7 +402,7 @@ class FreeSpace:
         # beams that may cross the cell: within its angular half-width, one beam of slack
         i0 = np.floor((rel - half_w) / spec.resolution_deg).astype(np.int64)
         i1 = np.ceil((rel + half_w) / spec.resolution_deg).astype(np.int64)
-        ok = (rng > 2.0 * half_diag) & (far <= spec.max_range_m)
+        ok = (rng > 2.0 * half_diag) & (far <= spec.max_range_m) & self._used
         ok &= (i0 >= 0) & (i1 < sc.shape[1]) & (rel + half_w <= spec.fov_deg)
         cand = np.flatnonzero(ok)
         self.cells = cand.astype(np.int64)
@@ -406,7 +418,7 @@ class FreeSpace:
         tier is not filtered, so a lone cell is still possibly occupied within reach of one."""
         full, low = self.tiers(frame)
         g = self.grid
-        not_low = (~low).reshape(g.ny, g.nx)
+        not_low = (~low & self._used).reshape(g.ny, g.nx)  # unused cells: no evidence
         neighbour = np.zeros_like(not_low)
         neighbour[1:, :] |= not_low[:-1, :]
         neighbour[:-1, :] |= not_low[1:, :]
@@ -504,14 +516,29 @@ def fuse(views: list[SensorView], t_new_s: float, v_h_m_s: float, cells: CellMap
         standing &= not_low
         not_full &= _grow(~v.full & outside, age_m, grid)
         reach = np.where(not_low, reach, np.minimum(reach, v.reach_m))
-    if cells.passable is None:
-        near = chamfer_distance(standing, grid.ny, grid.nx, grid.cell_m)
-    else:
-        cap = CHAMFER_FACTOR * float(np.max(reach)) + math.sqrt(2.0) * grid.cell_m + 1e-9
-        near = geodesic_distance(
-            cells.passable, np.where(standing, 0.0, np.inf), grid.ny, grid.nx, grid.cell_m, cap
-        )
-    return not_full & (near <= CHAMFER_FACTOR * reach + math.sqrt(2.0) * grid.cell_m + 1e-9)
+    threshold = CHAMFER_FACTOR * reach + math.sqrt(2.0) * grid.cell_m + 1e-9
+    near = chamfer_distance(standing, grid.ny, grid.nx, grid.cell_m)
+    if cells.passable is not None:
+        # Around walls the reach is the geodesic, never shorter than the straight chamfer: it
+        # is needed only where the chamfer alone would make a cell of the band possibly
+        # occupied, within the longest reach of such cells (a longer path cannot matter).
+        cand = not_full & (near <= threshold) & cells.band
+        if cand.any():
+            cap = float(np.max(threshold))
+            pad = int(math.ceil(cap / grid.cell_m)) + 1
+            iy, ix = np.divmod(np.flatnonzero(cand), grid.nx)
+            y0, y1 = max(iy.min() - pad, 0), min(iy.max() + pad + 1, grid.ny)
+            x0, x1 = max(ix.min() - pad, 0), min(ix.max() + pad + 1, grid.nx)
+            box = (slice(y0, y1), slice(x0, x1))
+            sub = np.ascontiguousarray(np.where(standing, 0.0, np.inf).reshape(grid.ny, -1)[box])
+            passable = np.ascontiguousarray(cells.passable.reshape(grid.ny, -1)[box])
+            geo = geodesic_distance(
+                passable.ravel(), sub.ravel(), y1 - y0, x1 - x0, grid.cell_m, cap
+            )
+            near2 = near.reshape(grid.ny, grid.nx).copy()
+            near2[box] = geo.reshape(y1 - y0, x1 - x0)
+            near = near2.ravel()
+    return not_full & (near <= threshold)
 
 
 def separation_to_occupied(

@@ -148,10 +148,11 @@ class SensorSuite:
         self.grid = FloorGrid.around(
             circle.center_xy_m, circle.radius_m + config.cap_m + reach + 0.2, config.cell_m
         )
-        self.free_space = [FreeSpace(s, self.grid) for s in self.sensors]
         self.cells = CellMap.build(
-            self.grid, circle.center_xy_m, circle.radius_m, blocking, seeds_xy_m
+            self.grid, circle.center_xy_m, circle.radius_m, blocking, seeds_xy_m, config.cap_m
         )
+        used = (self.cells.ring_m > 0.0) & self.cells.open_floor
+        self.free_space = [FreeSpace(s, self.grid, used) for s in self.sensors]
         self._n_human_caps = len(self.human_geoms)
         self.rate_hz = max(s.rate_hz for s in self.sensors)
         cams = [s for s in config.sensors if isinstance(s, CameraSpec)]
