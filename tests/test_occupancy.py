@@ -284,3 +284,20 @@ def occupancy_grow(mask, grid):
     from safety_sim.sensing.occupancy import grow_by_one
 
     return grow_by_one(mask, grid.ny, grid.nx)
+
+
+def test_lone_not_free_cells_read_free_and_others_stay():
+    from safety_sim.sensing.occupancy import _without_lone_cells
+
+    rng = np.random.default_rng(3)
+    low = rng.random((40, 50)) > 0.1
+    used = rng.random((40, 50)) > 0.05
+    got = _without_lone_cells(low.ravel(), used.ravel(), 40, 50).reshape(40, 50)
+    not_low = ~low & used
+    nb = np.zeros_like(not_low)
+    nb[1:, :] |= not_low[:-1, :]
+    nb[:-1, :] |= not_low[1:, :]
+    nb[:, 1:] |= not_low[:, :-1]
+    nb[:, :-1] |= not_low[:, 1:]
+    np.testing.assert_array_equal(got, ~(not_low & nb))
+    assert (~got).sum() > 0 and (not_low & ~nb).sum() > 0  # both cases occur

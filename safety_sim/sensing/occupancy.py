@@ -323,6 +323,30 @@ def _scanner_free(
     return free
 
 
+@numba.njit(cache=True)
+def _without_lone_cells(low: BoolArray, used: BoolArray, ny: int, nx: int) -> BoolArray:
+    """``low`` (ny*nx,) with every used not-low-free cell whose four neighbours are all
+    low-free (or unused) read as low-free; unused cells read low-free."""
+    out = np.empty_like(low)
+    for iy in range(ny):
+        for ix in range(nx):
+            i = iy * nx + ix
+            if low[i] or not used[i]:
+                out[i] = True
+                continue
+            evidence = 0  # not-free used neighbours
+            if ix > 0:
+                evidence += (not low[i - 1]) and used[i - 1]
+            if ix < nx - 1:
+                evidence += (not low[i + 1]) and used[i + 1]
+            if iy > 0:
+                evidence += (not low[i - nx]) and used[i - nx]
+            if iy < ny - 1:
+                evidence += (not low[i + nx]) and used[i + nx]
+            out[i] = evidence == 0
+    return out
+
+
 class FreeSpace:
     """What one sensor's frame says about where a person may be, per cell.
 
@@ -418,13 +442,7 @@ class FreeSpace:
         tier is not filtered, so a lone cell is still possibly occupied within reach of one."""
         full, low = self.tiers(frame)
         g = self.grid
-        not_low = (~low & self._used).reshape(g.ny, g.nx)  # unused cells: no evidence
-        neighbour = np.zeros_like(not_low)
-        neighbour[1:, :] |= not_low[:-1, :]
-        neighbour[:-1, :] |= not_low[1:, :]
-        neighbour[:, 1:] |= not_low[:, :-1]
-        neighbour[:, :-1] |= not_low[:, 1:]
-        low = ~(not_low & neighbour).ravel()
+        low = _without_lone_cells(low, self._used, g.ny, g.nx)
         return SensorView(frame.t_capture_s, full, low, self.reach_m)
 
     def tiers(self, frame: RayFrame) -> tuple[BoolArray, BoolArray]:
@@ -514,7 +532,8 @@ def fuse(views: list[SensorView], t_new_s: float, v_h_m_s: float, cells: CellMap
         age_m = v_h_m_s * max(t_new_s - v.t_s, 0.0)
         not_low = _grow(~v.low & outside, age_m, grid)
         standing &= not_low
-        not_full &= _grow(~v.full & outside, age_m, grid)
+        if v.full.any():  # a scanner sees no cell whole-slab free: its not-free set is all
+            not_full &= _grow(~v.full & outside, age_m, grid)
         reach = np.where(not_low, reach, np.minimum(reach, v.reach_m))
     threshold = CHAMFER_FACTOR * reach + math.sqrt(2.0) * grid.cell_m + 1e-9
     near = chamfer_distance(standing, grid.ny, grid.nx, grid.cell_m)

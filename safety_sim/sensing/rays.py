@@ -201,7 +201,17 @@ def cast_capsules(
 
     A ray from outside a (convex) capsule hits it at the first root >= 0 of the infinite
     cylinder within the segment's span, else at the nearer end sphere; from inside, at 0."""
+    # nearest capsules first: a farther one skips the rays a nearer hit already ends before it
+    order = np.empty(a.shape[0])
     for k in range(a.shape[0]):
+        cx = 0.5 * (a[k, 0] + b[k, 0]) - origin[0]
+        cy = 0.5 * (a[k, 1] + b[k, 1]) - origin[1]
+        cz = 0.5 * (a[k, 2] + b[k, 2]) - origin[2]
+        half = 0.5 * np.sqrt((b[k, 0] - a[k, 0]) ** 2 + (b[k, 1] - a[k, 1]) ** 2
+                             + (b[k, 2] - a[k, 2]) ** 2)  # fmt: skip
+        order[k] = np.sqrt(cx * cx + cy * cy + cz * cz) - half - radius[k]
+    for k in np.argsort(order):
+        near_k = order[k]  # no point of capsule k is nearer the origin than this [m]
         v0, v1, u0, u1 = rects[k, 0], rects[k, 1], rects[k, 2], rects[k, 3]
         bax, bay, baz = b[k, 0] - a[k, 0], b[k, 1] - a[k, 1], b[k, 2] - a[k, 2]
         oax, oay, oaz = origin[0] - a[k, 0], origin[1] - a[k, 1], origin[2] - a[k, 2]
@@ -233,6 +243,8 @@ def cast_capsules(
                     continue
                 dx, dy, dz = rays[i, 0], rays[i, 1], rays[i, 2]
                 dd = dx * dx + dy * dy + dz * dz
+                if t_out[i] * t_out[i] * dd <= near_k * near_k and near_k > 0.0:
+                    continue  # the ray already ends before the capsule begins
                 bard = bax * dx + bay * dy + baz * dz
                 rdoa = dx * oax + dy * oay + dz * oaz
                 t = np.inf

@@ -69,9 +69,9 @@ class SuiteConfig:
     occupancy: bool = True
     classifier: str = "ideal"
     # d_s beyond cap_m reads as cap_m: Eq. (5)'s bounds saturate from about 0.6 m (Table I's
-    # 0.295 s worst stop at v_h plus the latencies), so a lower bound of 2 m changes nothing
-    # until a reading is ~0.9 s old, long past the stale timeout.
-    cap_m: float = 2.0
+    # 0.295 s worst stop at v_h plus the latencies), so a lower bound of 1.5 m changes nothing
+    # until a reading is ~0.6 s old, long past the stale timeout (0.2 s).
+    cap_m: float = 1.5
     cell_m: float = 0.05
 
 
