@@ -95,9 +95,10 @@ def plot_coverage(loop: Any, cov: Coverage, path: Path) -> Path:
     ax.add_patch(plt.Circle(tuple(ws.center_xy_m), ws.radius_m, fill=False, color="b", lw=1.5))
     for w in loop.scenario.walls:
         ax.plot([w.from_m[0], w.to_m[0]], [w.from_m[1], w.to_m[1]], "k-", lw=3)
-    for s in suite.sensors:
+    for k, s in enumerate(suite.sensors):  # labels stacked: sensors may share a floor point
         ax.plot(s.origin_m[0], s.origin_m[1], "g^" if s.spec.kind == "camera" else "gs", ms=10)
-        ax.annotate(s.spec.name, s.origin_m[:2], textcoords="offset points", xytext=(6, 6))
+        ax.annotate(s.spec.name, s.origin_m[:2], textcoords="offset points",
+                    xytext=(6, 6 - 12 * k), fontsize=8)  # fmt: skip
     if cov.nearest_xy_m is not None:
         ax.plot(*cov.nearest_xy_m, "mo", ms=8)
         c = np.asarray(ws.center_xy_m)
