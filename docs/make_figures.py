@@ -82,7 +82,8 @@ class Snapshot:
 
     def on_frame(self, frame: FrameRecord) -> None:
         if self.frame is None or abs(frame.t_s - self.at_s) < abs(self.frame.t_s - self.at_s):
-            self.frame = frame
+            # the depth image is read now: a camera's buffer holds it only until its next frame
+            self.frame = dataclasses.replace(frame, depth_m=frame.depth(), depth_frame=None)
 
     def on_event(self, event: Event) -> None:
         self.events.append(event)
