@@ -1,16 +1,11 @@
-"""Compiled (numba) kernels of the per-frame camera pipeline.
+"""Compiled (numba) kernels of the paper's ellipse (Sec. IV): the minimum-area enclosing
+ellipse's weights, its principal frame and scale, the convex hull, the outline and the
+point-ellipse distance.
 
-Why: at 512x424 and 30 Hz a frame's work is a few dozen short loops over 10-30 k pixels or
-points; as numpy calls each costs a dispatch and a temporary, and the frame ~100 such calls.
-Each kernel here replaces a chain of them with one pass and repeats the numpy formulation's
-floating-point operations in the same order (no fastmath, no reassociation), so its results are
-bit-identical to it; ``tests/test_sensing_kernels.py`` checks each one against the numpy code.
-
-``cache=True`` keeps the compiled code next to this file (first import after a change: ~1 s per
-kernel). Few arrays are passed per call: numba's dispatch costs ~0.25 us per array argument.
-``nogil=True``: the runner can capture frames on a worker thread (``safety_sim.pipeline``,
-opt-in), and the control loop runs on while a kernel does (the kernels touch only their
-arguments).
+They repeat the numpy formulation's floating-point operations in the same order (no fastmath,
+no reassociation) as :mod:`safety_sim.sensing.ellipse` uses them; ``tests/test_ellipse.py``
+checks the fit against brute force. ``cache=True`` keeps the compiled code next to this file.
+``nogil=True``: a frame may be captured on a worker thread (``safety_sim.pipeline``, opt-in).
 """
 
 from __future__ import annotations
@@ -313,22 +308,6 @@ def mvee_weights(verts: FloatArray, tol: float, max_iter: int) -> tuple[FloatArr
     for r in range(m):
         full[idx[r]] = u[r]
     return full, steps, g_j <= threshold
-
-
-# ------------------------------------------------------------------------ capsule rays on a grid
-# The pixel-grid formulation of ``analytic_rays`` (``_RectBatch.dots`` + ``capsule_hit`` and the
-# nearest-hit merge of ``PrimitiveRayScene.nearest_hits``), one pixel at a time: the dot products
-# with the ray d = (x_n[u], y_n[v], -1) are formed exactly as the numpy outer sums form them.
-
-#: Columns of the per-capsule parameter rows of :func:`capsule_hits_into`.
-CAPSULE_PARAMS = (
-    *("e_x", "e_y", "e_z", "w_x", "w_y", "w_z", "wa", "cp", "c_top", "c_bottom", "h"),
-    "miss_sq",
-)
-#: Relative and absolute padding [m] of the bounding sphere of the early miss test: far above
-#: the rounding of the test (~1e-15 relative), so no ray that the full test could count as a
-#: hit is skipped.
-MISS_PAD_REL, MISS_PAD_M = 1e-6, 1e-9
 
 
 # ------------------------------------------------------------- minimum-area ellipse: the O(N) part
@@ -769,9 +748,6 @@ def convex_hull_pruned(pts: FloatArray) -> IntArray:
     for r in range(hull.shape[0]):
         out[r] = keep[hull[r]]
     return out
-
-
-# ------------------------------------------------------------------------ human-only frame assembly
 
 
 # ------------------------------------------------------------------------ ellipse outline
