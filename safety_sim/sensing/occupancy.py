@@ -1,43 +1,34 @@
 """Unseen space is occupied: free space from sensor rays on a floor grid, fused over sensors.
 
-The grid: square cells of side ``s`` (default 5 cm) over the floor. A cell is **seen free** by a
-sensor when that sensor's rays show that no part of a person can be in the cell's column; every
-other cell is **possibly occupied**. The separation is the distance from the workspace circle to
-the nearest possibly occupied cell that a person can reach (:class:`CellMap`).
+The grid: square cells of side ``s`` (5 cm) over the floor. Per sensor frame (:class:`FreeSpace`)
+a cell is seen free in two tiers, as ISO 13855 treats detection zones:
 
-Depth camera: a column is the stack of sample points at the cell centre at heights
-``0.05, 0.10, ..., 1.95 m`` (the slab a person can occupy). A sample at depth z on pixel i is seen
-free when the pixel's ray returns at a depth greater than ``z + tol(z)`` (or returns nothing within
-range); a column is free when *all* its samples are in the field of view, within range, and free.
-Beyond its hit a ray is blind, so everything behind a person, the robot, a wall or an obstacle,
-out of the field of view or out of range stays possibly occupied. A return lost to a fault (NaN)
-frees nothing.
+- whole slab: every sample of the cell's column (0.05, 0.10, ..., 1.95 m) is free: no part of a
+  person is there;
+- low tier (a camera: up to ``LOW_SLAB_TOP_M``; a scanner: its scan plane, every beam crossing
+  the cell): nobody *stands* there, but a person standing within the intrusion distance
+  ``C = max(0.85, 1.2 - 0.4 H)`` m may reach over it.
 
-Laser scanner: a cell at the scan height is free of *legs* when every beam that crosses the cell
-returns beyond it. A person seen only at the legs may reach farther: the scanner's footprint set
-is the leg set grown by the intrusion distance ``C = max(0.85, 1.2 - 0.4 H)`` m of ISO 13855
-(H the scan height [m]; 1.12 m at 0.2 m), which bounds the human's reach (arm's length plus the
-leg offset, about 1.0 m for the capsule human).
+A sample is free when its ray returns beyond it (by ``FREE_TOL_M`` plus ``NOISE_SIGMAS`` of the
+noise), or when the ray shows the static scene there and the sample lies on or in that surface
+(nobody is inside a wall or the floor). Out of view, out of range, behind any hit, or on a lost
+return (NaN): not free. A lone not-low-free cell is no place to stand (the sensors' minimum
+object size). :func:`fuse` intersects the sensors' not-free sets, each grown by v_h times its age
+and one cell diagonal, lets a person stand where no low tier was seen free and reach C from
+there around walls, and :func:`separation_to_occupied` gives d_s as a lower bound of the walking
+distance from the workspace circle to the nearest possibly occupied cell.
 
-Why it is conservative (the argument the tests check against ground truth):
-- A sample inside a body part is never free: the pixel's ray (within half a pixel, < 6 mm at
-  4.5 m, of the sample) meets the body before the sample. The human's thinnest part (forearm,
-  radius 45 mm) always contains samples: with 5 cm spacing in x, y and z, some sample layer lies
-  within 25 mm of the part's axis height, where its cross-section is >= 74 mm wide and so holds a
-  lattice point. Every point of the part's footprint is then within r + s/sqrt(2) (< 8 cm) of a
-  possibly occupied cell centre; the fusion grows every possibly occupied set by one cell
-  diagonal ``s sqrt 2`` and the distance query subtracts the half diagonal ``s / sqrt 2``
-  (together 10.6 cm at s = 5 cm: the price of the resolution in the margin, ~66 ms at v_h).
-- Fusion (a place is free if some sensor saw it free recently enough): with ``t_k`` sensor k's
-  newest frame and ``t_new`` the newest of all, sensor k's possibly occupied set is grown by
-  ``v_h (t_new - t_k)`` (a person may have walked that far into its free space since) before the
-  intersection; the monitor's timing rule (Eq. 4) then ages the fused reading from ``t_new``.
-  Growth uses an 8-neighbour chamfer distance, which overestimates the Euclidean one by at most
-  a factor 1.0824, so the radius is scaled by that factor (a superset of the Euclidean growth).
-- Walls and tall obstacles are not passed (nor reached through or over, :mod:`safety_sim.cell`):
-  the distance of a possibly occupied cell is a lower bound of the walking distance from the
-  circle (:class:`CellMap`), so space behind a closed fence does not count, and a person behind a
-  fence counts by the way around it.
+Why it is conservative (the argument, with its assumptions, is in ``docs/sensing.md``; the
+tests check it against the simulator's ground truth on every library cell):
+- a sample inside a body part is never free, and the thinnest part (the forearm, radius 45 mm)
+  always holds a sample at 5 cm spacing; every footprint point is within r + s/sqrt(2) (< 8 cm)
+  of a not-free cell centre, covered by the one-diagonal growth plus the half diagonal the query
+  subtracts (10.6 cm at s = 5 cm: the resolution's price, ~66 ms at v_h);
+- a person's reach beyond what is seen free is ISO 13855's C (the capsule human reaches about
+  1.0 m from its legs, 0.65 m beyond its pelvis);
+- growth uses an 8-neighbour chamfer distance, at most 1.0824 times the Euclidean one, so radii
+  are scaled by that factor;
+- walls and tall obstacles are not passed, reached over or through (:mod:`safety_sim.cell`).
 """
 
 from __future__ import annotations
