@@ -216,33 +216,58 @@ def geodesic_distance(
 def chamfer_distance(occupied: BoolArray, ny: int, nx: int, cell_m: float) -> FloatArray:
     """Distance [m] from each cell centre to the nearest ``occupied`` cell centre (ny*nx,), by the
     two-pass (1, sqrt 2) chamfer: >= the Euclidean distance, <= 1.0824 times it; inf if none."""
-    d = np.where(occupied, 0.0, np.inf)
+    n = ny * nx
+    d = np.empty(n)
+    for i in range(n):
+        d[i] = 0.0 if occupied[i] else np.inf
     diag = math.sqrt(2.0) * cell_m
-    for iy in range(ny):
+    for iy in range(ny):  # forward: the neighbours already passed (W, NW, N, NE)
         for ix in range(nx):
             i = iy * nx + ix
             best = d[i]
+            if best == 0.0:
+                continue
             if ix > 0:
-                best = min(best, d[i - 1] + cell_m)
+                v = d[i - 1] + cell_m
+                if v < best:
+                    best = v
             if iy > 0:
-                best = min(best, d[i - nx] + cell_m)
+                j = i - nx
+                v = d[j] + cell_m
+                if v < best:
+                    best = v
                 if ix > 0:
-                    best = min(best, d[i - nx - 1] + diag)
+                    v = d[j - 1] + diag
+                    if v < best:
+                        best = v
                 if ix < nx - 1:
-                    best = min(best, d[i - nx + 1] + diag)
+                    v = d[j + 1] + diag
+                    if v < best:
+                        best = v
             d[i] = best
-    for iy in range(ny - 1, -1, -1):
+    for iy in range(ny - 1, -1, -1):  # backward: E, SE, S, SW
         for ix in range(nx - 1, -1, -1):
             i = iy * nx + ix
             best = d[i]
+            if best == 0.0:
+                continue
             if ix < nx - 1:
-                best = min(best, d[i + 1] + cell_m)
+                v = d[i + 1] + cell_m
+                if v < best:
+                    best = v
             if iy < ny - 1:
-                best = min(best, d[i + nx] + cell_m)
+                j = i + nx
+                v = d[j] + cell_m
+                if v < best:
+                    best = v
                 if ix < nx - 1:
-                    best = min(best, d[i + nx + 1] + diag)
+                    v = d[j + 1] + diag
+                    if v < best:
+                        best = v
                 if ix > 0:
-                    best = min(best, d[i + nx - 1] + diag)
+                    v = d[j - 1] + diag
+                    if v < best:
+                        best = v
             d[i] = best
     return d
 
