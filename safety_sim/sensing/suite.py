@@ -9,7 +9,7 @@ one; its free space (:mod:`occupancy`) replaces that sensor's previous one. The 
   cameras see, projected on the floor, to the workspace circle (one ellipse per tracked person
   with the ``ideal`` classifier; one around all points with ``realistic``). None seen: no term.
 - ``d_occupied``: the distance from the circle to the nearest accessible cell that no sensor saw
-  free recently enough (:func:`occupancy.fused_possibly_occupied`), capped at ``cap_m``.
+  free recently enough (:func:`occupancy.fuse`), capped at ``cap_m``.
 
 The reading's capture time is the newest fused frame's; it becomes usable when the last of the
 fused frames does (each after its own latency); older frames entered the fusion already aged to
@@ -265,9 +265,7 @@ class SensorSuite:
         if occupied is None:
             xy = np.empty((0, 2))
         else:
-            band = occupied & self.cells.accessible & (self.cells.ring_m > 0.0)
-            band &= self.cells.reach_m < self.config.cap_m
-            xy = self._xy[band]
+            xy = self._xy[occupied & self.cells.band]
         scan = np.concatenate(list(self._scan.values())) if self._scan else None
         self.last_frame = OccupancyView(xy, nearest, self._depth, scan)
 
