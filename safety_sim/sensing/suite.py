@@ -262,10 +262,7 @@ class SensorSuite:
         )  # fmt: skip
 
     def _record(self, t_s: float, occupied: BoolArray | None, nearest: FloatArray | None) -> None:
-        if occupied is None:
-            xy = np.empty((0, 2))
-        else:
-            xy = self._xy[occupied & self.cells.band]
+        xy = np.empty((0, 2)) if occupied is None else self._xy[occupied & self.cells.band]
         scan = np.concatenate(list(self._scan.values())) if self._scan else None
         self.last_frame = OccupancyView(xy, nearest, self._depth, scan)
 
