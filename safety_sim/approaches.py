@@ -53,7 +53,7 @@ import numpy as np
 from safety_sim.errors import ScenarioError
 from safety_sim.human import HumanMotion
 from safety_sim.overrides import Overrides
-from safety_sim.parallel import TaskFailure, run_local
+from safety_sim.parallel import TaskFailure, progress_lines, run_local
 from safety_sim.scenario import HumanSpec, PhaseSpec, Scenario
 from safety_sim.sweep import FIGURES, FLAGS
 from safety_sim.variants import first_entry_s, footprint_distance_m, peak_speed_m_s
@@ -547,21 +547,17 @@ def run_acceptance(
     skipped = sum(len(g.skipped) for g in sets)
     sys.stderr.write(f"acceptance: {len(cells)} cells, {len(tasks)} runs ({skipped} skipped), "
                      f"{jobs} jobs, {overrides.describe()}, output {out_dir}\n")  # fmt: skip
-    finished = 0
 
-    def progress(i: int, result: dict[str, Any] | TaskFailure) -> None:
-        nonlocal finished
-        finished += 1
+    def line(i: int, result: dict[str, Any] | TaskFailure) -> str:
         if isinstance(result, TaskFailure):
             what = f"CRASH {result.message}"
         else:
             what = "UNSAFE" if result["unsafe"] else "safe"
             what += "" if result["workspace_entry"] else " (no entry)"
             what += f", max |qd| at entry {_num(result[FIGURES[2]])} rad/s"
-        sys.stderr.write(f"[{finished}/{len(tasks)}] {tasks[i].approach.name} {what}\n")
-        sys.stderr.flush()
+        return f"{tasks[i].approach.name} {what}"
 
-    results = run_local(run_approach, tasks, jobs, progress)
+    results = run_local(run_approach, tasks, jobs, progress_lines(len(tasks), line))
     rows = [
         approach_row(t.cell, t.approach, None, r.message) if isinstance(r, TaskFailure) else r
         for t, r in zip(tasks, results, strict=True)

@@ -15,7 +15,7 @@ from typing import Any
 
 from safety_sim.errors import ScenarioError
 from safety_sim.overrides import Overrides
-from safety_sim.parallel import TaskFailure, run_local
+from safety_sim.parallel import TaskFailure, progress_lines, run_local
 from safety_sim.scenario import Scenario, list_scenarios, load_scenario
 
 
@@ -162,19 +162,13 @@ def run_check(
         f"check: {len(tasks)} scenarios, {min(jobs, len(tasks))} jobs, {overrides.describe()}, "
         f"output {out_dir}\n"
     )
-    finished = 0
 
-    def progress(i: int, result: dict[str, Any] | TaskFailure) -> None:
-        nonlocal finished
-        finished += 1
+    def line(i: int, result: dict[str, Any] | TaskFailure) -> str:
         o = outcome(names[i], result)
         detail = f" ({o.failures[0]})" if o.failures else ""
-        sys.stderr.write(
-            f"[{finished}/{len(tasks)}] {o.name} {o.status} {o.wall_time_s:.1f} s{detail}\n"
-        )
-        sys.stderr.flush()
+        return f"{o.name} {o.status} {o.wall_time_s:.1f} s{detail}"
 
-    results = run_local(run_check_task, tasks, jobs, progress)
+    results = run_local(run_check_task, tasks, jobs, progress_lines(len(tasks), line))
     outcomes = [outcome(n, r) for n, r in zip(names, results, strict=True)]
     out_dir.mkdir(parents=True, exist_ok=True)
     report = {"overrides": asdict(overrides), "outcomes": [asdict(o) for o in outcomes]}

@@ -27,7 +27,7 @@ from typing import Any
 from safety_sim.errors import ScenarioError
 from safety_sim.metrics import STOPPED_RAD_S
 from safety_sim.overrides import Overrides
-from safety_sim.parallel import TaskFailure, run_local
+from safety_sim.parallel import TaskFailure, progress_lines, run_local
 from safety_sim.scenario import CONTROLLER_MODES, load_scenario
 
 DEFAULT_MODES = ("braking_qp", "zones", "iso_ssm", "none")
@@ -197,16 +197,11 @@ def run_compare(
         f"compare {scenario.name}: {', '.join(modes)}; {min(jobs, len(tasks))} jobs, "
         f"{overrides.describe()}, output {out_dir}\n"
     )
-    finished = 0
 
-    def progress(i: int, result: dict[str, Any] | TaskFailure) -> None:
-        nonlocal finished
-        finished += 1
-        what = result.message if isinstance(result, TaskFailure) else "done"
-        sys.stderr.write(f"[{finished}/{len(tasks)}] {modes[i]} {what}\n")
-        sys.stderr.flush()
+    def line(i: int, result: dict[str, Any] | TaskFailure) -> str:
+        return f"{modes[i]} {result.message if isinstance(result, TaskFailure) else 'done'}"
 
-    results = run_local(run_compare_task, tasks, jobs, progress)
+    results = run_local(run_compare_task, tasks, jobs, progress_lines(len(tasks), line))
     rows = [figures(m, r) for m, r in zip(modes, results, strict=True)]
     out_dir.mkdir(parents=True, exist_ok=True)
     report = {

@@ -40,6 +40,22 @@ class TaskFailure:
     message: str
 
 
+def progress_lines(
+    n: int, line: Callable[[int, Any], str]
+) -> Callable[[int, Any], None]:
+    """A progress callback for :func:`run_local` / :func:`run_tasks`: one stderr line per
+    finished task, ``[k/n] <line(i, result)>`` (the result may be a :class:`TaskFailure`)."""
+    finished = 0
+
+    def progress(i: int, result: Any) -> None:
+        nonlocal finished
+        finished += 1
+        sys.stderr.write(f"[{finished}/{n}] {line(i, result)}\n")
+        sys.stderr.flush()
+
+    return progress
+
+
 DoneCallback = Callable[[int, Any], None]
 
 

@@ -23,7 +23,7 @@ import numpy as np
 
 from safety_sim.metrics import STOPPED_RAD_S
 from safety_sim.overrides import Overrides
-from safety_sim.parallel import TaskFailure, run_tasks
+from safety_sim.parallel import TaskFailure, progress_lines, run_tasks
 from safety_sim.scenario import Scenario
 from safety_sim.variants import VariantRanges, make_variant
 
@@ -242,12 +242,9 @@ def run_sweep(
         f"sweep {scenario.name}: {n} variants, seed {seed}, backend {backend}, {jobs} jobs, "
         f"{overrides.describe()}, output {out_dir}\n"
     )
-    finished = 0
     wall0 = time.perf_counter()
 
-    def progress(i: int, result: dict[str, Any] | TaskFailure) -> None:
-        nonlocal finished
-        finished += 1
+    def line(i: int, result: dict[str, Any] | TaskFailure) -> str:
         if isinstance(result, TaskFailure):
             what = f"CRASH {result.message}"
         else:
@@ -255,10 +252,9 @@ def run_sweep(
             if not result["human_respects_v_h"]:
                 what += " (human over v_h)"
             what += f", min sep {_num(result['min_separation_m'])} m"
-        sys.stderr.write(f"[{finished}/{n}] variant {i} {what}\n")
-        sys.stderr.flush()
+        return f"variant {i} {what}"
 
-    results = run_tasks(run_variant, tasks, jobs, backend, progress)
+    results = run_tasks(run_variant, tasks, jobs, backend, progress_lines(n, line))
     rows = [
         failed_record(t, r) if isinstance(r, TaskFailure) else r
         for t, r in zip(tasks, results, strict=True)
