@@ -80,7 +80,6 @@ class SuiteStats:
     t_s: list[float] = field(default_factory=list)
     sensed_m: list[float] = field(default_factory=list)
     true_m: list[float] = field(default_factory=list)
-    occupied_m: list[float] = field(default_factory=list)
     cost_ms: list[float] = field(default_factory=list)
     seen: list[bool] = field(default_factory=list)
     dropped: int = 0
@@ -89,10 +88,9 @@ class SuiteStats:
 @dataclass(frozen=True)
 class OccupancyView:
     """What the recorder shows of a fused frame: possibly occupied accessible cells within the
-    band it matters [m] (N, 2), the nearest one (2,) or None, and the newest camera depth image."""
+    band it matters [m] (N, 2), the newest camera depth image and the scanners' hits."""
 
     occupied_xy_m: FloatArray
-    nearest_xy_m: FloatArray | None
     depth_source: Callable[[], FloatArray | None] | None
     scan_points_m: FloatArray | None = None  # (S, 3) the scanners' newest hits
 
@@ -249,10 +247,9 @@ class SensorSuite:
         if d == d_occ and nearest_cell >= 0:
             nearest = self._xy[nearest_cell]
         cost = time.perf_counter() - c0
-        self._record(t_new, occupied, nearest if d == d_occ else None)
+        self._record(occupied)
         self.stats.t_s.append(t)
         self.stats.sensed_m.append(float(d))
-        self.stats.occupied_m.append(float(d_occ))
         self.stats.true_m.append(self._true_distance(data))
         self.stats.cost_ms.append(cost * 1e3)
         self.stats.seen.append(seen)
@@ -261,10 +258,10 @@ class SensorSuite:
             cost_s=cost,
         )  # fmt: skip
 
-    def _record(self, t_s: float, occupied: BoolArray | None, nearest: FloatArray | None) -> None:
+    def _record(self, occupied: BoolArray | None) -> None:
         xy = np.empty((0, 2)) if occupied is None else self._xy[occupied & self.cells.band]
         scan = np.concatenate(list(self._scan.values())) if self._scan else None
-        self.last_frame = OccupancyView(xy, nearest, self._depth, scan)
+        self.last_frame = OccupancyView(xy, self._depth, scan)
 
     def _true_distance(self, data: mujoco.MjData) -> float:
         """The exact footprint's distance to the workspace circle [m] (the summary's sensing
