@@ -105,15 +105,19 @@ class RaySensor:
         h, w = self.shape
         return np.tile(np.array([0, h, 0, w], dtype=np.int64), (len(r), 1))
 
-    def cast(self, data: mujoco.MjData) -> tuple[FloatArray, IntArray]:
+    def cast(
+        self, data: mujoco.MjData, ends: tuple[FloatArray, FloatArray] | None = None
+    ) -> tuple[FloatArray, IntArray]:
         """Hit distances (N,) and geoms (N,) at ``data``'s poses within range, before faults.
-        The arrays are the sensor's buffers, overwritten by the next cast."""
+        The arrays are the sensor's buffers, overwritten by the next cast. ``ends``: the moving
+        capsules' world end points at ``data`` (:meth:`MovingCapsules.world`), when the caller
+        has them already (one computation for all the sensors of a frame)."""
         t, g = self._t, self._g
         # the static hits back where the previous cast wrote (faults work on copies)
         restore_written(
             t, g, self.static_t, self.static_geom, self._mark, self.written, self.n_written
         )
-        a, b = self.capsules.world(data)
+        a, b = self.capsules.world(data) if ends is None else ends
         r = self.capsules.radius_m
         self.last_rects = self.rects(a, b, r)
         self.n_written = cast_capsules(
@@ -126,7 +130,12 @@ class RaySensor:
     def noise_std(self, t: FloatArray) -> FloatArray | float:
         return self.spec.faults.noise_std_at_1m_m
 
-    def capture(self, data: mujoco.MjData, rng: np.random.Generator) -> RayFrame:
+    def capture(
+        self,
+        data: mujoco.MjData,
+        rng: np.random.Generator,
+        ends: tuple[FloatArray, FloatArray] | None = None,
+    ) -> RayFrame:
         spec, faults = self.spec, self.spec.faults
         t_s = float(data.time)
         h, w = self.shape
@@ -136,7 +145,7 @@ class RaySensor:
             empty = np.full((h, w), np.nan)
             return RayFrame(spec.name, t_s, spec.latency_s + jitter, empty,
                             np.full((h, w), -1, dtype=np.int64), dropped=True)  # fmt: skip
-        t, g = self.cast(data)
+        t, g = self.cast(data, ends)
         if faults.noise_std_at_1m_m > 0.0:
             t = t.copy()
             g = g.copy()

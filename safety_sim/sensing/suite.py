@@ -135,6 +135,7 @@ class SensorSuite:
         self._robot = np.zeros(model.ngeom, dtype=bool)
         self._robot[np.asarray(robot_geoms)] = True
         caps = MovingCapsules.build(model, self.human_geoms, np.asarray(robot_geoms))
+        self._caps = caps
         self.sensors: list[RaySensor] = [build_sensor(s, model, data, caps) for s in config.sensors]
         # The grid covers the band where d_s is resolved plus the longest reach, so that every
         # possibly occupied cell that can matter has its sources on the grid.
@@ -208,13 +209,16 @@ class SensorSuite:
         t = float(data.time)
         c0 = time.perf_counter()
         got_any = False
+        ends = None
         for k, sensor in enumerate(self.sensors):
             # due from half a tick before its period is up: a sensor at the tick rate takes
             # every tick, a slower one its own rate to within a tick
             if t + 0.5 / self.rate_hz < self._next_due[k]:
                 continue
             self._next_due[k] = t + 1.0 / sensor.rate_hz
-            frame = sensor.capture(data, rng)
+            if ends is None:  # the capsules' poses, once for every sensor of this tick
+                ends = self._caps.world(data)
+            frame = sensor.capture(data, rng, ends)
             if frame.dropped:
                 self.stats.dropped += 1
                 continue
