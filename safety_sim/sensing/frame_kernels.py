@@ -23,7 +23,6 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
-from safety_sim.kernel_cache import refresh_dependent_cache
 from safety_sim.sensing.kernels import (
     convex_hull_pruned,
     enclose_scale,
@@ -34,8 +33,6 @@ from safety_sim.sensing.kernels import (
 
 FloatArray = npt.NDArray[np.float64]
 
-# Kernels here inline kernels of these modules: numba's cache must follow their sources too.
-refresh_dependent_cache(__file__, ("kernels.py",))
 IntArray = npt.NDArray[np.int64]
 
 #: ``fit_axes`` status: the main path's result is valid.
