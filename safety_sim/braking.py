@@ -9,10 +9,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Protocol
+from typing import Any
 
 import numpy as np
+from numba import carray, cfunc, vectorize
 from numpy.typing import NDArray
+
+from safety_sim.plugins import BRAKING_MODELS, C_SIGNATURE, StepFunction, compiled_step_function
 
 FloatArray = NDArray[np.float64]
 
@@ -74,9 +77,28 @@ PANDA_LIMITS = JointLimits(
 PANDA_TAU_MAX_NM = _a((87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0))
 
 
+@vectorize(["float64(float64, float64, float64)"], cache=True)
+def eq3_joint_stop_time(qd_rad_s: float, qdd_max_rad_s2: float, t_slope_s: float) -> float:
+    """The term inside the max of Eq. (3) for one joint: |q̇|/q̈_max + 2.5·q̈_max/q⃛_max [s]
+    (a ufunc: broadcasts from Python, scalar inside kernels)."""
+    return abs(qd_rad_s) / qdd_max_rad_s2 + 2.5 * t_slope_s
+
+
+@vectorize(["float64(float64, float64, float64, float64)"], cache=True)
+def eq5_brake_speed(
+    t_stop_s: float, t_slope_s: float, qdd_max_rad_s2: float, qd_max_rad_s: float
+) -> float:
+    """Eq. (5) for one joint: max(0, min(q̇_max, (t'_stop − 2.5·t_slope)·q̈_max)) [rad/s]
+    (a ufunc; NaN stays NaN)."""
+    v = (t_stop_s - 2.5 * t_slope_s) * qdd_max_rad_s2
+    v = v if (v >= 0.0 or v != v) else 0.0
+    return v if (v <= qd_max_rad_s or v != v) else qd_max_rad_s
+
+
 def joint_stopping_times(qd_rad_s: FloatArray, limits: JointLimits) -> FloatArray:
-    """Per-joint worst-case stopping time, the term inside the max of Eq. (3) [s], shape (n,)."""
-    return np.abs(qd_rad_s) / limits.qdd_max_rad_s2 + 2.5 * limits.t_slope_s
+    """Per-joint worst-case stopping time, the term inside the max of Eq. (3) [s], shape (n,)
+    (or (k, n) for k rows of velocities)."""
+    return eq3_joint_stop_time(qd_rad_s, limits.qdd_max_rad_s2, limits.t_slope_s)  # type: ignore[no-any-return]
 
 
 def stopping_time(qd_rad_s: FloatArray, limits: JointLimits) -> float:
@@ -100,10 +122,12 @@ def brake_velocity(t_stop_available_s: float | FloatArray, limits: JointLimits) 
     |q̇_i,brake| = max(0, min(q̇_i,max, (t'_stop − 2.5 q̈_i,max/q⃛_i,max) q̈_i,max)).
 
     Returns:
-        |q̇_brake| [rad/s], shape (n,).
+        |q̇_brake| [rad/s], shape (n,) (or broadcast with ``t_stop_available_s``).
     """
-    v = (t_stop_available_s - 2.5 * limits.t_slope_s) * limits.qdd_max_rad_s2
-    return np.minimum(np.maximum(v, 0.0), limits.qd_max_rad_s)
+    lim = limits
+    return eq5_brake_speed(  # type: ignore[no-any-return]
+        t_stop_available_s, lim.t_slope_s, lim.qdd_max_rad_s2, lim.qd_max_rad_s
+    )
 
 
 def safe_velocity_bounds(
@@ -118,22 +142,34 @@ def safe_velocity_bounds(
     return -qd_brake, qd_brake
 
 
-class BrakingModel(Protocol):
-    """What the controller needs to know of the robot's braking capability."""
+# ---- the braking-model plug-in (plugins.BRAKING_MODELS)
+# inputs: t'_stop per joint [s] (n), q [rad] (n), q̇ [rad/s] (n); out: |q̇_brake| [rad/s] (n).
+# A model may read q and q̇ (the state-dependent models of Sec. V); the constant one does not.
+BR_T, BR_Q, BR_QD = 0, 1, 2  # blocks of n in the inputs
 
-    @property
-    def limits(self) -> JointLimits: ...
 
-    def brake_velocity(self, t_stop_available_s: float | FloatArray) -> FloatArray:
-        """|q̇_brake| [rad/s], shape (n,), for the given available stopping time [s]."""
-        ...
+def limit_rows(limits: JointLimits) -> FloatArray:
+    """[n, t_slope (n), q̈_max (n), q̇_max (n)]: the constant model's parameters."""
+    lim = limits
+    return np.concatenate([[lim.n], lim.t_slope_s, lim.qdd_max_rad_s2, lim.qd_max_rad_s])
+
+
+@cfunc(C_SIGNATURE, cache=True)
+def _constant_brake(params, state, inputs, out):  # type: ignore[no-untyped-def]
+    """Eq. (5) per joint at the inputs' t'_stop."""
+    n = int(params[0])
+    p = carray(params, 1 + 3 * n)
+    for i in range(n):
+        out[i] = eq5_brake_speed(inputs[i], p[1 + i], p[1 + n + i], p[1 + 2 * n + i])
+    return 0
 
 
 @dataclass(frozen=True)
-class ConstantBrakingModel:
-    """The paper's model: constant data-sheet acceleration and jerk limits (Eq. 5)."""
+class ConstantBrakingParams:
+    """The paper's model: constant data-sheet acceleration and jerk limits (Eq. 5); no
+    parameters beyond the robot's Table I limits."""
 
-    limits: JointLimits = PANDA_LIMITS
 
-    def brake_velocity(self, t_stop_available_s: float | FloatArray) -> FloatArray:
-        return brake_velocity(t_stop_available_s, self.limits)
+@BRAKING_MODELS.register("constant", ConstantBrakingParams)
+def constant_braking(params: ConstantBrakingParams, limits: JointLimits, **_: Any) -> StepFunction:
+    return compiled_step_function(_constant_brake, limit_rows(limits), name="constant")

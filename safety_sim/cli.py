@@ -20,7 +20,6 @@ if TYPE_CHECKING:
     from safety_sim.records import RunObserver
 
 RUNS_DIR = Path("runs")
-LOOPS = ("compiled", "python")  # run --loop: the compiled loop or the Python reference
 # One depth image in 10 frames (3 Hz): raw 512x424 images are 0.43 MB each and would otherwise
 # be 90 % of a recording; the point cloud and everything else stay at the full 30 Hz.
 RECORD_DEPTH_EVERY = 10
@@ -107,12 +106,6 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--rrd", type=Path, help="rerun recording (default DIR/recording.rrd)")
     run.add_argument("--no-record", action="store_true", help="write no rerun recording")
     run.add_argument("--spawn", action="store_true", help="also stream to a live rerun viewer")
-    run.add_argument(
-        "--loop",
-        default="compiled",
-        help="compiled (default, where the configuration has a compiled form) or python: the "
-        "reference loop, for debugging; both give the same run",
-    )
     sub.add_parser("list", help="list the scenarios")
     cov = sub.add_parser(
         "coverage", help="what the sensors see of the empty cell: a top-view PNG and a verdict"
@@ -275,8 +268,6 @@ def cmd_run(args: argparse.Namespace) -> int:
         scenario = dataclasses.replace(
             scenario, controller=dataclasses.replace(scenario.controller, mode=args.mode)
         )
-    if args.loop not in LOOPS:
-        raise SystemExit(_usage_error(f"--loop {args.loop!r}: allowed {', '.join(LOOPS)}"))
     out = args.out or RUNS_DIR / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     observers: list[RunObserver] = []
     rrd = None if args.no_record else (args.rrd or out / "recording.rrd")
@@ -305,7 +296,6 @@ def cmd_run(args: argparse.Namespace) -> int:
         out_dir=out,
         progress=not args.quiet,
         observers=observers,
-        compiled=args.loop == "compiled",
         loop=loop,
     )
     print(summary_table(summary))

@@ -25,6 +25,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from safety_sim import mjc
 from safety_sim.workspace import WorkspaceCircle
 
 FloatArray = NDArray[np.float64]
@@ -70,18 +71,6 @@ def human_capsules(model: mujoco.MjModel, data: mujoco.MjData, geoms: NDArray[np
     ends, radius = _capsules_kernel(data.geom_xpos, data.geom_xmat, model.geom_size, geoms)
     k = len(radius)
     return Capsules(ends[:k], ends[k:], radius, ends)
-
-
-def human_capsules_reference(
-    model: mujoco.MjModel, data: mujoco.MjData, geoms: NDArray[np.int_]
-) -> Capsules:
-    """The straightforward formulation of :func:`human_capsules` (the tests compare them)."""
-    sel = _as_slice(geoms)
-    centre = data.geom_xpos[sel]
-    axis = data.geom_xmat[sel][:, 2::3]  # the third column of each rotation matrix
-    size = model.geom_size[sel]
-    half = size[:, 1:2]
-    return Capsules(centre - half * axis, centre + half * axis, size[:, 0].copy())
 
 
 @njit(cache=True)
@@ -149,12 +138,6 @@ def footprint_distance(capsules: Capsules, circle: WorkspaceCircle) -> float:
     )
 
 
-def footprint_distance_reference(capsules: Capsules, circle: WorkspaceCircle) -> float:
-    """The straightforward formulation of :func:`footprint_distance`."""
-    d = _point_segment_distance_xy(circle.center_xy_m, capsules.a_m[:, :2], capsules.b_m[:, :2])
-    return float(np.min(d - capsules.radius_m) - circle.radius_m)
-
-
 def footprint_outline_xy(capsules: Capsules, n_per_disc: int = 16) -> FloatArray:
     """Points [m] (k·2·n, 2) whose convex hull contains the footprint.
 
@@ -174,8 +157,8 @@ class HumanGroundTruth:
     and the human's speed [m/s], the fastest capsule surface point's displacement bound since
     the previous call (the module's docstring) over ``dt_s`` (0 at the first call).
 
-    One kernel per step (capsules, footprint and speed) instead of three calls and a few numpy
-    operations; :meth:`step_reference` is the straightforward formulation (the tests compare).
+    One kernel per step (capsules, footprint and speed); the step calls it directly on these
+    arrays, :meth:`step` from Python.
     """
 
     def __init__(
@@ -190,33 +173,16 @@ class HumanGroundTruth:
         self._centre = np.ascontiguousarray(circle.center_xy_m, dtype=float)
         self._prev_ends = np.zeros((2 * len(geoms), 3))
         self._prev_mat = np.zeros((len(geoms), 9))
-        self._have_prev = False
-        self._prev_reference: tuple[FloatArray, FloatArray] | None = None
+        self.have_prev = np.zeros(1)  # 1 once a previous pose is in _prev_*
 
     def step(self, data: mujoco.MjData) -> tuple[float, float]:
         """(footprint distance [m], human speed [m/s]) at the state in ``data``."""
         d_fp, speed = _human_step_kernel(
             data.geom_xpos, data.geom_xmat, self.model.geom_size, self.geoms, self._centre,
-            self.circle.radius_m, self._prev_ends, self._prev_mat, self._have_prev, self.dt_s,
+            self.circle.radius_m, self._prev_ends, self._prev_mat, self.have_prev[0] > 0.0,
+            self.dt_s,
         )  # fmt: skip
-        self._have_prev = True
-        return d_fp, speed
-
-    def step_reference(self, data: mujoco.MjData) -> tuple[float, float]:
-        """The straightforward formulation of :meth:`step` (keeps its own previous pose)."""
-        caps = human_capsules_reference(self.model, data, self.geoms)
-        d_fp = footprint_distance_reference(caps, self.circle)
-        ends = caps.endpoints_m
-        mat = data.geom_xmat[self.geoms].reshape(len(self.geoms), 9)
-        speed = 0.0
-        if self._prev_reference is not None:
-            step, turn = ends - self._prev_reference[0], mat - self._prev_reference[1]
-            sq, k = (step * step).sum(1), len(caps.radius_m)
-            end = np.sqrt(np.maximum(sq[:k], sq[k:]))  # the faster end point of each capsule
-            rot = sum(turn[:, j] * turn[:, j] for j in range(9))  # left to right, as the kernel
-            surface = end + caps.radius_m * np.sqrt(0.5 * rot)  # ‖ΔR‖₂ = ‖ΔR‖_F / √2
-            speed = float(surface.max()) / self.dt_s
-        self._prev_reference = (ends, mat.copy())
+        self.have_prev[0] = 1.0
         return d_fp, speed
 
 
@@ -428,8 +394,6 @@ class ContactMonitor:
         radius = np.where(capsule, model.geom_size[human_geoms, 0], self._rh[:, 0])
         self._hseg = np.stack([half, radius], axis=1)
         self._rrad, self._fromto = np.ascontiguousarray(self._rr[0]), np.zeros(6)
-        self._skip = self._skip_min = 0
-        self.min_distance_m = FAR_M
 
     def lower_bounds(self, data: mujoco.MjData) -> FloatArray:
         """Sphere lower bounds of every pair's distance [m], shape (h, r).
@@ -437,100 +401,93 @@ class ContactMonitor:
         Equals :meth:`lower_bounds_reference` (one kernel instead of ~8 numpy calls)."""
         return _sphere_bounds_kernel(data.geom_xpos, self._hg, self._rg, self._rhr)[0]
 
-    def lower_bounds_reference(self, data: mujoco.MjData) -> FloatArray:
-        """The straightforward formulation of :meth:`lower_bounds`."""
-        diff = data.geom_xpos[self._sel_h][:, None, :] - data.geom_xpos[self._sel_r][None, :, :]
-        return np.sqrt((diff * diff).sum(2)) - self._rhr
+    def arrays(self) -> tuple:
+        """What the step's kernels (:func:`capped_distance_kernel`) read of this monitor."""
+        pairs = (np.asarray(p) for p in (self._pair_h, self._pair_r, self._pair_e))
+        return (self._hg, self._rg, self._rhr, self._hseg, self._rrad, *pairs, self._fromto,
+                float(self.SKIP_SLACK_M))  # fmt: skip
 
-    def distance(self, data: mujoco.MjData, cap_m: float) -> float:
-        """min(cap_m, the distance now, ``min_distance_m``) [m]: exact for pairs whose bound is
-        below that; on a fresh monitor min(true distance, cap_m) for any cap_m ≤ FAR_M."""
-        return self._exact(data, self.lower_bounds(data), min(cap_m, self.min_distance_m))
+    def distance(self, data: mujoco.MjData, cap_m: float = FAR_M) -> float:
+        """min(cap_m, the true distance now) [m] (``exact_kernel`` from Python)."""
+        lb, _ = _sphere_bounds_kernel(data.geom_xpos, self._hg, self._rg, self._rhr)
+        return float(
+            exact_kernel(self.model._address, data._address, data.geom_xpos, data.geom_xmat,
+                         self.arrays(), lb, cap_m)
+        )  # fmt: skip
 
     def segment_bounds(self, data: mujoco.MjData) -> FloatArray:
         """Lower bounds of every pair's distance [m], shape (h, r), at least the sphere bounds:
         |c_r − segment_h| − radius_h − rbound_r − margin_r."""
         everyone = np.full((len(self._hg), len(self._rg)), -np.inf)
-        idx, bound = self._candidates(data, everyone, np.inf)
+        idx, bound = _candidates_kernel(data.geom_xpos, data.geom_xmat, self._hg, self._rg,
+                                        self._hseg, self._rrad, everyone, np.inf)  # fmt: skip
         out = np.empty(everyone.size)
         out[idx] = bound
         return out.reshape(everyone.shape)
 
-    def _candidates(
-        self, data: mujoco.MjData, lb: FloatArray, cap_m: float
-    ) -> tuple[NDArray[np.int64], FloatArray]:
-        """Flat indices of the pairs with ``lb`` < cap_m, ordered by their segment bound, and
-        those bounds [m]."""
-        return _candidates_kernel(
-            data.geom_xpos, data.geom_xmat, self._hg, self._rg, self._hseg, self._rrad, lb, cap_m
+
+# Slots of the contact state (owned by the step): calls left to skip while provably farther
+# than the cap, calls left that cannot lower the minimum, the exact minimum so far [m].
+C_SKIP, C_SKIP_MIN, C_MIN = range(3)
+
+
+@njit(cache=True)
+def capped_distance_kernel(m, d, xpos, xmat, contact, state, cap_m):  # type: ignore[no-untyped-def]
+    """min(true distance, cap_m) [m] for a call every step, skipping provably-far steps, and the
+    exact minimum over every call in ``state[C_MIN]`` (at most FAR_M). While the sphere bounds
+    say every pair is at least cap_m + k·closing apart, the next k calls return ``cap_m``
+    without work (``C_SKIP``); at least min + k·closing, the next k calls cannot lower the
+    minimum (``C_SKIP_MIN``). ``CLOSING_M_PER_CALL`` bounds how much nearer human and robot get
+    per call (8 mm per 1 ms step: 4 m/s each, above anything the scenarios script)."""
+    low = state[C_MIN]
+    need_cap, need_min = state[C_SKIP] <= 0.0, state[C_SKIP_MIN] <= 0.0
+    if not need_cap:
+        state[C_SKIP] -= 1.0
+        need_min = need_min and low > cap_m  # else the distance is ≥ cap_m ≥ the minimum
+    if not need_min and state[C_SKIP_MIN] > 0.0:
+        state[C_SKIP_MIN] -= 1.0
+    if not (need_cap or need_min):
+        return cap_m
+    lb, bound = _sphere_bounds_kernel(xpos, contact[0], contact[1], contact[2])
+    limit = ((low if low > cap_m else cap_m) if need_min else cap_m) if need_cap else low
+    if bound < limit:
+        bound = exact_kernel(m, d, xpos, xmat, contact, lb, limit)
+        if need_min:
+            state[C_MIN] = min(low, bound)
+    if need_cap and bound >= cap_m:
+        state[C_SKIP] = float(int((bound - cap_m) / CLOSING_M_PER_CALL))
+    if need_min and bound >= state[C_MIN]:
+        state[C_SKIP_MIN] = float(int((bound - state[C_MIN]) / CLOSING_M_PER_CALL))
+    return min(bound, cap_m) if need_cap else cap_m
+
+
+@njit(cache=True)
+def note_lower_bound(state, distance_m, cap_m):  # type: ignore[no-untyped-def]
+    """A known lower bound [m] of the true distance lets the next calls skip more."""
+    state[C_SKIP] = max(state[C_SKIP], float(int((distance_m - cap_m) / CLOSING_M_PER_CALL)))
+    v = float(int((distance_m - state[C_MIN]) / CLOSING_M_PER_CALL))
+    state[C_SKIP_MIN] = max(state[C_SKIP_MIN], v)
+
+
+@njit(cache=True)
+def exact_kernel(m, d, xpos, xmat, contact, lb, cap_m):  # type: ignore[no-untyped-def]
+    """min(cap_m, ``mj_geomDistance`` − margin over every pair whose sphere bound ``lb`` is
+    below cap_m) [m], visiting the pairs nearest first by the segment bound and stopping once
+    that bound is not below the best distance (+ SKIP_SLACK_M)."""
+    hg, rg, _, hseg, rrad, pair_h, pair_r, pair_e, fromto, slack = contact
+    cand, tight = _candidates_kernel(xpos, xmat, hg, rg, hseg, rrad, lb, cap_m)
+    best = cap_m
+    for k in range(len(cand)):
+        if tight[k] >= best + slack:
+            break
+        p = cand[k]
+        e = pair_e[p]
+        dist = mjc.mj_geomDistance(
+            mjc.ptr(m), mjc.ptr(d), pair_h[p], pair_r[p], best + e, mjc.ptr(fromto.ctypes.data)
         )
-
-    def distance_reference(self, data: mujoco.MjData, cap_m: float) -> float:
-        """The straightforward formulation of :meth:`distance` on a fresh monitor: every pair
-        below ``cap_m``, in index order, without skipping."""
-        lb = self.lower_bounds_reference(data)
-        best = cap_m
-        for i, j in zip(*np.nonzero(lb < cap_m), strict=True):
-            e, h, r = float(self.margin_m[j]), int(self.human_geoms[i]), int(self.robot_geoms[j])
-            d = mujoco.mj_geomDistance(self.model, data, h, r, best + e, self._fromto)
-            best = min(best, d - e) if d < best + e else best  # d = distmax: not nearer
-        return float(best)
-
-    def _exact(self, data: mujoco.MjData, lb: FloatArray, cap_m: float) -> float:
-        """min(cap_m, distance of every pair whose sphere bound ``lb`` is below cap_m)."""
-        cand, tight = self._candidates(data, lb, cap_m)  # the reference's pairs, nearest first
-        best = cap_m
-        model, fromto, slack = self.model, self._fromto, self.SKIP_SLACK_M
-        pair_h, pair_r, pair_e = self._pair_h, self._pair_r, self._pair_e
-        for p, bound in zip(cand.tolist(), tight.tolist(), strict=True):
-            if bound >= best + slack:  # sorted: no later pair can lower the minimum either
-                break
-            e = pair_e[p]
-            d = mujoco.mj_geomDistance(model, data, pair_h[p], pair_r[p], best + e, fromto)
-            best = min(best, d - e) if d < best + e else best  # d = distmax: not nearer
-        return float(best)
-
-    def capped_distance(
-        self, data: mujoco.MjData, cap_m: float, closing_m_per_call: float = CLOSING_M_PER_CALL
-    ) -> float:
-        """min(true distance, cap_m) for a call every step, skipping provably-far steps; keeps
-        ``min_distance_m``. While the sphere bounds say every pair is at least cap_m + k·closing
-        apart, the next k calls return ``cap_m`` without any work (``_skip``); at least
-        min_distance_m + k·closing, the next k calls cannot lower it (``_skip_min``).
-        ``closing_m_per_call`` bounds how much nearer human and robot can get per call (8 mm per
-        1 ms step: 4 m/s each, above anything the scenarios script, fast intrusions included).
-        """
-        low = self.min_distance_m
-        need_cap, need_min = self._skip <= 0, self._skip_min <= 0
-        if not need_cap:
-            self._skip -= 1
-            need_min = need_min and low > cap_m  # else the distance is ≥ cap_m ≥ the minimum
-        if not need_min and self._skip_min > 0:
-            self._skip_min -= 1
-        if not (need_cap or need_min):
-            return cap_m
-        lb, bound = _sphere_bounds_kernel(data.geom_xpos, self._hg, self._rg, self._rhr)
-        limit = (max(cap_m, low) if need_min else cap_m) if need_cap else low
-        if bound < limit:
-            bound = self._exact(data, lb, limit)  # min(distance, limit): the tightest bound
-            if need_min:
-                self.min_distance_m = min(low, bound)
-        if need_cap and bound >= cap_m:
-            self._skip = int((bound - cap_m) / closing_m_per_call)
-        if need_min and bound >= self.min_distance_m:
-            self._skip_min = int((bound - self.min_distance_m) / closing_m_per_call)
-        return min(bound, cap_m) if need_cap else cap_m
-
-    def note_lower_bound(
-        self, distance_m: float, cap_m: float, closing: float = CLOSING_M_PER_CALL
-    ):
-        """A known lower bound of the true distance lets ``capped_distance`` skip more calls."""
-        self._skip = max(self._skip, int((distance_m - cap_m) / closing))
-        self._skip_min = max(self._skip_min, int((distance_m - self.min_distance_m) / closing))
-
-    def in_contact(self, data: mujoco.MjData) -> bool:
-        """Contact at ``data`` alone (distance ≤ 0)."""
-        return self._exact(data, self.lower_bounds(data), self.near_m) <= 0.0
+        if dist < best + e:  # else dist = distmax: not nearer
+            best = min(best, dist - e)
+    return best
 
 
 @njit(cache=True)

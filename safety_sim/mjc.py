@@ -18,9 +18,11 @@ import os
 
 import llvmlite.binding as llvm
 import mujoco
-from numba import types
+import numpy as np
+from numba import njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
+from numpy.typing import NDArray
 
 _PATTERNS = ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll")
 
@@ -73,3 +75,10 @@ def ptr(typingctx, address):  # type: ignore[no-untyped-def]
 # with time.perf_counter (CLOCK_MONOTONIC on Linux).
 CLOCK_MONOTONIC = 1  # Linux's id
 clock_gettime = types.ExternalFunction("clock_gettime", _i(_i, _p))
+
+
+@njit(cache=True)
+def now_us(buf: NDArray[np.int64]) -> float:
+    """CLOCK_MONOTONIC [µs]; ``buf`` is a (2,) int64 scratch array (a struct timespec)."""
+    clock_gettime(CLOCK_MONOTONIC, ptr(buf.ctypes.data))  # type: ignore[call-overload, call-arg]
+    return buf[0] * 1e6 + buf[1] * 1e-3

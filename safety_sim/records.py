@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from enum import IntEnum
 from typing import Any, Protocol
 
 import numpy as np
@@ -44,7 +45,24 @@ STEP_FIELDS: dict[str, int] = {
     "contact": 1,
 }
 # Fields computed from the others per batch (runner.derive_columns), not written per step.
-DERIVED_FIELDS = ("qd_brake_rad_s", "t_stop_required_s")
+DERIVED_FIELDS = ("t_stop_required_s",)
+
+
+class EventKind(IntEnum):
+    """The kinds of run events, once; the step writes their values, :class:`Event` their
+    lower-case names (``workspace_entry``)."""
+
+    STALE_SENSOR = 0
+    SENSOR_RECOVERED = 1
+    QP_FALLBACK = 2
+    WORKSPACE_ENTRY = 3
+    CONTACT = 4
+    INTERRUPTED = 5
+    ERROR = 6
+
+    @property
+    def label(self) -> str:
+        return self.name.lower()
 
 
 class StepLog:
@@ -106,7 +124,7 @@ class StepLog:
 @dataclass(frozen=True)
 class Event:
     t_s: float
-    kind: str  # e.g. qp_fallback, stale_sensor, workspace_entry, contact
+    kind: str  # an EventKind's label: qp_fallback, stale_sensor, workspace_entry, contact, ...
     detail: str = ""
 
     def to_dict(self) -> dict[str, Any]:
@@ -164,3 +182,19 @@ class RunObserver(Protocol):
     def on_event(self, event: Event) -> None: ...
 
     def on_finish(self, summary: dict[str, Any]) -> None: ...
+
+
+def frame_record(t_s: float, data: Any, source: Any, reading: Any) -> FrameRecord:
+    """The observers' view of a capture (body poses at the capture instant)."""
+    frame = getattr(source, "last_frame", None)
+    return FrameRecord(
+        t_s=t_s,
+        body_pos_m=data.xpos.copy(),
+        body_quat_wxyz=data.xquat.copy(),
+        human_points_m=reading.points_m,
+        depth_frame=frame,  # its depth image is assembled only if an observer reads it
+        ellipse_xy_m=None if reading.ellipse is None else reading.ellipse.boundary(64),
+        nearest_xy_m=reading.nearest_xy_m,
+        occupied_xy_m=getattr(frame, "occupied_xy_m", None),
+        scan_points_m=getattr(frame, "scan_points_m", None),
+    )

@@ -21,12 +21,12 @@ from numpy.typing import NDArray
 from safety_sim.braking import JointLimits
 
 FloatArray = NDArray[np.float64]
-ROBOT_MODES = ("torque", "ideal")
 
 
 @dataclass
 class RateLimiter:
-    """Jerk, acceleration and velocity limiting of a velocity command stream.
+    """Jerk, acceleration and velocity limiting of a velocity command stream (the state of
+    :func:`rate_limit_kernel`: the last velocity [rad/s] and acceleration [rad/s²], (n,) each).
 
     The acceleration toward the command is also kept to the largest x for which, after this
     step, the acceleration can still be ramped to zero at q⃛_max before the command is reached:
@@ -41,75 +41,16 @@ class RateLimiter:
         n = self.limits.n
         self.qd_rad_s = np.zeros(n)
         self.qdd_rad_s2 = np.zeros(n)
-        self.limited_count = 0
         lim = self.limits  # (q⃛_max, q̈_max, q̇_max) rows (3, n) for the kernel
-        self._lim3 = np.stack([lim.qddd_max_rad_s3, lim.qdd_max_rad_s2, lim.qd_max_rad_s])
+        self.lim3 = np.stack([lim.qddd_max_rad_s3, lim.qdd_max_rad_s2, lim.qd_max_rad_s])
 
-    def reset(self, qd_rad_s: FloatArray) -> None:
-        self.qd_rad_s = np.array(qd_rad_s, dtype=float)
-        self.qdd_rad_s2 = np.zeros_like(self.qd_rad_s)
-
-    def __call__(self, qd_cmd_rad_s: FloatArray) -> FloatArray:
-        """The next velocity [rad/s] (n,) toward ``qd_cmd_rad_s``; equals :meth:`reference_call`
-        (one kernel instead of ~20 numpy calls)."""
-        return self.step(qd_cmd_rad_s, 0.0, _NO_F, _NO_I, _NO_F)
-
-    def step(
-        self,
-        qd_cmd_rad_s: FloatArray,
-        kv_per_s: float,
-        qvel_rad_s: FloatArray,
-        dof_adr: NDArray[np.int64],
-        qdd_nv_rad_s2: FloatArray,
-    ) -> FloatArray:
-        """``__call__`` that also writes the torque loop's acceleration a + kv·(v − qvel[dof])
-        [rad/s²] into ``qdd_nv_rad_s2`` (nv,) at ``dof_adr`` (n,), zero elsewhere (empty
-        ``dof_adr``: nothing written)."""
-        dt = self.dt_s
-        v, a, limited = _rate_limit_kernel(
-            np.asarray(qd_cmd_rad_s, dtype=float),
-            self.qd_rad_s,
-            self.qdd_rad_s2,
-            self._lim3,
-            dt,
-            (1.5 * dt) ** 2,  # Python's pow, as in the reference
-            kv_per_s,
-            qvel_rad_s,
-            dof_adr,
-            qdd_nv_rad_s2,
-        )
-        if limited:
-            self.limited_count += 1
-        self.qd_rad_s, self.qdd_rad_s2 = v, a
-        return v
-
-    def reference_call(self, qd_cmd_rad_s: FloatArray) -> FloatArray:
-        """The straightforward formulation of :meth:`__call__` (the tests compare them)."""
-        # np.minimum/np.maximum pairs instead of np.clip: the same result, a third of the cost.
-        lim, dt = self.limits, self.dt_s
-        dv = qd_cmd_rad_s - self.qd_rad_s
-        j = lim.qddd_max_rad_s3
-        a_nov = j * (np.sqrt((1.5 * dt) ** 2 + 2.0 * np.abs(dv) / j) - 1.5 * dt)
-        a = np.minimum(np.maximum(dv / dt, -a_nov), a_nov)
-        j_step = j * dt
-        a = np.minimum(np.maximum(a, self.qdd_rad_s2 - j_step), self.qdd_rad_s2 + j_step)
-        a_max = lim.qdd_max_rad_s2
-        a = np.minimum(np.maximum(a, -a_max), a_max)
-        v_max = lim.qd_max_rad_s
-        v = np.minimum(np.maximum(self.qd_rad_s + a * dt, -v_max), v_max)
-        a = (v - self.qd_rad_s) / dt
-        if float(np.abs(v - qd_cmd_rad_s).max()) > 1e-9:
-            self.limited_count += 1
-        self.qd_rad_s, self.qdd_rad_s2 = v, a
-        return v
-
-
-_NO_F = np.zeros(0)  # "no torque loop" arguments of _rate_limit_kernel
-_NO_I = np.zeros(0, dtype=np.int64)
+    def reset(self) -> None:
+        self.qd_rad_s[:] = 0.0
+        self.qdd_rad_s2[:] = 0.0
 
 
 @njit(cache=True)
-def _rate_limit_kernel(
+def rate_limit_kernel(
     cmd: FloatArray,
     qd: FloatArray,
     qdd: FloatArray,
@@ -121,10 +62,12 @@ def _rate_limit_kernel(
     dof: NDArray[np.int64],
     qdd_nv: FloatArray,
 ) -> tuple[FloatArray, FloatArray, bool]:
-    """RateLimiter's step: (v [rad/s], a [rad/s²], limited) from the command ``cmd``, the state
-    (``qd``, ``qdd``), the limits ``lim3`` (q⃛_max, q̈_max, q̇_max) (3, n), the period ``dt`` [s]
-    and h2 = (1.5·dt)² [s²]: numpy's operations of ``RateLimiter.reference_call`` in the same
-    order (np.maximum/np.minimum keep NaN).
+    """One step of the rate limiter: (v [rad/s], a [rad/s²], limited) from the command ``cmd``,
+    the state (``qd``, ``qdd``), the limits ``lim3`` (q⃛_max, q̈_max, q̇_max) (3, n), the period
+    ``dt`` [s] and h2 = (1.5·dt)² [s²]:
+
+    a_nov = q⃛ (sqrt(h2 + 2|Δv|/q⃛) − 1.5 dt), a = clip(Δv/dt, ±a_nov), then within q̈ ± q⃛·dt
+    and ±q̈_max; v = clip(q̇ + a·dt, ±q̇_max), a = (v − q̇)/dt; limited when |v − cmd| > 1e-9.
 
     With ``dof`` (n,) it also writes the torque loop's joint acceleration a + kv·(v − qvel[dof])
     into ``qdd_nv`` (nv,) at ``dof`` (zero elsewhere); with empty ``dof`` it does not.
@@ -163,7 +106,7 @@ def _rate_limit_kernel(
 
 
 @njit(cache=True)
-def _torque_kernel(
+def torque_kernel(
     m_qdd: FloatArray,
     bias: FloatArray,
     dof: NDArray[np.int64],
@@ -188,17 +131,15 @@ def _torque_kernel(
 
 
 class FrankaVelocityInterface:
-    """Joint-velocity interface of the simulated Panda.
-
-    It writes ``MjData.ctrl`` (torque mode) or ``qpos``/``qvel`` (ideal mode) of the robot's
-    joints only; the :class:`~safety_sim.sim.Simulation` owns the stepping.
+    """Joint-velocity interface of the simulated Panda (torque mode): the rate limiter, then a
+    velocity-tracking torque loop τ = M(q)·(a + kv·(v − q̇)) + bias, clipped to the torque
+    limits, written to ``MjData.ctrl`` of the robot's actuators (:data:`arrays` for the step).
 
     Args:
-        model, data: the simulator (read here, stepped by the Simulation).
+        model, data: the simulator (read here, stepped by the step).
         qpos_adr, dof_adr, actuators: the robot's addresses, shape (7,) each.
         limits: Table I limits used by the rate limiter.
         tau_max_nm: torque limits [N·m], shape (7,).
-        mode: ``torque`` (dynamics, the default) or ``ideal`` (exact integration).
         kv_per_s: velocity-tracking gain of the internal loop [1/s].
     """
 
@@ -211,27 +152,18 @@ class FrankaVelocityInterface:
         actuators: NDArray[np.int_],
         limits: JointLimits,
         tau_max_nm: FloatArray,
-        mode: str = "torque",
         kv_per_s: float = 300.0,
     ) -> None:
-        if mode not in ROBOT_MODES:
-            raise ValueError(f"robot mode {mode!r}: allowed {', '.join(ROBOT_MODES)}")
-        self.model, self.data, self.mode = model, data, mode
+        self.model, self.data = model, data
         self.qpos_adr, self.dof_adr, self.actuators = qpos_adr, dof_adr, actuators
         self.limits, self.kv_per_s = limits, kv_per_s
         self.tau_max_nm = np.ascontiguousarray(tau_max_nm, dtype=float)
         self.dt_s = float(model.opt.timestep)
         self.rate_limiter = RateLimiter(limits, self.dt_s)
-        self.qd_cmd_rad_s = np.zeros(limits.n)  # last command received
-        self.qd_ref_rad_s = np.zeros(limits.n)  # last command after rate limiting
-        self.tau_nm = np.zeros(limits.n)
-        self.torque_saturated_count = 0
         self._nv_vec = np.zeros(model.nv)
         self._nv_res = np.zeros(model.nv)
-        # the kernels' typed copies of the addresses and limits
-        self._dof = np.ascontiguousarray(dof_adr, dtype=np.int64)
+        self.dof = np.ascontiguousarray(dof_adr, dtype=np.int64)
         self._act = np.ascontiguousarray(actuators, dtype=np.int64)
-        self._views: tuple = (None,)  # (data, data.qvel, data.qfrc_bias, data.ctrl)
 
     @property
     def q_rad(self) -> FloatArray:
@@ -243,60 +175,15 @@ class FrankaVelocityInterface:
         """Measured joint velocities [rad/s], shape (7,) (the simulator's state), a new array."""
         return self.data.qvel[self.dof_adr]
 
-    @property
-    def rate_limited_commands(self) -> int:
-        return self.rate_limiter.limited_count
-
     def reset(self, q_rad: FloatArray) -> None:
         self.data.qpos[self.qpos_adr] = q_rad
         self.data.qvel[self.dof_adr] = 0.0
-        self.rate_limiter.reset(np.zeros(self.limits.n))
-        self.qd_cmd_rad_s[:] = 0.0
-        self.qd_ref_rad_s[:] = 0.0
+        self.rate_limiter.reset()
 
-    def apply(self, qd_cmd_rad_s: FloatArray) -> None:
-        """Take one command. Needs M(q) and the bias forces of the current state (mj_step1)."""
-        self.qd_cmd_rad_s = np.array(qd_cmd_rad_s, dtype=float)
-        if self.mode == "ideal":
-            self.qd_ref_rad_s = self.qd_cmd_rad_s
-            return
-        # Two kernels around mj_mulM instead of ~30 numpy calls; apply_reference is the
-        # straightforward formulation (the tests compare them).
-        views = self._views
-        if views[0] is not self.data:  # MjData's arrays cost ~0.2 µs per attribute access
-            d = self.data
-            views = self._views = (d, d.qvel, d.qfrc_bias, d.ctrl)
-        data, qvel, bias, ctrl = views
-        self.qd_ref_rad_s = self.rate_limiter.step(
-            self.qd_cmd_rad_s, self.kv_per_s, qvel, self._dof, self._nv_vec
-        )
-        mujoco.mj_mulM(self.model, data, self._nv_res, self._nv_vec)
-        clipped, saturated = _torque_kernel(
-            self._nv_res, bias, self._dof, self.tau_max_nm, self._act, ctrl
-        )
-        if saturated:
-            self.torque_saturated_count += 1
-        self.tau_nm = clipped
-
-    def apply_reference(self, qd_cmd_rad_s: FloatArray) -> None:
-        """The straightforward formulation of :meth:`apply`."""
-        self.qd_cmd_rad_s = np.array(qd_cmd_rad_s, dtype=float)
-        if self.mode == "ideal":
-            self.qd_ref_rad_s = self.qd_cmd_rad_s
-            return
-        self.qd_ref_rad_s = self.rate_limiter.reference_call(self.qd_cmd_rad_s)
-        qdd = self.rate_limiter.qdd_rad_s2 + self.kv_per_s * (self.qd_ref_rad_s - self.qd_rad_s)
-        self._nv_vec[:] = 0.0
-        self._nv_vec[self.dof_adr] = qdd
-        mujoco.mj_mulM(self.model, self.data, self._nv_res, self._nv_vec)
-        tau = self._nv_res[self.dof_adr] + self.data.qfrc_bias[self.dof_adr]
-        clipped = np.minimum(np.maximum(tau, -self.tau_max_nm), self.tau_max_nm)
-        if (clipped != tau).any():
-            self.torque_saturated_count += 1
-        self.tau_nm = clipped
-        self.data.ctrl[self.actuators] = clipped
-
-    def integrate_ideal(self) -> None:
-        """Ideal mode: exact kinematic integration of the command over one step."""
-        self.data.qpos[self.qpos_adr] += self.qd_ref_rad_s * self.dt_s
-        self.data.qvel[self.dof_adr] = self.qd_ref_rad_s
+    def arrays(self, data: mujoco.MjData) -> tuple:
+        """What the step's robot interface takes: (lim3, (1.5·dt)², kv, nv work arrays (2),
+        bias, τ_max, actuators, ctrl, the rate limiter's q̇ and q̈)."""
+        rl = self.rate_limiter
+        return (rl.lim3, (1.5 * self.dt_s) ** 2, float(self.kv_per_s), self._nv_vec,
+                self._nv_res, data.qfrc_bias, self.tau_max_nm, self._act, data.ctrl,
+                rl.qd_rad_s, rl.qdd_rad_s2)  # fmt: skip

@@ -16,16 +16,16 @@ from typing import Any
 from safety_sim.cell import WallSpec, blocking_boxes, check_path
 from safety_sim.errors import ScenarioError
 from safety_sim.human import ARMS, PHASE_KINDS, HumanScript, Phase
-from safety_sim.policies import IsoSsmPolicy, ZonesPolicy
+from safety_sim.plugins import BRAKING_MODELS, POLICIES, REFERENCES
 from safety_sim.sensing.specs import CameraSpec, Faults, ScannerSpec, SensorSpec
-from safety_sim.separation import TIMING_RULES, V_HUMAN_M_S
+from safety_sim.timing import TIMING_RULES, V_HUMAN_M_S
 
 KINECT_V2 = CameraSpec()
 SENSOR_KINDS = {"camera": CameraSpec, "scanner": ScannerSpec}
 MAX_REACH_Z_M = 1.8  # the hand stays inside the slab the sensors see (up to 1.95 m)
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
-CONTROLLER_MODES = ("braking_qp", "none", "zones", "iso_ssm")
+CONTROLLER_MODES = ("braking_qp", "none", "zones", "iso_ssm")  # the built-in policies
 SENSING_SOURCES = ("ground_truth", "camera", "sensors")
 
 
@@ -36,7 +36,6 @@ def _choices(*values: str) -> dict[str, tuple[str, ...]]:
 @dataclass(frozen=True)
 class RobotSpec:
     variant: str = field(default="panda_nohand", metadata=_choices("panda_nohand", "panda"))
-    mode: str = field(default="torque", metadata=_choices("torque", "ideal"))
 
 
 @dataclass(frozen=True)
@@ -45,7 +44,7 @@ class TaskSpec:
     ``pick_place``: a cycle through ``waypoints_m`` with ``dwell_s`` at each; ``teleop``: an
     operator moves the target online inside ``teleop_box_min_m``..``teleop_box_max_m``."""
 
-    kind: str = field(default="shuttle", metadata=_choices("shuttle", "pick_place", "teleop"))
+    kind: str = "shuttle"  # a name in plugins.REFERENCES (checked in _validate)
     start_m: tuple[float, float, float] = (0.45, -0.35, 0.40)
     length_m: float = 0.7
     v_max_m_s: float = 0.6
@@ -59,24 +58,21 @@ class TaskSpec:
 
 @dataclass(frozen=True)
 class ControllerSpec:
-    mode: str = field(default="braking_qp", metadata=_choices(*CONTROLLER_MODES))
+    """``mode`` names the safety policy (``plugins.POLICIES``: braking_qp, none, zones, iso_ssm
+    built in) and ``braking_model`` the braking model (``plugins.BRAKING_MODELS``: constant);
+    ``params`` / ``braking_params`` are their parameter tables (``[controller.params]``),
+    validated against the plug-in's parameter dataclass."""
+
+    mode: str = "braking_qp"
     v_h_m_s: float = V_HUMAN_M_S
     t_acq_s: float = 0.03
     timing_rule: str = field(default="held", metadata=_choices(*TIMING_RULES))
     stale_timeout_s: float = 0.2
     modulate_trajectory: bool = True
-    lag_compensation: bool = True  # keep the measured, not only the commanded, q̇ in Eq. (6)
-    # "fast": fused update with MuJoCo's box-QP solver; "reference": the plain formulation with
-    # mink.lie and piqp. Equal commands to solver tolerance (tests/test_fast_controller.py).
-    implementation: str = field(default="fast", metadata=_choices("fast", "reference"))
     workspace_margin_m: float = 0.10
-    # zones and iso_ssm baselines: the defaults are the policies' own
-    slow_radius_m: float = ZonesPolicy.slow_radius_m
-    stop_radius_m: float = ZonesPolicy.stop_radius_m
-    slow_scale: float = ZonesPolicy.slow_scale
-    reaction_time_s: float = IsoSsmPolicy.reaction_time_s
-    sensor_uncertainty_m: float = IsoSsmPolicy.sensor_uncertainty_m
-    intrusion_distance_m: float = IsoSsmPolicy.intrusion_distance_m
+    braking_model: str = "constant"
+    params: dict[str, Any] = field(default_factory=dict)
+    braking_params: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -200,6 +196,8 @@ def _convert(value: Any, tp: Any, path: str, meta: dict[str, Any]) -> Any:
         if not isinstance(value, dict):
             raise ScenarioError(f"{path}: expected a table")
         return _build(tp, value, path)
+    if origin is dict and not isinstance(value, dict):
+        raise ScenarioError(f"{path}: expected a table, got {value!r}")
     if origin is tuple:
         args = typing.get_args(tp)
         if not isinstance(value, list):
@@ -255,10 +253,34 @@ def _build(cls: Any, table: dict[str, Any], path: str) -> Any:
     return cls(**kwargs)
 
 
+def plugin_params(registry: Any, name: str, table: dict[str, Any], path: str) -> Any:
+    """The parameter dataclass of plug-in ``name`` of ``registry`` built from ``table``
+    (a one-line ScenarioError naming the field otherwise)."""
+    if name not in registry:
+        raise ScenarioError(f"{registry.kind} = {name!r}: allowed {', '.join(registry.names())}")
+    return _build(registry.get(name).params, table, path)
+
+
+def task_params(task: TaskSpec) -> Any:
+    """The reference plug-in's parameters from ``[task]`` (its fields by name, ``teleop_*``
+    fields for the teleop reference's)."""
+    cls = REFERENCES.get(task.kind).params
+    names = {f.name for f in dataclasses.fields(cls)}
+    values = {n: getattr(task, n) for n in names if hasattr(task, n)}
+    values |= {n: getattr(task, "teleop_" + n) for n in names if hasattr(task, "teleop_" + n)}
+    return cls(**values)
+
+
 def _validate(s: Scenario) -> None:
     def positive(value: float, name: str) -> None:
         if not value > 0:
             raise ScenarioError(f"{name} = {value}: must be > 0")
+
+    c = s.controller
+    plugin_params(POLICIES, c.mode, c.params, "controller.params")
+    plugin_params(BRAKING_MODELS, c.braking_model, c.braking_params, "controller.braking_params")
+    if s.task.kind not in REFERENCES:
+        raise ScenarioError(f"task.kind = {s.task.kind!r}: allowed {', '.join(REFERENCES.names())}")
 
     positive(s.duration_s, "duration_s")
     positive(s.controller.v_h_m_s, "controller.v_h_m_s")

@@ -11,14 +11,27 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
-from typing import NamedTuple, Protocol
+from typing import Any, NamedTuple
 
 import numpy as np
 from mink.lie import SO3
-from numba import njit
+from numba import carray, cfunc, njit
 from numpy.typing import NDArray
 
+from safety_sim.plugins import (
+    C_SIGNATURE,
+    REFERENCES,
+    StepFunction,
+    compiled_step_function,
+    python_step_function,
+)
+
 FloatArray = NDArray[np.float64]
+# The reference plug-in (plugins.REFERENCES): state [τ [s], path progress [m], last position (3)],
+# inputs [α, Δt [s]], out [position [m] (3), twist scaled by α (6), nominal twist (6)]; see
+# control.controller.control_step. STATE_PROGRESS is what the summary reports as path progress.
+STATE_TAU, STATE_PROGRESS, N_STATE = 0, 1, 5
+N_OUT = 15
 
 
 @dataclass(frozen=True)
@@ -42,17 +55,6 @@ class Trapezoid1D:
         cruise = (self.length_m - self.a_max_m_s2 * self.t_acc_s**2) / self.v_peak_m_s
         return 2 * self.t_acc_s + cruise
 
-    def sample(self, t_s: float) -> tuple[float, float]:
-        """(distance [m], speed [m/s]) along the segment at time t."""
-        ta, a, vp, T = self.t_acc_s, self.a_max_m_s2, self.v_peak_m_s, self.duration_s
-        t = min(max(t_s, 0.0), T)
-        if t < ta:
-            return 0.5 * a * t * t, a * t
-        if t <= T - ta:
-            return 0.5 * a * ta * ta + vp * (t - ta), vp
-        r = T - t
-        return self.length_m - 0.5 * a * r * r, a * r
-
 
 class Reference(NamedTuple):
     """Desired end-effector state: position [m] (3,), orientation, twist (6,)
@@ -62,10 +64,6 @@ class Reference(NamedTuple):
     pos_m: FloatArray
     rot: SO3
     twist: FloatArray
-
-
-class Trajectory(Protocol):
-    def sample(self, tau_s: float) -> Reference: ...
 
 
 @dataclass(frozen=True)
@@ -88,20 +86,7 @@ class ShuttleTrajectory:
         return 2 * (self.profile.duration_s + self.dwell_s)
 
     def sample(self, tau_s: float) -> Reference:
-        prof = self.profile
-        seg = prof.duration_s + self.dwell_s
-        t = tau_s % self.period_s
-        forward = t < seg
-        s, v = prof.sample(t if forward else t - seg)
-        direction = np.sign(self.length_m) or 1.0
-        y0 = self.start_m[1]
-        if forward:
-            y, vy = y0 + direction * s, direction * v
-        else:
-            y, vy = y0 + direction * (prof.length_m - s), -direction * v
-        pos = np.array((self.start_m[0], y, self.start_m[2]))
-        twist = np.array((0.0, vy, 0.0, 0.0, 0.0, 0.0))
-        return Reference(pos, self.rot, twist)
+        return sample(self.packed(), self.rot, tau_s)
 
     def packed(self) -> FloatArray:
         """This trajectory for the compiled kernels (layout: :data:`PACKED_LAYOUT`), every value
@@ -112,57 +97,6 @@ class ShuttleTrajectory:
         direction = float(np.sign(self.length_m) or 1.0)
         body = [prof.duration_s + self.dwell_s, *map(float, self.start_m), direction]
         return np.array([*head, *body, *_packed_profile(prof)], dtype=np.float64)
-
-
-class TimeScaledReference:
-    """Advances a trajectory in its own time τ, scaled by α each step; tracks path progress."""
-
-    def __init__(self, trajectory: Trajectory) -> None:
-        self.trajectory = trajectory
-        self.tau_s = 0.0
-        self.path_progress_m = 0.0
-        self._last = trajectory.sample(0.0)
-        self._last_pos_m = self._last.pos_m.tolist()  # floats: math.dist on them is cheapest
-
-    def seek(self, tau_s: float) -> None:
-        """Jump to τ = ``tau_s`` [s] without counting path progress (to replay recorded states)."""
-        self.tau_s = tau_s
-        self._last = self.trajectory.sample(tau_s)
-        self._last_pos_m = self._last.pos_m.tolist()
-
-    def peek(self) -> Reference:
-        """Reference at the current τ with the nominal (unscaled) twist."""
-        return self._last
-
-    def advance(self, alpha: float, dt_s: float) -> Reference:
-        """Move τ by α·Δt and return the reference there, its twist scaled by α.
-
-        The path progress grows by the step's length as ``math.sqrt(dx*dx + dy*dy + dz*dz)``
-        [m] (not ``math.dist``, whose CPython algorithm a compiled kernel cannot reproduce bit
-        for bit: :func:`advance_into` sums exactly these floats; the two differ by about an ulp,
-        and the progress is a reported metric only)."""
-        self.tau_s += alpha * dt_s
-        ref = self.trajectory.sample(self.tau_s)
-        p = ref.pos_m.tolist()
-        last = self._last_pos_m
-        dx, dy, dz = p[0] - last[0], p[1] - last[1], p[2] - last[2]
-        self.path_progress_m += math.sqrt(dx * dx + dy * dy + dz * dz)
-        self._last, self._last_pos_m = ref, p
-        return ref if alpha == 1.0 else Reference(ref.pos_m, ref.rot, alpha * ref.twist)
-
-    def state_array(self) -> FloatArray:
-        """The state :func:`advance_into` advances, (5,) float64: [τ [s], path progress [m],
-        last position x, y, z [m]]."""
-        return np.array([self.tau_s, self.path_progress_m, *self._last_pos_m], dtype=np.float64)
-
-    def load_state(self, state: FloatArray) -> None:
-        """Take τ and the path progress from a :meth:`state_array` advanced by compiled code;
-        the reference :meth:`peek` returns (and the last position) is sampled again at τ, which
-        is where :func:`advance_into` left ``state[2:5]``."""
-        self.tau_s = float(state[0])
-        self.path_progress_m = float(state[1])
-        self._last = self.trajectory.sample(self.tau_s)
-        self._last_pos_m = self._last.pos_m.tolist()
 
 
 @dataclass(frozen=True)
@@ -196,21 +130,7 @@ class WaypointTrajectory:
         return sum(prof.duration_s + self.dwell_s for _, _, prof in self._segments)
 
     def sample(self, tau_s: float) -> Reference:
-        t = tau_s % self.period_s
-        segments = self._segments
-        p0, p1, prof = segments[-1]
-        for k, (a, b, pr) in enumerate(segments):
-            seg_t = pr.duration_s + self.dwell_s
-            if t < seg_t or k == len(segments) - 1:
-                p0, p1, prof = a, b, pr
-                break
-            t -= seg_t
-        if prof.length_m <= 0:
-            return Reference(p0.copy(), self.rot, np.zeros(6))
-        direction = (p1 - p0) / prof.length_m
-        s, v = prof.sample(t)
-        twist = np.concatenate([direction * v, np.zeros(3)])
-        return Reference(p0 + direction * s, self.rot, twist)
+        return sample(self.packed(), self.rot, tau_s)
 
     def packed(self) -> FloatArray:
         """This trajectory for the compiled kernels (layout: :data:`PACKED_LAYOUT`), every value
@@ -223,56 +143,6 @@ class WaypointTrajectory:
             out += [prof.duration_s + self.dwell_s, *_packed_profile(prof)]
             out += [*p0.tolist(), *p1.tolist(), *direction.tolist()]
         return np.array(out, dtype=np.float64)
-
-
-class OnlineTargetReference:
-    """A teleoperation-like reference: the operator's target is known only as it comes.
-
-    The operator moves the target toward goals drawn at random in a box (from the scenario's
-    seeded generator) at ``speed_m_s``, with a first-order smoothing of ``smoothing_s``; the
-    controller sees the current target and its velocity (no preview). The braking bounds cannot
-    slow the operator, so α is ignored: the tracking error grows instead while the robot brakes.
-    """
-
-    def __init__(
-        self,
-        rng: np.random.Generator,
-        rot: SO3,
-        box_min_m: tuple[float, float, float],
-        box_max_m: tuple[float, float, float],
-        start_m: tuple[float, float, float],
-        speed_m_s: float = 0.4,
-        smoothing_s: float = 0.2,
-    ) -> None:
-        self.rng, self.rot = rng, rot
-        self.lo, self.hi = np.asarray(box_min_m, float), np.asarray(box_max_m, float)
-        self.speed_m_s, self.smoothing_s = speed_m_s, smoothing_s
-        self.pos = np.asarray(start_m, dtype=float)
-        self.vel = np.zeros(3)
-        self.goal = self._draw()
-        self.tau_s = 0.0
-        self.path_progress_m = 0.0
-
-    def _draw(self) -> FloatArray:
-        return self.lo + self.rng.random(3) * (self.hi - self.lo)
-
-    def peek(self) -> Reference:
-        return Reference(self.pos.copy(), self.rot, np.concatenate([self.vel, np.zeros(3)]))
-
-    def advance(self, alpha: float, dt_s: float) -> Reference:
-        to_goal = self.goal - self.pos
-        dist = float(np.linalg.norm(to_goal))
-        if dist < 0.01:
-            self.goal = self._draw()
-            to_goal = self.goal - self.pos
-            dist = float(np.linalg.norm(to_goal))
-        v_cmd = to_goal / max(dist, 1e-9) * min(self.speed_m_s, dist / max(dt_s, 1e-9))
-        self.vel += (v_cmd - self.vel) * min(1.0, dt_s / self.smoothing_s)
-        step = self.vel * dt_s
-        self.pos = self.pos + step
-        self.path_progress_m += float(np.linalg.norm(step))
-        self.tau_s += dt_s
-        return self.peek()
 
 
 # --- Compiled form (numba) ---------------------------------------------------------------------
@@ -301,15 +171,6 @@ def _packed_profile(prof: Trapezoid1D) -> list[float]:
     return [float(v) for v in values]
 
 
-def packed_reference(ref: TimeScaledReference) -> FloatArray | None:
-    """The packed trajectory of ``ref`` for :func:`sample_into` / :func:`advance_into`, or None
-    when it has no compiled form (any trajectory but a shuttle or a waypoint cycle)."""
-    traj = ref.trajectory
-    if isinstance(traj, ShuttleTrajectory | WaypointTrajectory):
-        return traj.packed()
-    return None
-
-
 @njit(cache=True)
 def _profile_sample(packed: FloatArray, i: int, t_s: float) -> tuple[float, float]:
     """Trapezoid1D.sample of the profile packed at ``packed[i:i + 5]``: (distance [m], speed
@@ -332,8 +193,8 @@ def _profile_sample(packed: FloatArray, i: int, t_s: float) -> tuple[float, floa
 def sample_into(
     packed: FloatArray, tau_s: float, pos_out: FloatArray, twist_out: FloatArray
 ) -> None:
-    """``trajectory.sample(tau_s)`` of a packed trajectory: position [m] into ``pos_out`` (3,),
-    twist (linear [m/s], angular [rad/s]) into ``twist_out`` (6,); bit for bit."""
+    """The packed trajectory at τ = ``tau_s``: position [m] into ``pos_out`` (3,), twist
+    (linear [m/s], angular [rad/s]) into ``twist_out`` (6,)."""
     t = tau_s % packed[1]  # numba's float % is CPython's (fmod, then the divisor's sign)
     for i in range(6):
         twist_out[i] = 0.0
@@ -376,10 +237,9 @@ def advance_into(
     twist_out: FloatArray,
     nominal_out: FloatArray,
 ) -> None:
-    """TimeScaledReference.advance(alpha, dt_s), bit for bit: ``state`` = [τ [s], path progress
-    [m], last position (3,) [m]] is updated in place; the position [m] goes to ``pos_out`` (3,),
-    the twist scaled by α to ``twist_out`` (6,) (α = 1 leaves it as sampled, as 1.0·x = x), and
-    the unscaled twist, what ``peek()`` returns next, to ``nominal_out`` (6,)."""
+    """Move τ by α·Δt: ``state`` = [τ [s], path progress [m], last position (3,) [m]] is updated
+    in place (the progress grows by the step's length); the position [m] goes to ``pos_out``
+    (3,), the twist scaled by α to ``twist_out`` (6,), the unscaled twist to ``nominal_out``."""
     tau_s = state[0] + alpha * dt_s
     state[0] = tau_s
     sample_into(packed, tau_s, pos_out, nominal_out)
@@ -389,3 +249,118 @@ def advance_into(
         state[2 + m] = pos_out[m]
     for m in range(6):
         twist_out[m] = alpha * nominal_out[m]
+
+
+def sample(packed: FloatArray, rot: SO3, tau_s: float) -> Reference:
+    """The packed trajectory at τ = ``tau_s`` [s] (one call of :func:`sample_into`)."""
+    pos, twist = np.zeros(3), np.zeros(6)
+    sample_into(packed, float(tau_s), pos, twist)
+    return Reference(pos, rot, twist)
+
+
+@cfunc(C_SIGNATURE, cache=True)
+def _packed_advance(params, state, inputs, out):  # type: ignore[no-untyped-def]
+    """:func:`advance_into` as a reference plug-in; params = [len, packed...]."""
+    packed = carray(params, int(params[0]) + 1)[1:]
+    o = carray(out, N_OUT)
+    advance_into(packed, carray(state, N_STATE), inputs[0], inputs[1], o[0:3], o[3:9], o[9:15])
+    return 0
+
+
+class Task(NamedTuple):
+    """A built reference: its step function, the fixed orientation (w, x, y, z), and the
+    end-effector positions [m] the workspace must cover (the first is the start pose)."""
+
+    function: StepFunction
+    quat_wxyz: FloatArray
+    points_m: list[FloatArray]
+
+
+def _packed_task(traj: ShuttleTrajectory | WaypointTrajectory) -> Task:
+    packed = traj.packed()
+    pos = sample(packed, traj.rot, 0.0).pos_m
+    fn = compiled_step_function(
+        _packed_advance, np.concatenate([[len(packed)], packed]), [0.0, 0.0, *pos], "packed"
+    )
+    taus = np.linspace(0.0, traj.period_s, 17)[:-1]
+    points = [sample(packed, traj.rot, float(tau)).pos_m for tau in taus]
+    return Task(fn, np.asarray(traj.rot.wxyz, dtype=float), points)
+
+
+@dataclass(frozen=True)
+class ShuttleParams:
+    """The paper's two segments parallel to Y from ``start_m`` over ``length_m``."""
+
+    start_m: tuple[float, float, float] = (0.45, -0.35, 0.40)
+    length_m: float = 0.7
+    v_max_m_s: float = 0.6
+    a_max_m_s2: float = 0.8
+    dwell_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class PickPlaceParams:
+    """A cycle through ``waypoints_m`` with ``dwell_s`` at each."""
+
+    waypoints_m: tuple[tuple[float, float, float], ...] = ()
+    v_max_m_s: float = 0.6
+    a_max_m_s2: float = 0.8
+    dwell_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class TeleopParams:
+    """An operator moves the target online inside ``box_min_m``..``box_max_m``."""
+
+    start_m: tuple[float, float, float] = (0.45, -0.35, 0.40)
+    box_min_m: tuple[float, float, float] = (0.35, -0.35, 0.25)
+    box_max_m: tuple[float, float, float] = (0.6, 0.35, 0.55)
+    speed_m_s: float = 0.4
+    smoothing_s: float = 0.2
+
+
+@REFERENCES.register("shuttle", ShuttleParams)
+def shuttle(p: ShuttleParams, rot: SO3, **_: Any) -> Task:
+    return _packed_task(
+        ShuttleTrajectory(p.start_m, p.length_m, rot, p.v_max_m_s, p.a_max_m_s2, p.dwell_s)
+    )
+
+
+@REFERENCES.register("pick_place", PickPlaceParams)
+def pick_place(p: PickPlaceParams, rot: SO3, **_: Any) -> Task:
+    return _packed_task(
+        WaypointTrajectory(p.waypoints_m, rot, p.v_max_m_s, p.a_max_m_s2, p.dwell_s)
+    )
+
+
+@REFERENCES.register("teleop", TeleopParams)
+def teleop(p: TeleopParams, rot: SO3, rng: np.random.Generator, **_: Any) -> Task:
+    """A teleoperation-like reference, a plain-Python plug-in: the operator moves the target
+    toward goals drawn at random in the box (from the scenario's seeded generator) at
+    ``speed_m_s``, with a first-order smoothing of ``smoothing_s``; the controller sees the
+    current target and its velocity (no preview). The braking bounds cannot slow the operator,
+    so α is ignored: the tracking error grows instead while the robot brakes."""
+    lo, hi = np.asarray(p.box_min_m, float), np.asarray(p.box_max_m, float)
+    vel, goal = np.zeros(3), lo + rng.random(3) * (hi - lo)
+
+    def advance(params: FloatArray, state: FloatArray, inputs: FloatArray, out: FloatArray) -> None:
+        nonlocal goal
+        dt = inputs[1]
+        pos = state[2:5]
+        to_goal = goal - pos
+        dist = float(np.linalg.norm(to_goal))
+        if dist < 0.01:
+            goal = lo + rng.random(3) * (hi - lo)
+            to_goal = goal - pos
+            dist = float(np.linalg.norm(to_goal))
+        v_cmd = to_goal / max(dist, 1e-9) * min(p.speed_m_s, dist / max(dt, 1e-9))
+        vel[:] += (v_cmd - vel) * min(1.0, dt / p.smoothing_s)
+        step = vel * dt
+        pos += step
+        state[STATE_TAU] += dt
+        state[STATE_PROGRESS] += float(np.linalg.norm(step))
+        out[0:3], out[3:6], out[6:9], out[9:12], out[12:15] = pos, vel, 0.0, vel, 0.0
+
+    fn = python_step_function(advance, [0.0], [0.0, 0.0, *p.start_m], 2, N_OUT, "teleop")
+    corners = [np.where([i & 1, i & 2, i & 4], hi, lo) for i in range(8)]
+    return Task(fn, np.asarray(rot.wxyz, dtype=float), [np.array(p.start_m, float), *corners])

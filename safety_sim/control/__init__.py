@@ -1,27 +1,5 @@
-"""Joint-velocity QP control (paper Sec. III): task, limits, QP and the controller."""
+"""Joint-velocity QP control (paper Sec. III): the controller's update and its kernels."""
 
-from safety_sim.control.controller import ControlOutput, VelocityQpController
-from safety_sim.control.limits import (
-    BrakingVelocityLimit,
-    JointPositionLimit,
-    LimitContext,
-    MaxVelocityLimit,
-    VelocityBoundLimit,
-)
-from safety_sim.control.qp import BoxQp, PiqpBoxSolver, build_qp
-from safety_sim.control.task import PoseTask, TaskGains
+from safety_sim.control.controller import QpController, TaskGains, control_step
 
-__all__ = [
-    "BoxQp",
-    "BrakingVelocityLimit",
-    "ControlOutput",
-    "JointPositionLimit",
-    "LimitContext",
-    "MaxVelocityLimit",
-    "PiqpBoxSolver",
-    "PoseTask",
-    "TaskGains",
-    "VelocityBoundLimit",
-    "VelocityQpController",
-    "build_qp",
-]
+__all__ = ["QpController", "TaskGains", "control_step"]

@@ -10,52 +10,61 @@ model), v_r the robot's measured end-effector speed, S_s = v_r T_s / 2 its stopp
 under constant deceleration, C the intrusion distance, Z_d + Z_r the sensor's and the robot's
 position uncertainty (``sensor_uncertainty_m``). When the separation, aged by v_h over the frame's
 age, falls below S_p the policy commands a protective stop (bound 0); it restarts automatically
-once the separation exceeds S_p of the stopped robot by ``restart_margin_m``.
+once the separation exceeds S_p of the stopped robot by ``restart_margin_m``. State: stopped.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from numba import carray, cfunc
 
-from safety_sim.braking import PANDA_LIMITS, JointLimits, stopping_time
-from safety_sim.policies.base import PolicyInput
+from safety_sim.braking import JointLimits, eq3_joint_stop_time
+from safety_sim.plugins import C_SIGNATURE, POLICIES, compiled_step_function
+from safety_sim.policies.base import IN_AGE, IN_DS, IN_EE_SPEED, IN_QD, Policy, no_lead
 
 
-@dataclass
-class IsoSsmPolicy:
+@dataclass(frozen=True)
+class IsoSsmParams:
     reaction_time_s: float = 0.1
     sensor_uncertainty_m: float = 0.05
     intrusion_distance_m: float = 0.0
     restart_margin_m: float = 0.1
-    v_h_m_s: float = 1.6
-    limits: JointLimits = field(default_factory=lambda: PANDA_LIMITS)
-    name: str = "iso_ssm"
-    stopped: bool = False
 
-    def protective_distance_m(self, t_stop_s: float, v_r_m_s: float) -> float:
-        """S_p [m] for stopping time T_s [s] and robot speed v_r [m/s]."""
-        t_r = self.reaction_time_s
-        return (
-            self.v_h_m_s * (t_r + t_stop_s)
-            + v_r_m_s * t_r
-            + 0.5 * v_r_m_s * t_stop_s
-            + self.intrusion_distance_m
-            + self.sensor_uncertainty_m
-        )
 
-    def velocity_bound(self, inp: PolicyInput) -> np.ndarray:
-        s = inp.safety
-        d_now = s.distance_m - self.v_h_m_s * max(0.0, s.frame_age_s)
-        s_p = self.protective_distance_m(
-            stopping_time(inp.qd_meas_rad_s, self.limits), inp.ee_speed_m_s
-        )
-        if self.stopped:
-            s_p_rest = self.protective_distance_m(
-                stopping_time(np.zeros(self.limits.n), self.limits), 0.0
-            )
-            self.stopped = d_now < s_p_rest + self.restart_margin_m
-        else:
-            self.stopped = d_now < s_p
-        return np.zeros(self.limits.n) if self.stopped else self.limits.qd_max_rad_s
+# params: n, T_r, Z, C, restart margin, v_h, then q̇_max, q̈_max, t_slope (n each)
+@cfunc(C_SIGNATURE, cache=True)
+def _iso_ssm(params, state, inputs, out):  # type: ignore[no-untyped-def]
+    n = int(params[0])
+    p = carray(params, 6 + 3 * n)
+    t_r, v_h = p[1], p[5]
+    const = p[2] + p[3]
+    t_s = 0.0  # Eq. (3) at the measured velocity
+    t_rest = 0.0  # ... and at rest
+    for i in range(n):
+        t_s = max(t_s, eq3_joint_stop_time(inputs[IN_QD + i], p[6 + n + i], p[6 + 2 * n + i]))
+        t_rest = max(t_rest, eq3_joint_stop_time(0.0, p[6 + n + i], p[6 + 2 * n + i]))
+    v_r = inputs[IN_EE_SPEED]
+    age = inputs[IN_AGE] if inputs[IN_AGE] > 0.0 else 0.0
+    d_now = inputs[IN_DS] - v_h * age
+    if state[0] > 0.0:
+        s_p_rest = v_h * (t_r + t_rest) + const
+        stopped = d_now < s_p_rest + p[4]
+    else:
+        stopped = d_now < v_h * (t_r + t_s) + v_r * t_r + 0.5 * v_r * t_s + const
+    state[0] = 1.0 if stopped else 0.0
+    for i in range(n):
+        out[i] = 0.0 if stopped else p[6 + i]
+    return 0
+
+
+@POLICIES.register("iso_ssm", IsoSsmParams)
+def iso_ssm(params: IsoSsmParams, limits: JointLimits, v_h_m_s: float, **_: Any) -> Policy:
+    ps = params
+    head = [limits.n, ps.reaction_time_s, ps.sensor_uncertainty_m, ps.intrusion_distance_m,
+            ps.restart_margin_m, v_h_m_s]  # fmt: skip
+    rows = [limits.qd_max_rad_s, limits.qdd_max_rad_s2, limits.t_slope_s]
+    p = np.concatenate([head, *rows])
+    return Policy(compiled_step_function(_iso_ssm, p, [0.0], name="iso_ssm"), no_lead(limits.n))
