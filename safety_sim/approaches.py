@@ -206,14 +206,16 @@ def top_speed_times(cell: Scenario, horizon_s: float = 60.0) -> list[float]:
     without a fixed trajectory)."""
     from mink.lie import SO3
 
-    from safety_sim.runner import make_reference
+    from safety_sim.plugins import REFERENCES
+    from safety_sim.scenario import task_params
+    from safety_sim.trajectory import sample
 
-    ref, _ = make_reference(cell, SO3.identity(), np.random.default_rng(0))
-    traj = getattr(ref, "trajectory", None)
-    if traj is None:
+    rot, rng = SO3.identity(), np.random.default_rng(0)
+    task = REFERENCES.make(cell.task.kind, task_params(cell.task), rot=rot, rng=rng)
+    if task.packed is None:
         return []
     t = np.arange(0.0, horizon_s, 0.004)
-    speed = np.array([np.linalg.norm(traj.sample(float(x)).twist[:3]) for x in t])
+    speed = np.array([np.linalg.norm(sample(task.packed, rot, float(x)).twist[:3]) for x in t])
     if not np.max(speed) > 0:
         return []
     top = np.concatenate([[0], (speed >= TOP_SPEED_FRACTION * np.max(speed)).astype(int), [0]])

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 import time
 from pathlib import Path
@@ -242,12 +243,12 @@ def _summary_rows(summary: dict[str, Any]) -> list[tuple[str, str]]:
 
 
 def _note_first_compile() -> None:
-    """Say why the first run on a machine sits still: numba compiles the kernels (about a
-    minute here, the compiled loop's ~16 s of it) and caches them in the package's
-    ``__pycache__`` folders. (After an edit of a kernel module numba recompiles that module's
-    kernels without this note.)"""
-    package = Path(__file__).parent
-    if not any(package.rglob("__pycache__/*.nbi")):
+    """Say why the first run of this version of the package sits still: numba compiles the
+    kernels and caches them under ``NUMBA_CACHE_DIR`` (one folder per version of the sources,
+    set by :mod:`safety_sim.kernel_cache`). Called before anything compiles (the recorder's
+    import does)."""
+    cache = os.environ.get("NUMBA_CACHE_DIR")
+    if cache is None or not any(Path(cache).rglob("*.nbi")):
         sys.stderr.write(
             "safety_sim: compiling the numba kernels for this machine (first run, ~1 min)\n"
         )
@@ -269,6 +270,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             scenario, controller=dataclasses.replace(scenario.controller, mode=args.mode)
         )
     out = args.out or RUNS_DIR / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    if not args.quiet:
+        _note_first_compile()
     observers: list[RunObserver] = []
     rrd = None if args.no_record else (args.rrd or out / "recording.rrd")
     if rrd is not None or args.spawn:
@@ -282,8 +285,6 @@ def cmd_run(args: argparse.Namespace) -> int:
                 human_stride=RECORD_HUMAN_STRIDE,
             )
         )
-    if not args.quiet:
-        _note_first_compile()
     from safety_sim.runner import ClosedLoop
 
     loop = ClosedLoop(scenario)

@@ -274,6 +274,7 @@ class Task(NamedTuple):
     function: StepFunction
     quat_wxyz: FloatArray
     points_m: list[FloatArray]
+    packed: FloatArray | None = None  # the trajectory of a packed reference (sample() it)
 
 
 def _packed_task(traj: ShuttleTrajectory | WaypointTrajectory) -> Task:
@@ -284,7 +285,7 @@ def _packed_task(traj: ShuttleTrajectory | WaypointTrajectory) -> Task:
     )
     taus = np.linspace(0.0, traj.period_s, 17)[:-1]
     points = [sample(packed, traj.rot, float(tau)).pos_m for tau in taus]
-    return Task(fn, np.asarray(traj.rot.wxyz, dtype=float), points)
+    return Task(fn, np.asarray(traj.rot.wxyz, dtype=float), points, packed)
 
 
 @dataclass(frozen=True)

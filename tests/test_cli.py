@@ -89,16 +89,3 @@ def test_run_writes_summary(tmp_path):
     assert s["sim_time_s"] == pytest.approx(0.3)
     assert set(s["controller_update_us"]) == {"median", "p99"}
     assert Path(out / "summary.json").stat().st_size > 100
-
-
-def test_run_python_loop_gives_the_same_summary(tmp_path):
-    """--loop python runs the reference loop; the run is the same (see test_compiled_loop)."""
-    figures = {}
-    for loop in ("compiled", "python"):
-        out = tmp_path / loop
-        args = ["run", "paper_fig5_approach", "--duration", "0.5", "--out", str(out), "--quiet"]
-        assert main([*args, "--no-record", "--loop", loop]) == 0
-        s = json.loads((out / "summary.json").read_text())
-        figures[loop] = (s["loop"], s["min_separation_m"], s["path_progress_m"])
-    assert figures["compiled"][0] == "compiled" and figures["python"][0].startswith("python")
-    assert figures["compiled"][1:] == figures["python"][1:]
