@@ -51,3 +51,23 @@ def test_quaternions_are_unit():
     for t in np.linspace(0, 0.7, 8):
         for pose in m.body_poses(float(t)).values():
             assert np.linalg.norm(pose.quat_wxyz) == pytest.approx(1.0)
+
+
+def test_a_reach_keeps_its_target_through_the_retract_and_after():
+    target = (2.0, 1.0, 1.0)
+    m = _motion(
+        Phase("reach", arm="left", target_m=target, duration_s=0.5),
+        Phase("retract", arm="left", duration_s=0.5),
+    )
+    for t in (0.2, 0.7, 5.0):
+        state = m.state(t)
+        assert state.targets["left"].tolist() == list(target) and state.targets["right"] is None
+    assert m.state(-1.0).targets["left"].tolist() == list(target)  # the first phase's
+    assert m.state(5.0).reach == {"left": 0.0, "right": 0.0}
+
+
+def test_after_the_script_the_poses_are_one_object():
+    m = _motion(Phase("walk", to_m=(1.0, 0.0), speed_m_s=1.0))
+    after = m.body_poses(2.5)
+    assert m.body_poses(100.0) is after
+    np.testing.assert_allclose(after["human_root"].pos_m, [1.0, 0.0, 0.0], atol=1e-12)

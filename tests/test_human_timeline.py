@@ -1,5 +1,12 @@
-"""HumanMotion.pose_blocks: every row bit-identical to body_poses, which the closed loop used."""
+"""HumanMotion's poses (pose_blocks, body_poses, HumanTimeline) against a numpy oracle.
 
+The package computes every pose with one kernel; the oracle below is the straightforward
+formulation (each phase in turn from the script's start, a rotation matrix, a slerp, a
+shortest-arc quaternion in numpy). They agree within ``ATOL`` (1e-12 m and 1e-12 in the
+quaternions); what shares the kernel (body_poses, the timeline) agrees bit for bit.
+"""
+
+import math
 import time
 
 import numpy as np
@@ -9,28 +16,95 @@ from hypothesis import strategies as st
 
 import safety_sim.human as human
 from safety_sim.errors import SafetySimError
-from safety_sim.human import HumanMotion, HumanScript, Phase
+from safety_sim.human import ARMS, HumanMotion, HumanScript, Phase
 from safety_sim.scenario import list_scenarios, load_scenario
 from safety_sim.scene import PHYSICS_TIMESTEP_S
 
 DT_S = PHYSICS_TIMESTEP_S
+ATOL = 1e-12
+HANG = np.array([0.0, 0.0, -1.0])
+SHOULDER_M = {"left": np.array([0.0, 0.21, 1.42]), "right": np.array([0.0, -0.21, 1.42])}
+ARM_M = 0.30
+
+
+# The oracle. Scalar trigonometry is math's (libm's, as the kernel's): numpy's float64 sin/cos
+# may be its own SIMD code on some hosts, and the slerp of a target straight above a shoulder
+# (ω = π, sin ω ≈ 1e-16) turns an ulp of it into a different arm.
+
+
+def _smooth(s: float) -> float:
+    return 0.5 - 0.5 * math.cos(math.pi * min(max(s, 0.0), 1.0))
+
+
+def _oracle_state(script: HumanScript, t_s: float):
+    """(root xy, heading, reach per arm, target per arm) at ``t_s``: the phases before it
+    completed, the one running at it a fraction of the way."""
+    xy = np.array(script.start_xy_m, dtype=float)
+    heading = math.radians(script.heading_deg)
+    reach = dict.fromkeys(ARMS, 0.0)
+    targets: dict = dict.fromkeys(ARMS)
+    t0 = 0.0
+    for p in script.phases:
+        if p.kind == "walk":
+            duration = float(np.linalg.norm(np.asarray(p.to_m) - xy)) / p.speed_m_s
+        else:
+            duration = p.duration_s
+        running = t_s < t0 + duration
+        s = 1.0 if not running or duration <= 0 else min(1.0, max(0.0, t_s - t0) / duration)
+        if p.kind == "walk":
+            xy = xy + s * (np.asarray(p.to_m) - xy)
+        elif p.kind == "turn":
+            delta = (math.radians(p.heading_deg) - heading + math.pi) % (2 * math.pi) - math.pi
+            heading = heading + s * delta
+        elif p.kind == "reach":
+            targets[p.arm] = np.asarray(p.target_m, dtype=float)
+            reach[p.arm] += _smooth(s) * (1.0 - reach[p.arm])
+        elif p.kind == "retract":
+            reach[p.arm] *= 1.0 - _smooth(s)
+        if running:
+            break
+        t0 += duration
+    return xy, heading, reach, targets
+
+
+def _slerp(a: np.ndarray, b: np.ndarray, s: float) -> np.ndarray:
+    omega = math.acos(max(-1.0, min(1.0, float(a @ b))))
+    if omega < 1e-9:
+        return b
+    return (math.sin((1 - s) * omega) * a + math.sin(s * omega) * b) / math.sin(omega)
+
+
+def _quat_from_to(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    c = float(a @ b)
+    if c < -1.0 + 1e-9:  # opposite: half a turn about an axis perpendicular to a
+        axis = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        return np.r_[0.0, axis / np.linalg.norm(axis)]
+    q = np.r_[1.0 + c, np.cross(a, b)]
+    return q / np.linalg.norm(q)
+
+
+def oracle_rows(script: HumanScript, t_s: float) -> np.ndarray:
+    """(5, 7) rows (x y z qw qx qy qz): root, upper and lower left arm, upper and lower right."""
+    xy, heading, reach, targets = _oracle_state(script, t_s)
+    c, s = math.cos(heading), math.sin(heading)
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    root = np.array([xy[0], xy[1], 0.0])
+    rows = [np.r_[root, math.cos(heading / 2), 0.0, 0.0, math.sin(heading / 2)]]
+    for arm in ARMS:
+        shoulder = root + rot @ SHOULDER_M[arm]
+        direction = HANG
+        if targets[arm] is not None and reach[arm] > 0.0:
+            to_target = targets[arm] - shoulder
+            norm = np.linalg.norm(to_target)
+            if norm > 1e-6:
+                direction = _slerp(HANG, to_target / norm, reach[arm])
+        q = _quat_from_to(HANG, direction)
+        rows += [np.r_[shoulder, q], np.r_[shoulder + ARM_M * direction, q]]
+    return np.array(rows)
 
 
 def _motion(*phases, start=(3.0, 0.0), heading=180.0):
     return HumanMotion(HumanScript(start, heading, tuple(phases)))
-
-
-def _rows(poses) -> np.ndarray:
-    """What Simulation.set_human writes: the BodyPoses' block, or the plain dict's rows."""
-    block = getattr(poses, "block", None)
-    if block is not None:
-        return block
-    return np.array([np.concatenate(p) for p in poses.values()])
-
-
-def _reference(motion: HumanMotion, t_s) -> np.ndarray:
-    """body_poses at every time, as the loop calls it (Python floats)."""
-    return np.array([_rows(motion.body_poses(float(t))) for t in t_s]).reshape(-1, 5, 7)
 
 
 def _loop_times(n_steps: int) -> np.ndarray:
@@ -38,15 +112,20 @@ def _loop_times(n_steps: int) -> np.ndarray:
     return np.arange(n_steps) * DT_S
 
 
-def _assert_identical(motion: HumanMotion, t_s, reference: HumanMotion | None = None) -> None:
-    """pose_blocks of ``motion`` equals body_poses of a separate instance (own caches)."""
-    blocks = motion.pose_blocks(np.asarray(t_s, dtype=float))
-    expected = _reference(reference or HumanMotion(motion.script), t_s)
-    assert blocks.shape == expected.shape
-    bad = np.flatnonzero(~(blocks == expected).all(axis=(1, 2)))
+def _ends(motion: HumanMotion) -> list[float]:
+    return motion._timeline.ends_s.tolist()
+
+
+def _assert_matches_oracle(motion: HumanMotion, t_s, script: HumanScript | None = None) -> None:
+    """pose_blocks of ``motion`` within ATOL of the oracle for ``script`` (its own)."""
+    t_s = np.asarray(t_s, dtype=float)
+    blocks = motion.pose_blocks(t_s)
+    expected = np.array([oracle_rows(script or motion.script, t) for t in t_s.tolist()])
+    assert blocks.shape == expected.shape == (len(t_s), 5, 7)
+    diff = np.abs(blocks - expected).max(axis=(1, 2)) if len(t_s) else np.zeros(0)
+    bad = np.flatnonzero(~(diff <= ATOL))
     assert bad.size == 0, (
-        f"{bad.size} times differ, first t = {np.asarray(t_s)[bad[:3]]}, "
-        f"max |diff| = {np.abs(blocks - expected).max():.3g}"
+        f"{bad.size} times differ, first t = {t_s[bad[:3]]}, max |diff| = {diff.max():.3g}"
     )
 
 
@@ -57,18 +136,21 @@ def _scenario_humans():
 
 
 @pytest.mark.parametrize(("scenario", "spec"), list(_scenario_humans()))
-def test_every_step_of_every_library_human(scenario, spec):
+def test_every_library_human_against_the_oracle(scenario, spec):
     motion = HumanMotion(spec.script())  # as ClosedLoop builds it
     # the run's steps, and half a second past the script when the run stops before it ends
     n_steps = int(round(max(scenario.duration_s, motion.duration_s + 0.5) / DT_S))
     t_s = _loop_times(n_steps)
-    blocks = motion.pose_blocks(t_s)
-    reference = HumanMotion(spec.script())
-    for i in range(n_steps):
-        assert np.array_equal(blocks[i], _rows(reference.body_poses(i * DT_S))), i * DT_S
+    ends = _ends(motion)
+    around = [np.nextafter(e, d) for e in ends for d in (-np.inf, np.inf)]
+    _assert_matches_oracle(motion, np.concatenate([t_s[::4], ends, around]))
+    blocks = motion.pose_blocks(t_s)  # body_poses is the same kernel: bit for bit
+    fresh = HumanMotion(spec.script())
+    for i in range(0, n_steps, 97):
+        assert np.array_equal(blocks[i], fresh.body_poses(i * DT_S).block), i * DT_S
 
 
-# Scripts covering each branch of _fast_poses / _arm_geometry / _arm_rows.
+# Scripts covering each branch of the kernels.
 _EDGE_SCRIPTS = {
     "walk_turn_wrap": _motion(
         Phase("walk", to_m=(1.0, 0.4), speed_m_s=1.3),
@@ -115,16 +197,21 @@ _EDGE_SCRIPTS = {
 def test_edge_scripts_every_step_and_boundaries(name):
     motion = _EDGE_SCRIPTS[name]
     steps = _loop_times(int(round((motion.duration_s + 0.1) / DT_S)) + 1)
-    ends = [t0 + duration for t0, duration, _ in motion._starts]
+    ends = _ends(motion)
     around = [np.nextafter(e, d) for e in ends for d in (-np.inf, np.inf)]
     extra = [0.0, -0.0, -1.0, *ends, *around, motion.duration_s + 1e6]
-    _assert_identical(motion, np.concatenate([steps, extra]))
+    _assert_matches_oracle(motion, np.concatenate([steps, extra]))
 
 
-def test_times_in_any_order_and_repeated():
+def test_a_row_depends_on_its_time_only():
     motion = _EDGE_SCRIPTS["walk_and_turn_with_raised_arms"]
     t_s = np.random.default_rng(3).uniform(-0.5, motion.duration_s + 0.5, 2000)
-    _assert_identical(motion, np.concatenate([t_s, t_s[::-1], t_s[:10]]))
+    shuffled = np.concatenate([t_s, t_s[::-1], t_s[:10]])
+    blocks = motion.pose_blocks(shuffled)
+    one_by_one = np.array([motion.pose_blocks([t])[0] for t in shuffled[:50]])
+    assert np.array_equal(blocks[:2000], blocks[2000:4000][::-1])
+    assert np.array_equal(blocks[:10], blocks[4000:]) and np.array_equal(blocks[:50], one_by_one)
+    _assert_matches_oracle(motion, t_s[:300])
 
 
 _phases = st.one_of(
@@ -165,8 +252,7 @@ _phases = st.one_of(
 )
 def test_random_scripts_at_random_times(phases, start, heading, t_s):
     motion = HumanMotion(HumanScript(start, heading, tuple(phases)))
-    ends = [t0 + duration for t0, duration, _ in motion._starts]
-    _assert_identical(motion, [*t_s, *ends, 0.0])
+    _assert_matches_oracle(motion, [*t_s, *_ends(motion), 0.0])
 
 
 def test_shape_order_and_input_checks():
@@ -181,53 +267,47 @@ def test_shape_order_and_input_checks():
         motion.pose_blocks(np.zeros((3, 2)))
 
 
-def test_body_poses_unchanged_after_pose_blocks():
+def test_body_poses_is_the_kernels_row_and_one_object_while_still():
+    motion = _EDGE_SCRIPTS["partial_retract_then_reach_again"]
+    t_s = _loop_times(int(round((motion.duration_s + 0.2) / DT_S)))
+    blocks = motion.pose_blocks(t_s)
+    for i, t in enumerate(t_s.tolist()):
+        poses = motion.body_poses(t, "human2_")
+        assert list(poses) == [n.replace("human_", "human2_") for n in human._BODY_NAMES]
+        assert np.array_equal(poses.block, blocks[i])
+    pause, after = motion.body_poses(0.45), motion.body_poses(motion.duration_s + 1.0)
+    assert motion.body_poses(0.42) is pause and motion.body_poses(1e6) is after
+    assert motion.body_poses(0.3) is not motion.body_poses(0.3)  # a reach: new each call
+
+
+def test_state_is_the_poses_state():
     motion = _EDGE_SCRIPTS["walk_and_turn_with_raised_arms"]
-    t_s = _loop_times(1500)
-    before = _reference(HumanMotion(motion.script), t_s)
-    motion.pose_blocks(t_s)
-    assert np.array_equal(_reference(motion, t_s), before)
+    for t in np.linspace(-0.1, motion.duration_s + 0.1, 37).tolist():
+        st_, (xy, heading, reach, targets) = motion.state(t), _oracle_state(motion.script, t)
+        root = motion.pose_blocks([t])[0, 0]
+        assert np.array_equal(st_.root_xy_m, root[:2])
+        np.testing.assert_allclose(st_.root_xy_m, xy, rtol=0, atol=ATOL)
+        assert st_.heading_rad == pytest.approx(heading, abs=ATOL)
+        for arm in ARMS:
+            assert st_.reach[arm] == pytest.approx(reach[arm], abs=ATOL)
+            assert (st_.targets[arm] is None) == (targets[arm] is None)
+            if targets[arm] is not None:
+                assert np.array_equal(st_.targets[arm], targets[arm])
 
 
-# Negative twins: the comparisons above can fail.
+# Negative twin: the comparison above can fail.
 
 
-def test_a_perturbed_phase_gives_different_rows():
-    """A walk target 1 nm off changes the rows: the exact comparison sees such a difference."""
+def test_a_perturbed_phase_is_seen_by_the_oracle_comparison():
+    """A walk target 1 nm off moves the rows by far more than ATOL: the comparison sees it."""
     original = _EDGE_SCRIPTS["walk_and_turn_with_raised_arms"]
     phases = list(original.script.phases)
     x, y = phases[2].to_m
     phases[2] = Phase("walk", to_m=(x + 1e-9, y), speed_m_s=phases[2].speed_m_s)
     perturbed = HumanMotion(HumanScript(original.script.start_xy_m, 180.0, tuple(phases)))
-    t_s = _loop_times(int(original.duration_s / DT_S))
+    t_s = _loop_times(int(original.duration_s / DT_S))[::5]
     with pytest.raises(AssertionError, match="times differ"):
-        _assert_identical(perturbed, t_s, reference=HumanMotion(original.script))
-
-
-@pytest.mark.skipif(human._dot_order() != 1, reason="numpy's dot is not fused on this host")
-def test_the_norm_needs_numpys_fused_dot():
-    """Summing the norm's squares plainly (as the Python floats would) misses body_poses by an
-    ulp at some steps of a walk with raised arms: the kernel's FMA is what makes it exact."""
-    motion = _EDGE_SCRIPTS["walk_and_turn_with_raised_arms"]
-    t_s = _loop_times(int(round(motion.duration_s / DT_S)))
-    ends, table, kinds, arms, end_rows = motion._timeline_arrays()
-    offsets = human._SHOULDER_OFFSETS_M
-    out = {}
-    for fused in (True, False):
-        out[fused] = np.empty((t_s.size, 5, 7))
-        human._pose_blocks_kernel(
-            t_s, ends, table, kinds, arms, offsets, end_rows, fused, out[fused]
-        )
-    expected = _reference(HumanMotion(motion.script), t_s)
-    assert np.array_equal(out[True], expected)
-    differ = ~(out[False] == expected).all(axis=(1, 2))
-    assert differ.any()
-    assert np.abs(out[False] - expected).max() < 1e-14  # an ulp or so, not a bug
-
-
-def test_fallback_without_a_matching_dot(monkeypatch):
-    monkeypatch.setattr(human, "_DOT_ORDER", [-1])
-    _assert_identical(_EDGE_SCRIPTS["walk_and_turn_with_raised_arms"], _loop_times(400))
+        _assert_matches_oracle(perturbed, t_s, script=original.script)
 
 
 def test_benchmark_pose_blocks_vs_body_poses():
@@ -246,34 +326,39 @@ def test_benchmark_pose_blocks_vs_body_poses():
         f"\nhuman poses over {t_s.size} steps: pose_blocks {per_block:.3f} us/step, "
         f"body_poses {per_call:.2f} us/step ({per_call / per_block:.0f}x)"
     )
-    assert np.array_equal(blocks[-1], _rows(rows[-1]))
+    assert np.array_equal(blocks[-1], rows[-1].block)
 
 
 @pytest.mark.parametrize("name", ["two_humans", "paper_fig6_work_nearby", "reach_into_path"])
 @pytest.mark.parametrize("chunk_steps", [7, 1000])
-def test_timeline_writes_what_the_loop_wrote_per_step(name, chunk_steps):
-    """HumanTimeline (what the runner writes) against body_poses per step, through a Simulation:
-    the mocap state after every step is the same, and a skipped write (None) is a pause."""
+def test_timeline_rows_are_the_body_poses_of_every_step(name, chunk_steps):
+    """HumanTimeline (what the step writes to the mocap bodies) against body_poses per step, as
+    the runner builds the humans: the same rows in the order of its names, and a skipped row
+    (None) is one equal to the step before."""
     from safety_sim.human import HumanTimeline
-    from safety_sim.runner import ClosedLoop
+    from safety_sim.scene import human_prefix
 
-    loop = ClosedLoop(load_scenario(name))
-    fresh = ClosedLoop(load_scenario(name))  # body_poses caches per object: keep them apart
-    tl = HumanTimeline(loop.humans, loop.dt_s, chunk_steps=chunk_steps)
-    sim_a, sim_b = loop.sim, fresh.sim
-    sim_a.reset(loop.q0_rad, loop.human_poses(0.0))
-    sim_b.reset(fresh.q0_rad, fresh.human_poses(0.0))
-    skipped = 0
+    scenario = load_scenario(name)
+    specs = (scenario.human, *scenario.other_humans)
+    humans = [(human_prefix(i), HumanMotion(h.script())) for i, h in enumerate(specs)]
+    fresh = [(prefix, HumanMotion(m.script)) for prefix, m in humans]  # caches of their own
+    tl = HumanTimeline(humans, DT_S, chunk_steps=chunk_steps)
+    assert len(tl.names) == 5 * len(humans)
+    held, previous, skipped = None, None, 0
     for i in range(3000):
+        poses = {k: v for prefix, m in fresh for k, v in m.body_poses(i * DT_S, prefix).items()}
+        expected = np.array([np.concatenate(poses[n]) for n in tl.names])
         block = tl.block(i)
         if block is None:
             skipped += 1
-            p, q = fresh.human_poses(i * DT_S), fresh.human_poses((i - 1) * DT_S)
-            assert all(np.array_equal(np.r_[p[n]], np.r_[q[n]]) for n in tl.names)
+            assert np.array_equal(expected, previous), i
         else:
-            sim_a.set_human_block(tl.names, block)
-        sim_b.set_human(fresh.human_poses(i * DT_S))
-        assert np.array_equal(sim_a.data.mocap_pos, sim_b.data.mocap_pos), i
-        assert np.array_equal(sim_a.data.mocap_quat, sim_b.data.mocap_quat), i
+            held = block.copy()
+        assert np.array_equal(held, expected), i
+        previous = expected
     if name == "reach_into_path":  # it pauses before reaching: the skip path is exercised
         assert skipped > 0
+    rows, same = HumanTimeline(humans, DT_S, chunk_steps=chunk_steps).window(100, 2099)
+    blocks = np.concatenate([m.pose_blocks(np.arange(100, 2100) * DT_S) for _, m in humans], 1)
+    assert np.array_equal(rows, blocks)
+    assert np.array_equal(same[1:], (blocks[1:] == blocks[:-1]).all(axis=(1, 2)))
