@@ -1,15 +1,17 @@
-"""``python -m safety_sim bench``: the performance figures, side by side in one run.
+"""``python -m safety_sim bench``: the performance figures of the one compiled step, side by side.
 
-a. the controller update (safe bounds + task + QP + command) in µs over recorded states of the
-   paper scenarios, for the fast and the reference implementation;
-b. the same control problem solved with ``mink.solve_ik`` (FrameTask + PostureTask +
-   ConfigurationLimit + a VelocityLimit set to the same safe bounds, solver piqp), and the ratio;
-c. the real-time factor of the closed loop on ``paper_fig6_work_nearby`` with the 512×424 camera
-   at 30 Hz, recording on and off, with the camera off, and with the frames captured on a second
-   thread (``safety_sim.pipeline``); also the controller update as measured inside those loops;
-d. where the time goes (the runner's per-section profile).
-Every figure is repeated (``--repeats``) and reported as min / median / max, because this
-machine is shared and noisy. The figures also go to a JSON file for later comparison.
+a. the real-time factor of the closed loop on ``paper_fig5_approach`` with recording on (as
+   ``run`` records): in the paper cell (the 512×424 Kinect and the ceiling camera at 30 Hz, the
+   base scanner), with the Kinect and the scanner only, and in the paper cell with a plain-Python
+   policy plug-in (the braking envelope, called through a ctypes callback every step);
+b. ``--baseline DIR``: the first two with the code in DIR (an exported older tree, e.g.
+   ``git archive ff9caa0 | tar -x -C DIR``), each run by DIR's own runner in a subprocess,
+   alternated with the current runs so that the machine's drift hits both;
+c. the controller update as the kernel times it inside those runs, and the same control problem
+   solved by ``mink.solve_ik`` (piqp) on recorded states against the kernel's update on them;
+d. one fused sensor frame per sensor set (SensorSuite's own timing).
+Every figure is min / median / max over ``--repeats``, with the load average before and after
+(this machine is shared and noisy). The figures also go to a JSON file.
 """
 
 from __future__ import annotations
@@ -20,237 +22,183 @@ import json
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
-import mujoco
 import numpy as np
 
+from safety_sim.plugins import POLICIES, python_step_function
+from safety_sim.policies.base import IN_BRAKE, N_INPUTS, Policy
+from safety_sim.policies.braking_qp import BrakingQpParams
 from safety_sim.runner import ClosedLoop, run_scenario
 from safety_sim.scenario import Scenario, load_scenario
-from safety_sim.trajectory import TimeScaledReference
 
-PAPER = ("paper_fig5_approach", "paper_fig6_work_nearby")
-
-
-class _Columns:
-    """Keeps the step columns of a run (a minimal RunObserver)."""
-
-    def __init__(self) -> None:
-        self.chunks: list[dict[str, np.ndarray]] = []
-
-    def on_start(self, info: Any) -> None: ...
-
-    def on_steps(self, columns: dict[str, np.ndarray]) -> None:
-        self.chunks.append({k: v.copy() for k, v in columns.items()})
-
-    def on_frame(self, frame: Any) -> None: ...
-
-    def on_event(self, event: Any) -> None: ...
-
-    def on_finish(self, summary: dict[str, Any]) -> None: ...
-
-    def columns(self) -> dict[str, np.ndarray]:
-        return {k: np.concatenate([c[k] for c in self.chunks]) for k in self.chunks[0]}
+SCENARIO = "paper_fig5_approach"
+PYTHON_POLICY = "bench_python_braking_qp"
+LOOPS = {  # name: (sensor set, policy)
+    "paper_cell_record": ("paper_cell", "braking_qp"),
+    "kinect_scanner_record": ("kinect_scanner", "braking_qp"),
+    "paper_cell_record_python_policy": ("paper_cell", PYTHON_POLICY),
+}
+BASELINE_LOOPS = ("paper_cell_record", "kinect_scanner_record")
 
 
-def _ground_truth(s: Scenario, duration_s: float) -> Scenario:
-    return dc.replace(
-        s, duration_s=duration_s, sensing=dc.replace(s.sensing, source="ground_truth")
-    )
+@POLICIES.register(PYTHON_POLICY, BrakingQpParams)
+def python_braking_qp(params: BrakingQpParams, limits: Any, **_: Any) -> Policy:
+    """``braking_qp`` as a plain-Python plug-in (bench only): the cost of the ctypes path."""
+    n = limits.n
 
+    def policy(p: np.ndarray, s: np.ndarray, inputs: np.ndarray, out: np.ndarray) -> None:
+        out[:] = inputs[IN_BRAKE : IN_BRAKE + n]
 
-def _stats(values: list[float]) -> dict[str, float]:
-    return {
-        "min": float(min(values)),
-        "median": float(statistics.median(values)),
-        "max": float(max(values)),
-    }
-
-
-def recorded_states(duration_s: float, every: int) -> list[tuple[Scenario, dict[str, np.ndarray]]]:
-    """States of the paper scenarios (ground-truth sensing, to record them quickly)."""
-    out = []
-    for name in PAPER:
-        s = _ground_truth(load_scenario(name), duration_s)
-        grab = _Columns()
-        run_scenario(s, observers=[grab])
-        cols = grab.columns()
-        out.append((s, {k: v[1::every] for k, v in cols.items()}))
-    return out
-
-
-def _mink_solver(loop: ClosedLoop) -> Any:
-    import mink
-    from mink.lie import SE3
-
-    model = loop.scene.model
-    config = mink.Configuration(model)
-    g = loop.controller.gains
-    frame = mink.FrameTask(
-        "panda/ee_site", "site", position_cost=1.0, orientation_cost=1.0, gain=1.0
-    )
-    posture = mink.PostureTask(model, cost=float(np.sqrt(g.w_reg)))
-    posture.set_target(loop.limits.q_mid_rad)
-    velocity = mink.VelocityLimit(
-        model, {f"panda/joint{i + 1}": float(loop.limits.qd_max_rad_s[i]) for i in range(7)}
-    )
-    limits = [mink.ConfigurationLimit(model), velocity]
-
-    def solve(q: np.ndarray, ref: Any, bound: np.ndarray) -> np.ndarray:
-        config.update(q)
-        frame.set_target(SE3.from_rotation_and_translation(ref.rot, ref.pos_m))
-        velocity.limit = np.maximum(bound, 1e-9)
-        return mink.solve_ik(config, [frame, posture], 0.001, "piqp", limits=limits)
-
-    return solve
-
-
-def _set_state(m: mujoco.MjModel, d: mujoco.MjData, cols: dict[str, np.ndarray], i: int) -> None:
-    d.qpos[:7], d.qvel[:7] = cols["q_rad"][i], cols["qd_meas_rad_s"][i]
-    mujoco.mj_kinematics(m, d)
-    mujoco.mj_comPos(m, d)
-
-
-def bench_controller(states: list[tuple[Scenario, dict[str, np.ndarray]]]) -> dict[str, Any]:
-    """Per-update wall times [µs] of the fast and reference controllers and of mink."""
-    from safety_sim.compiled_loop import CompiledUpdate
-    from safety_sim.control.controller import VelocityQpController
-    from safety_sim.control.fast import FastVelocityQpController
-
-    times: dict[str, list[float]] = {"fast": [], "compiled": [], "reference": [], "mink": []}
-    max_diff = compiled_diff = 0.0
-    for s, cols in states:
-        loop = ClosedLoop(s)
-        ix, m, d = loop.scene.index, loop.scene.model, loop.sim.data
-        args = (m, ix.ee_site, ix.robot_dof_adr)
-        ctrls: dict[str, Any] = {
-            "fast": FastVelocityQpController(
-                *args,
-                TimeScaledReference(loop.reference.trajectory),
-                loop.limits,
-                loop.controller.velocity_limits,
-            ),
-            "reference": VelocityQpController(
-                *args,
-                TimeScaledReference(loop.reference.trajectory),
-                loop.limits,
-                loop.controller.velocity_limits,
-            ),
-        }
-        mink_solve = _mink_solver(loop)
-        n = len(cols["t_s"])
-        compiled = CompiledUpdate(
-            FastVelocityQpController(
-                *args,
-                TimeScaledReference(loop.reference.trajectory),
-                loop.limits,
-                loop.controller.velocity_limits,
-            )
-        )
-
-        # One pass over the states per implementation (as in a loop, where one controller
-        # runs every step), so that one's working set does not evict the other's; the update
-        # inside the loop, between physics and sensing, is reported from the loop runs.
-        cmds: dict[str, list[np.ndarray]] = {"fast": [], "reference": []}
-        for name, c in ctrls.items():
-            for i in range(n):
-                _set_state(m, d, cols, i)
-                c.reference.seek(float(cols["t_s"][i]))
-                c.last_cmd_rad_s = cols["qd_cmd_rad_s"][i].copy()
-                q, qd, bound = cols["q_rad"][i], cols["qd_meas_rad_s"][i], cols["qd_bound_rad_s"][i]
-                t0 = time.perf_counter()
-                out = c.update(d, q, qd, bound, 0.001)
-                times[name].append((time.perf_counter() - t0) * 1e6)
-                cmds[name].append(out.qd_cmd_rad_s)
-        cmds["compiled"] = []
-        cc = compiled.controller
-        for i in range(n):  # timed inside the kernel, as the compiled loop times its updates
-            _set_state(m, d, cols, i)
-            cc.reference.seek(float(cols["t_s"][i]))
-            cc.last_cmd_rad_s = cols["qd_cmd_rad_s"][i].copy()
-            q, qd, bound = cols["q_rad"][i], cols["qd_meas_rad_s"][i], cols["qd_bound_rad_s"][i]
-            cmd, us = compiled.update(d, q, qd, bound, 0.001)
-            times["compiled"].append(us)
-            cmds["compiled"].append(cmd)
-        ref_traj = ctrls["reference"].reference
-        for i in range(n):
-            _set_state(m, d, cols, i)
-            ref_traj.seek(float(cols["t_s"][i]))
-            ref = ref_traj.peek()
-            t0 = time.perf_counter()
-            mink_solve(cols["q_rad"][i], ref, cols["qd_bound_rad_s"][i])
-            times["mink"].append((time.perf_counter() - t0) * 1e6)
-        diff = np.abs(np.array(cmds["fast"]) - np.array(cmds["reference"]))
-        max_diff = max(max_diff, float(diff.max()))
-        same = np.abs(np.array(cmds["compiled"]) - np.array(cmds["fast"]))
-        compiled_diff = max(compiled_diff, float(same.max()))
-    res: dict[str, Any] = {
-        k: {"median_us": float(np.median(v)), "p99_us": float(np.percentile(v, 99))}
-        for k, v in times.items()
-    }
-    res["states"] = len(times["fast"])
-    res["fast_vs_reference_max_cmd_diff_rad_s"] = max_diff
-    res["compiled_vs_fast_max_cmd_diff_rad_s"] = compiled_diff
-    res["mink_over_fast"] = res["mink"]["median_us"] / res["fast"]["median_us"]
-    res["mink_over_compiled"] = res["mink"]["median_us"] / res["compiled"]["median_us"]
-    return res
-
-
-def bench_loop(duration_s: float) -> dict[str, Any]:
-    """Real-time factor of the closed loop on paper_fig6_work_nearby in four settings; the
-    recorder is set up as ``python -m safety_sim run`` sets it up."""
-    from safety_sim.cli import RECORD_DEPTH_EVERY, RECORD_HUMAN_STRIDE
-    from safety_sim.recording import RerunRecorder
-
-    base = dc.replace(load_scenario("paper_fig6_work_nearby"), duration_s=duration_s)
-    out: dict[str, Any] = {}
-    gt = _ground_truth(base, duration_s)
-    settings = {  # scenario, record, threaded sensing, compiled loop
-        "camera_512x424_record": (base, True, False, True),
-        "kinect_scanner_record": (_kinect_and_scanner(base), True, False, True),
-        "camera_512x424_record_python_loop": (base, True, False, False),
-        "camera_512x424_record_threaded": (base, True, True, False),
-        "camera_512x424_no_record": (base, False, False, True),
-        "camera_off_no_record": (gt, False, False, True),
-        "camera_off_no_record_python_loop": (gt, False, False, False),
-    }
-    for name, (s, record, threaded, compiled) in settings.items():
-        observers: list[Any] = []
-        tmp = None
-        if record:
-            tmp = tempfile.TemporaryDirectory()
-            observers.append(
-                RerunRecorder(
-                    Path(tmp.name) / "bench.rrd",
-                    depth_every=RECORD_DEPTH_EVERY,
-                    human_stride=RECORD_HUMAN_STRIDE,
-                )
-            )
-        summary = run_scenario(s, observers=observers, threaded_sensing=threaded, compiled=compiled)
-        out[name] = {
-            "real_time_factor": summary["real_time_factor"],
-            "controller_update_us": summary["controller_update_us"],
-            "profile_s": summary["profile_s"],
-            "sensing_cost_ms": summary.get("sensing", {}).get("sensing_cost_ms"),
-            "loop": summary["loop"],
-        }
-        if tmp is not None:
-            tmp.cleanup()
-    return out
+    lead = 2.0 * limits.t_slope_s if params.lag_compensation else np.zeros(n)
+    return Policy(python_step_function(policy, [n], [], N_INPUTS, n, PYTHON_POLICY), lead)
 
 
 def _kinect_and_scanner(s: Scenario) -> Scenario:
     """The scenario's cell with only the paper's Kinect and the scanners (no ceiling camera)."""
     from safety_sim.sensing.specs import CameraSpec
 
-    keep = tuple(
-        x for x in s.sensing.sensors if not (isinstance(x, CameraSpec) and x.name != "kinect")
-    )
+    keep = tuple(x for x in s.sensing.sensors
+                 if not (isinstance(x, CameraSpec) and x.name != "kinect"))  # fmt: skip
     return dc.replace(s, sensing=dc.replace(s.sensing, sensors=keep))
+
+
+def run_current(setting: str, duration_s: float) -> dict[str, Any]:
+    """One recorded run of ``setting`` with this code; the recorder set up as ``run`` does."""
+    from safety_sim.cli import RECORD_DEPTH_EVERY, RECORD_HUMAN_STRIDE
+    from safety_sim.recording import RerunRecorder
+
+    sensors, mode = LOOPS[setting]
+    s = dc.replace(load_scenario(SCENARIO), duration_s=duration_s)
+    s = _kinect_and_scanner(s) if sensors == "kinect_scanner" else s
+    s = dc.replace(s, controller=dc.replace(s.controller, mode=mode))
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = RerunRecorder(Path(tmp) / "bench.rrd", depth_every=RECORD_DEPTH_EVERY,
+                            human_stride=RECORD_HUMAN_STRIDE)  # fmt: skip
+        summary = run_scenario(s, observers=[rec])
+    return {k: summary[k] for k in ("real_time_factor", "controller_update_us", "profile_s",
+                                    "plugins")}  # fmt: skip
+
+
+# The baseline's run, with DIR's own loader, runner and recorder (set up as its ``run`` does).
+_CHILD = """
+import dataclasses as dc, json, sys, tempfile
+from pathlib import Path
+import safety_sim
+from safety_sim.cli import RECORD_DEPTH_EVERY, RECORD_HUMAN_STRIDE
+from safety_sim.recording import RerunRecorder
+from safety_sim.runner import run_scenario
+from safety_sim.scenario import load_scenario
+from safety_sim.sensing.specs import CameraSpec
+s = dc.replace(load_scenario(sys.argv[1]), duration_s=float(sys.argv[3]))
+if sys.argv[2] == "kinect_scanner":
+    keep = tuple(x for x in s.sensing.sensors
+                 if not (isinstance(x, CameraSpec) and x.name != "kinect"))
+    s = dc.replace(s, sensing=dc.replace(s.sensing, sensors=keep))
+with tempfile.TemporaryDirectory() as tmp:
+    rec = RerunRecorder(Path(tmp) / "bench.rrd", depth_every=RECORD_DEPTH_EVERY,
+                        human_stride=RECORD_HUMAN_STRIDE)
+    run_scenario(s, out_dir=Path(tmp), observers=[rec])
+    print(json.dumps({"package": safety_sim.__file__,
+                      "summary": json.loads((Path(tmp) / "summary.json").read_text())}))
+"""
+
+
+def run_baseline(baseline: Path, setting: str, duration_s: float) -> dict[str, Any]:
+    """One run of ``setting`` by the code in ``baseline`` (a subprocess, PYTHONPATH=DIR)."""
+    baseline = baseline.resolve()
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}  # DIR's own cache
+    env["PYTHONPATH"] = str(baseline)
+    args = [sys.executable, "-c", _CHILD, SCENARIO, LOOPS[setting][0], str(duration_s)]
+    p = subprocess.run(args, cwd=baseline, env=env, capture_output=True, text=True, timeout=1800)
+    if p.returncode != 0:
+        raise RuntimeError(f"baseline run in {baseline} failed:\n{p.stderr[-2000:]}")
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    if not Path(out["package"]).resolve().is_relative_to(baseline):
+        raise RuntimeError(f"the baseline imported {out['package']}, not the code in {baseline}")
+    return {"real_time_factor": out["summary"]["real_time_factor"]}
+
+
+def bench_loops(duration_s: float, repeats: int, baseline: Path | None) -> dict[str, Any]:
+    """Every setting ``repeats`` times; with a baseline, its run and the current one in turn
+    (baseline first on even repeats, current first on odd ones)."""
+    runs: dict[str, list[dict[str, Any]]] = {k: [] for k in LOOPS}
+    base: dict[str, list[dict[str, Any]]] = {k: [] for k in BASELINE_LOOPS if baseline}
+    for r in range(repeats):
+        for setting in LOOPS:
+            order = [False] if setting not in base else [r % 2 == 0, r % 2 == 1]
+            for is_base in order:
+                if is_base and baseline is not None:
+                    base[setting].append(run_baseline(baseline, setting, duration_s))
+                else:
+                    runs[setting].append(run_current(setting, duration_s))
+    out: dict[str, Any] = {}
+    for k, rs in runs.items():
+        rtf = [x["real_time_factor"] for x in rs]
+        out[k] = {"real_time_factor": _stats(rtf), "plugins": rs[-1]["plugins"],
+                  "profile_s": rs[-1]["profile_s"]}  # fmt: skip
+        for q in ("median", "p99"):
+            out[k][f"controller_update_{q}_us"] = _stats([x["controller_update_us"][q] for x in rs])
+        if k in base:
+            b = [x["real_time_factor"] for x in base[k]]
+            out[k]["baseline_real_time_factor"] = _stats(b)
+            out[k]["over_baseline"] = _stats([x / y for x, y in zip(rtf, b, strict=True)])
+    return out
+
+
+class _Columns:
+    """Keeps some step columns of a run (a minimal RunObserver)."""
+
+    def __init__(self, *keys: str) -> None:
+        self.keys = keys
+        self.chunks: list[list[np.ndarray]] = [[] for _ in keys]
+
+    def on_steps(self, columns: dict[str, np.ndarray]) -> None:
+        for k, c in zip(self.keys, self.chunks, strict=True):
+            c.append(columns[k].copy())
+
+    def _ignore(self, *_: Any) -> None: ...
+
+    on_start = on_frame = on_event = on_finish = _ignore
+
+
+def bench_mink(duration_s: float, every: int) -> dict[str, Any]:
+    """``mink.solve_ik`` (FrameTask + PostureTask, ConfigurationLimit, VelocityLimit at the safe
+    bounds, piqp) on every ``every``-th state of a ground-truth run, and the kernel's update
+    times [µs] on those states."""
+    import mink
+    from mink.lie import SE3, SO3
+
+    from safety_sim.control.controller import TaskGains
+
+    s = dc.replace(load_scenario(SCENARIO), duration_s=duration_s)
+    s = dc.replace(s, sensing=dc.replace(s.sensing, source="ground_truth", sensors=()))
+    loop, grab = ClosedLoop(s), _Columns("q_rad", "qd_bound_rad_s", "ee_des_m", "update_us")
+    run_scenario(s, observers=[grab], loop=loop)
+    qs, bounds, poss, kernel_us = (np.concatenate(c)[1::every] for c in grab.chunks)
+    model, lim = loop.scene.model, loop.limits
+    config = mink.Configuration(model)
+    frame = mink.FrameTask("panda/ee_site", "site", position_cost=1.0, orientation_cost=1.0)
+    posture = mink.PostureTask(model, cost=float(np.sqrt(TaskGains().w_reg)))
+    posture.set_target(lim.q_mid_rad)
+    velocity = mink.VelocityLimit(model, {f"panda/joint{i + 1}": float(v)
+                                          for i, v in enumerate(lim.qd_max_rad_s)})  # fmt: skip
+    limits, rot, times = [mink.ConfigurationLimit(model), velocity], SO3(loop.task.quat_wxyz), []
+    for q, bound, pos in zip(qs, bounds, poss, strict=True):
+        t0 = time.perf_counter()
+        config.update(q)
+        frame.set_target(SE3.from_rotation_and_translation(rot, pos))
+        velocity.limit = np.maximum(bound, 1e-9)
+        mink.solve_ik(config, [frame, posture], 0.001, "piqp", limits=limits)
+        times.append((time.perf_counter() - t0) * 1e6)
+    kernel, mink_us = float(np.median(kernel_us)), float(np.median(times))
+    return {"states": len(times), "kernel_us": kernel, "mink_us": mink_us,
+            "ratio": mink_us / kernel}  # fmt: skip
 
 
 def bench_sensing(n_poses: int = 60) -> dict[str, Any]:
@@ -279,155 +227,88 @@ def bench_sensing(n_poses: int = 60) -> dict[str, Any]:
     return out
 
 
+def _stats(values: list[float]) -> dict[str, float]:
+    return {"min": float(min(values)), "median": float(statistics.median(values)),
+            "max": float(max(values))}  # fmt: skip
+
+
 def _load() -> list[float]:
     """The machine's 1/5/15-minute load averages (how noisy the figures are likely to be)."""
+    return [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else []
+
+
+def _commit() -> str:
+    """The checkout's commit, ``-dirty`` when the tree differs from it ('' outside git)."""
+    git = ["git", "-C", str(Path(__file__).resolve().parents[1]), "describe", "--always"]
     try:
-        return [round(x, 2) for x in os.getloadavg()]
-    except OSError:  # not available on this platform
-        return []
+        return subprocess.run([*git, "--dirty"], capture_output=True, text=True).stdout.strip()
+    except OSError:
+        return ""
 
 
-def run_bench(duration_s: float, repeats: int, every: int) -> dict[str, Any]:
+def run_bench(
+    duration_s: float, repeats: int, every: int, baseline: Path | None = None
+) -> dict[str, Any]:
     load_before = _load()
-    states = recorded_states(duration_s=min(duration_s, 8.0), every=every)
-    ctrl_runs = [bench_controller(states) for _ in range(repeats)]
-    loop_runs = [bench_loop(duration_s) for _ in range(repeats)]
+    loops = bench_loops(duration_s, repeats, baseline)
+    mink_runs = [bench_mink(min(duration_s, 8.0), every) for _ in range(repeats)]
     sensing_runs = [bench_sensing() for _ in range(repeats)]
-    sensing = {
-        k: {m: _stats([r[k][m] for r in sensing_runs]) for m in ("median_ms", "p99_ms")}
-        for k in sensing_runs[0]
-    }
-    ctrl: dict[str, Any] = {
-        k: {
-            "median_us": _stats([r[k]["median_us"] for r in ctrl_runs]),
-            "p99_us": _stats([r[k]["p99_us"] for r in ctrl_runs]),
-        }
-        for k in ("fast", "compiled", "reference", "mink")
-    }
-    ctrl["mink_over_fast"] = _stats([r["mink_over_fast"] for r in ctrl_runs])
-    ctrl["mink_over_compiled"] = _stats([r["mink_over_compiled"] for r in ctrl_runs])
-    ctrl["compiled_vs_fast_max_cmd_diff_rad_s"] = max(
-        r["compiled_vs_fast_max_cmd_diff_rad_s"] for r in ctrl_runs
-    )
-    ctrl["states"] = ctrl_runs[0]["states"]
-    ctrl["fast_vs_reference_max_cmd_diff_rad_s"] = max(
-        r["fast_vs_reference_max_cmd_diff_rad_s"] for r in ctrl_runs
-    )
-    loops = {
-        k: {
-            "real_time_factor": _stats([r[k]["real_time_factor"] for r in loop_runs]),
-            "controller_update_median_us": _stats(
-                [r[k]["controller_update_us"]["median"] for r in loop_runs]
-            ),
-            "profile_s": loop_runs[-1][k]["profile_s"],
-            "sensing_cost_ms": loop_runs[-1][k]["sensing_cost_ms"],
-            "loop": loop_runs[-1][k]["loop"],
-        }
-        for k in loop_runs[0]
-    }
-    return {
-        "machine": {
-            "python": sys.version.split()[0],
-            "platform": platform.platform(),
-            "cores": os.cpu_count(),
-            "load_average_before": load_before,
-            "load_average_after": _load(),
-        },
-        "settings": {"duration_s": duration_s, "repeats": repeats, "state_stride": every},
-        "controller": ctrl,
-        "closed_loop": loops,
-        "sensing": sensing,
-    }
+    machine = {"date": time.strftime("%Y-%m-%d %H:%M"), "commit": _commit(),
+               "package": str(Path(__file__).resolve().parent), "cores": os.cpu_count(),
+               "python": sys.version.split()[0], "platform": platform.platform(),
+               "load_average_before": load_before, "load_average_after": _load()}  # fmt: skip
+    settings = {"scenario": SCENARIO, "duration_s": duration_s, "repeats": repeats,
+                "state_stride": every, "baseline": baseline and str(baseline)}  # fmt: skip
+    mink = {k: _stats([r[k] for r in mink_runs]) for k in ("kernel_us", "mink_us", "ratio")}
+    sensing = {k: {m: _stats([r[k][m] for r in sensing_runs]) for m in ("median_ms", "p99_ms")}
+               for k in sensing_runs[0]}  # fmt: skip
+    return {"machine": machine, "settings": settings, "closed_loop": loops,
+            "mink": mink | {"states": mink_runs[0]["states"]}, "sensing": sensing}  # fmt: skip
+
+
+def _mmm(s: dict[str, float], fmt: str = "{:.2f}") -> str:
+    return " / ".join(fmt.format(s[k]) for k in ("min", "median", "max"))
 
 
 def format_report(r: dict[str, Any]) -> str:
-    c = r["controller"]
-
-    def mmm(s: dict[str, float], fmt: str = "{:.1f}") -> str:
-        return " / ".join(fmt.format(s[k]) for k in ("min", "median", "max"))
-
-    mach = r["machine"]
+    m, st, loops, mk = r["machine"], r["settings"], r["closed_loop"], r["mink"]
+    cam, py = loops["paper_cell_record"], loops["paper_cell_record_python_policy"]
     lines = [
-        f"machine: {mach['cores']} cores, load average (1/5/15 min) before"
-        f" {mach['load_average_before']}, after {mach['load_average_after']}",
-        f"controller update over {c['states']} recorded states (min / median / max of the repeats)",
-        f"  {'':<12}{'median [us]':>26}{'p99 [us]':>26}",
+        f"{m['date']}, commit {m['commit'] or '?'} ({m['package']}), {m['cores']} cores, load"
+        f" average (1/5/15 min) before {m['load_average_before']}, after {m['load_average_after']}",
+        f"closed loop on {st['scenario']}, {st['duration_s']:g} s, recording on: real-time factor,"
+        f" min / median / max of {st['repeats']}; baseline {st['baseline'] or '-'}",
+        f"  {'':<34}{'this version':>22}{'baseline':>22}{'this / baseline':>22}",
     ]
-    for k in ("fast", "compiled", "reference", "mink"):
-        lines.append(f"  {k:<12}{mmm(c[k]['median_us']):>26}{mmm(c[k]['p99_us']):>26}")
-    lines.append(
-        "  (fast: FastVelocityQpController.update from Python, the Python loop's update;"
-        " compiled: the compiled loop's update, timed inside the kernel)"
-    )
-    lines.append(f"  mink / fast median ratio: {mmm(c['mink_over_fast'], '{:.2f}')}")
-    lines.append(f"  mink / compiled median ratio: {mmm(c['mink_over_compiled'], '{:.2f}')}")
-    lines.append(
-        "  compiled vs fast commands: max |diff|"
-        f" {c['compiled_vs_fast_max_cmd_diff_rad_s']:.1e} rad/s"
-    )
-    lines.append(
-        f"  fast vs reference commands: max |diff| {c['fast_vs_reference_max_cmd_diff_rad_s']:.1e}"
-        " rad/s"
-    )
+    for k, v in loops.items():
+        b = [_mmm(v[x]) if x in v else "-" for x in ("baseline_real_time_factor", "over_baseline")]
+        lines.append(f"  {k:<34}{_mmm(v['real_time_factor']):>22}{b[0]:>22}{b[1]:>22}")
+    ratio = py["real_time_factor"]["median"] / cam["real_time_factor"]["median"]
+    lines.append(f"  python / compiled policy, medians: {ratio:.2f} ({py['plugins']['policy']})")
+    lines.append("controller update timed inside the kernel [us], each run's median and p99")
+    for k, v in loops.items():
+        med, p99 = _mmm(v["controller_update_median_us"]), _mmm(v["controller_update_p99_us"])
+        lines.append(f"  {k:<34}median {med:<24}p99 {p99}")
+    lines.append(f"  mink.solve_ik (piqp) on {mk['states']} states of a ground-truth run:"
+                 f" {_mmm(mk['mink_us'], '{:.0f}')}; the kernel on them {_mmm(mk['kernel_us'])};"
+                 f" mink / kernel {_mmm(mk['ratio'], '{:.0f}')}")  # fmt: skip
+    prof = sorted(cam["profile_s"].items(), key=lambda kv: -kv[1])
+    total = sum(v for _, v in prof)
+    lines.append("where the time goes, paper cell + recording, last repeat [% of the loop]")
+    lines.append("  " + ", ".join(f"{k} {100 * v / total:.1f}" for k, v in prof if v > 0))
     lines.append("one fused sensor frame on paper_fig6's poses [ms] (min / median / max)")
-    for k, v in r.get("sensing", {}).items():
-        lines.append(
-            f"  {k:<46} median {mmm(v['median_ms'], '{:.2f}')}   p99 {mmm(v['p99_ms'], '{:.2f}')}"
-        )
-    lines.append(
-        "closed loop on paper_fig6_work_nearby (the paper cell: Kinect, ceiling camera, scanner),"
-        " real-time factor (min / median / max)"
-    )
-    for k, v in r["closed_loop"].items():
-        loop = v.get("loop", "")
-        lines.append(f"  {k:<36}{mmm(v['real_time_factor'], '{:.2f}')}   {loop}")
-    ratio_lines = []
-    for a, b in (
-        ("camera_512x424_record", "camera_512x424_record_python_loop"),
-        ("camera_off_no_record", "camera_off_no_record_python_loop"),
-    ):
-        if a in r["closed_loop"] and b in r["closed_loop"]:
-            ra = r["closed_loop"][a]["real_time_factor"]["median"]
-            rb = r["closed_loop"][b]["real_time_factor"]["median"]
-            ratio_lines.append(f"  compiled / python loop, {a}: {ra / rb:.2f}")
-    lines.extend(ratio_lines)
-    lines.append("controller update inside those loops, medians [us] (min / median / max)")
-    for k, v in r["closed_loop"].items():
-        lines.append(f"  {k:<36}{mmm(v['controller_update_median_us'])}")
-    lines.append(
-        "where the time goes (last repeat, camera + recording): the loop's thread [s of wall"
-        " time]; the sensor thread's own time apart"
-    )
-    prof = dict(r["closed_loop"]["camera_512x424_record"]["profile_s"])
-    worker = prof.pop("sensing_worker", 0.0)
-    total = sum(prof.values())
-    for k, v in sorted(prof.items(), key=lambda kv: -kv[1]):
-        lines.append(f"  {k:<30}{v:8.3f}  {100 * v / total:5.1f} %")
-    lines.append(f"  {'(sensor thread: captures)':<30}{worker:8.3f}")
-    ks = r["closed_loop"].get("kinect_scanner_record")
-    if ks is not None:
-        lines.append(
-            f"  closed loop, Kinect + scanner + recording: {mmm(ks['real_time_factor'], '{:.2f}')}"
-        )
-    sens = r.get("sensing", {}).get("kinect_scanner")
-    lines.append("targets (issues 6 and 11), medians")
-    if sens is not None:
-        m = sens["median_ms"]["median"]
-        lines.append(
-            f"  {'fused frame, Kinect + scanner [ms]':<48}{m:8.2f}  target <= 3   "
-            f"{'met' if m <= 3.0 else 'NOT met'}"
-        )
-    fast, ratio = c["fast"]["median_us"]["median"], c["mink_over_fast"]["median"]
-    comp, ratio_c = c["compiled"]["median_us"]["median"], c["mink_over_compiled"]["median"]
-    rtf = r["closed_loop"]["camera_512x424_record"]["real_time_factor"]["median"]
-    for label, value, target, ok in (
-        ("controller update, compiled loop [us]", comp, "<= 30", comp <= 30.0),
-        ("controller update, Python loop [us]", fast, "<= 30", fast <= 30.0),
-        ("mink / compiled", ratio_c, ">= 4", ratio_c >= 4.0),
-        ("mink / fast", ratio, ">= 4", ratio >= 4.0),
-        ("closed loop, paper cell + recording [x real time]", rtf, ">= 8", rtf >= 8.0),
-    ):
-        lines.append(f"  {label:<48}{value:8.2f}  target {target:<6} {'met' if ok else 'NOT met'}")
+    for k, v in r["sensing"].items():
+        lines.append(f"  {k:<46} median {_mmm(v['median_ms'])}   p99 {_mmm(v['p99_ms'])}")
+    upd, py_rtf = cam["controller_update_median_us"]["median"], py["real_time_factor"]["median"]
+    checks = [("controller update, kernel-timed [us]", upd, "<= 30", upd <= 30.0),
+              ("python policy plug-in [x real time]", py_rtf, ">= 5", py_rtf >= 5.0)]  # fmt: skip
+    for k in BASELINE_LOOPS:
+        if "over_baseline" in loops[k]:
+            x = loops[k]["over_baseline"]["median"]
+            checks.append((f"{k} / baseline", x, ">= 0.90", x >= 0.9))
+    lines.append("targets (issue 15), medians")
+    for label, value, target, ok in checks:
+        lines.append(f"  {label:<44}{value:8.2f}  target {target:<7} {'met' if ok else 'NOT met'}")
     return "\n".join(lines)
 
 
@@ -435,13 +316,18 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m safety_sim bench", description=__doc__)
     p.add_argument("--duration", type=float, default=6.0, help="simulated seconds per loop run")
     p.add_argument("--repeats", type=int, default=3, help="repeats of every figure")
-    p.add_argument("--stride", type=int, default=5, help="use every n-th recorded state")
+    p.add_argument("--stride", type=int, default=5, help="mink: every n-th recorded state")
+    p.add_argument("--baseline", type=Path, help="also run the closed loops with the code in DIR")
     p.add_argument("--out", type=Path, default=None, help="JSON output (default runs/bench-*.json)")
     args = p.parse_args(argv)
     if args.duration <= 0 or args.repeats < 1 or args.stride < 1:
         sys.stderr.write("safety_sim: error: --duration > 0, --repeats >= 1, --stride >= 1\n")
         return 2
-    report = run_bench(args.duration, args.repeats, args.stride)
+    if args.baseline is not None and not (args.baseline / "safety_sim" / "runner.py").is_file():
+        sys.stderr.write(f"safety_sim: error: --baseline {args.baseline}: no safety_sim there"
+                         f" (make one: git archive <commit> | tar -x -C DIR)\n")  # fmt: skip
+        return 2
+    report = run_bench(args.duration, args.repeats, args.stride, args.baseline)
     out = args.out or Path("runs") / f"bench-{time.strftime('%Y%m%d-%H%M%S')}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2))

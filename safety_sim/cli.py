@@ -181,7 +181,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="controller and closed-loop speed, side by side")
     bench.add_argument("--duration", type=_positive_float, default=6.0, help="loop runs [s]")
     bench.add_argument("--repeats", type=_positive_int, default=3, help="repeats per figure")
-    bench.add_argument("--stride", type=_positive_int, default=5, help="every n-th state")
+    bench.add_argument("--stride", type=_positive_int, default=5, help="mink: every n-th state")
+    bench.add_argument("--baseline", type=Path, metavar="DIR", help="loops with DIR's code too")
     bench.add_argument("--out", type=Path, help="JSON output (default runs/bench-<time>.json)")
     return p
 
@@ -431,6 +432,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     argv = ["--duration", str(args.duration), "--repeats", str(args.repeats)]
     argv += ["--stride", str(args.stride)]
+    if args.baseline:
+        argv += ["--baseline", str(args.baseline)]
     if args.out:
         argv += ["--out", str(args.out)]
     return bench.main(argv)
