@@ -65,9 +65,7 @@ def _as_slice(ids: NDArray[np.int_]) -> slice | NDArray[np.int_]:
 
 
 def human_capsules(model: mujoco.MjModel, data: mujoco.MjData, geoms: NDArray[np.int_]) -> Capsules:
-    """The human's capsules from ``MjData`` (after kinematics). Capsule axes are local z.
-
-    Equals :func:`human_capsules_reference` (one kernel instead of ~10 numpy calls)."""
+    """The human's capsules from ``MjData`` (after kinematics). Capsule axes are local z."""
     ends, radius = _capsules_kernel(data.geom_xpos, data.geom_xmat, model.geom_size, geoms)
     k = len(radius)
     return Capsules(ends[:k], ends[k:], radius, ends)
@@ -98,7 +96,7 @@ def _footprint_kernel(
     a: FloatArray, b: FloatArray, radius: FloatArray, p: FloatArray, circle_radius_m: float
 ) -> float:
     """``footprint_distance`` [m] for segments a-b (k, >=2) of ``radius`` (k,) and the circle at
-    ``p`` (2,): numpy's operations of :func:`_point_segment_distance_xy` in numpy's order."""
+    ``p`` (2,): min over the segments of |p − clamp(t) segment| − radius, minus the circle's."""
     best = np.inf
     for i in range(len(radius)):
         ab0, ab1 = b[i, 0] - a[i, 0], b[i, 1] - a[i, 1]
@@ -118,19 +116,10 @@ def _footprint_kernel(
     return best - circle_radius_m
 
 
-def _point_segment_distance_xy(p: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
-    ab = b - a
-    ap = p - a
-    t = (ap * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-18)
-    r = ap - np.minimum(np.maximum(t, 0.0), 1.0)[:, None] * ab
-    return np.sqrt((r * r).sum(1))
-
-
 def footprint_distance(capsules: Capsules, circle: WorkspaceCircle) -> float:
     """Exact XY distance [m] from the human's footprint (the union of the capsules' projections,
     each a 2D stadium) to the workspace circle; negative when the footprint is inside it.
-
-    Equals :func:`footprint_distance_reference` (one kernel instead of ~15 numpy calls)."""
+    """
     return float(
         _footprint_kernel(
             capsules.a_m, capsules.b_m, capsules.radius_m, circle.center_xy_m, circle.radius_m
@@ -396,9 +385,7 @@ class ContactMonitor:
         self._rrad, self._fromto = np.ascontiguousarray(self._rr[0]), np.zeros(6)
 
     def lower_bounds(self, data: mujoco.MjData) -> FloatArray:
-        """Sphere lower bounds of every pair's distance [m], shape (h, r).
-
-        Equals :meth:`lower_bounds_reference` (one kernel instead of ~8 numpy calls)."""
+        """Sphere lower bounds of every pair's distance [m], shape (h, r)."""
         return _sphere_bounds_kernel(data.geom_xpos, self._hg, self._rg, self._rhr)[0]
 
     def arrays(self) -> tuple:
