@@ -140,13 +140,13 @@ def bench_loops(duration_s: float, repeats: int, baseline: Path | None) -> dict[
     out: dict[str, Any] = {}
     for k, rs in runs.items():
         rtf = [x["real_time_factor"] for x in rs]
-        out[k] = {"real_time_factor": _stats(rtf), "plugins": rs[-1]["plugins"],
+        out[k] = {"real_time_factor": _stats(rtf), "runs": rtf, "plugins": rs[-1]["plugins"],
                   "profile_s": rs[-1]["profile_s"]}  # fmt: skip
         for q in ("median", "p99"):
             out[k][f"controller_update_{q}_us"] = _stats([x["controller_update_us"][q] for x in rs])
         if k in base:
             b = [x["real_time_factor"] for x in base[k]]
-            out[k]["baseline_real_time_factor"] = _stats(b)
+            out[k]["baseline_real_time_factor"], out[k]["baseline_runs"] = _stats(b), b
             out[k]["over_baseline"] = _stats([x / y for x, y in zip(rtf, b, strict=True)])
     return out
 

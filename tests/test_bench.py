@@ -75,7 +75,8 @@ def test_baseline_and_current_runs_alternate(tmp_path, monkeypatch, capsys):
     assert [k for who, k in calls if who == "baseline"].count("kinect_scanner_record") == 3
     assert ("baseline", "paper_cell_record_python_policy") not in calls
     r = json.loads(out.read_text())
-    assert r["closed_loop"]["paper_cell_record"]["over_baseline"]["median"] == 1.25
+    cam = r["closed_loop"]["paper_cell_record"]
+    assert cam["over_baseline"]["median"] == 1.25 and cam["baseline_runs"] == [8.0] * 3
     assert "over_baseline" not in r["closed_loop"]["paper_cell_record_python_policy"]
     assert r["settings"]["baseline"] == str(tmp_path / "base")
     text = capsys.readouterr().out
