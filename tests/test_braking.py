@@ -11,14 +11,25 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from safety_sim.braking import (
+    BR_Q,
+    BR_QD,
+    BR_T,
     PANDA_LIMITS,
     JointLimits,
     available_stop_time,
     brake_velocity,
+    eq5_brake_speed,
     joint_stopping_times,
     safe_velocity_bounds,
     stopping_time,
 )
+from safety_sim.plugins import (
+    BRAKING_MODELS,
+    C_DOUBLE_P,
+    StepFunction,
+    python_step_function,
+)
+from safety_sim.setup_ik import HOME_Q_RAD
 
 SETTINGS = settings(max_examples=200, deadline=None)
 N_PANDA = PANDA_LIMITS.n
@@ -383,3 +394,78 @@ def test_q_mid_is_the_middle_of_each_range() -> None:
     assert PANDA_LIMITS.q_min_rad[3] < q_mid[3] < PANDA_LIMITS.q_max_rad[3] < 0.0
     # Joint 6's range [−0.0175, 3.7525] is asymmetric as well.
     assert q_mid[5] == pytest.approx(1.8675, abs=1e-4)
+
+
+# ---------------------------------------------------------------------------------------------
+# 7. The braking-model plug-in (plugins.BRAKING_MODELS) the step calls
+# ---------------------------------------------------------------------------------------------
+
+
+def _call(f: StepFunction, inputs: np.ndarray, n_out: int) -> tuple[int, np.ndarray]:
+    """Call a plug-in as the step does: f(params, state, inputs, out)."""
+    out, inputs = np.zeros(n_out), np.ascontiguousarray(inputs, dtype=float)
+    ptrs = [a.ctypes.data_as(C_DOUBLE_P) for a in (f.params, f.state, inputs, out)]
+    return int(f.pointer(*ptrs)), out
+
+
+def _brake_inputs(t_stop_s, q, qd) -> np.ndarray:
+    n = PANDA_LIMITS.n
+    inputs = np.zeros(3 * n)
+    inputs[BR_T * n : (BR_T + 1) * n] = t_stop_s
+    inputs[BR_Q * n : (BR_Q + 1) * n] = q
+    inputs[BR_QD * n : (BR_QD + 1) * n] = qd
+    return inputs
+
+
+@SETTINGS
+@given(
+    t=st.lists(st.floats(min_value=-0.1, max_value=1.0), min_size=N_PANDA, max_size=N_PANDA),
+    qd=st.lists(st.floats(min_value=-3.0, max_value=3.0), min_size=N_PANDA, max_size=N_PANDA),
+)
+def test_constant_braking_plugin_is_eq5_per_joint(t: list[float], qd: list[float]) -> None:
+    """The ``constant`` model: Eq. (5) of each joint at that joint's t'_stop, whatever q, q̇."""
+    f = BRAKING_MODELS.make("constant", limits=PANDA_LIMITS)
+    assert f.compiled and f.name == "constant"
+    status, out = _call(f, _brake_inputs(t, HOME_Q_RAD, qd), N_PANDA)
+    assert status == 0
+    expected = np.array([brake_velocity(ti, PANDA_LIMITS)[i] for i, ti in enumerate(t)])
+    np.testing.assert_allclose(out, expected, rtol=1e-15, atol=0.0)
+    _, at_rest = _call(f, _brake_inputs(t, np.zeros(N_PANDA), np.zeros(N_PANDA)), N_PANDA)
+    np.testing.assert_array_equal(out, at_rest)
+
+
+def test_eq5_ufunc_keeps_nan_and_clamps() -> None:
+    lim = PANDA_LIMITS
+    args = (lim.t_slope_s[0], lim.qdd_max_rad_s2[0], lim.qd_max_rad_s[0])
+    assert math.isnan(eq5_brake_speed(math.nan, *args))  # NaN is not read as "safe"
+    assert eq5_brake_speed(-1.0, *args) == 0.0
+    assert eq5_brake_speed(math.inf, *args) == lim.qd_max_rad_s[0]
+
+
+def test_a_python_braking_model_runs_through_the_same_convention() -> None:
+    """A plain-Python model (Eq. 5 halved, reading q̇) called as the step calls the compiled
+    one: its ``out`` is what the function wrote, its ``state`` persists across calls."""
+    lim, n = PANDA_LIMITS, PANDA_LIMITS.n
+
+    def halved(params, state, inputs, out):
+        out[:] = 0.5 * brake_velocity(inputs[:n], lim)
+        state[0] += 1.0
+        state[1] = np.max(np.abs(inputs[BR_QD * n : (BR_QD + 1) * n]))
+
+    f = python_step_function(halved, [], [0.0, 0.0], 3 * n, n, "halved")
+    assert not f.compiled and f.name == "halved"
+    t = np.linspace(0.0, 0.3, n)
+    for k in range(3):
+        status, out = _call(f, _brake_inputs(t, HOME_Q_RAD, np.full(n, -0.25)), n)
+        assert status == 0 and f.state[0] == k + 1 and f.state[1] == 0.25
+        np.testing.assert_allclose(out, 0.5 * brake_velocity(t, lim), rtol=1e-15)
+
+
+def test_a_raising_python_braking_model_returns_nonzero_and_keeps_the_error() -> None:
+    def broken(params, state, inputs, out):
+        raise ValueError("no braking data")
+
+    f = python_step_function(broken, [], [], 3 * N_PANDA, N_PANDA, "broken")
+    status, _ = _call(f, _brake_inputs(np.zeros(N_PANDA), HOME_Q_RAD, np.zeros(N_PANDA)), N_PANDA)
+    assert status != 0
+    assert [str(e) for e in f.error] == ["no braking data"]

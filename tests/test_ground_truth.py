@@ -6,15 +6,26 @@ import numpy as np
 import pytest
 
 from safety_sim.ground_truth import (
+    C_MIN,
     CLOSING_M_PER_CALL,
+    FAR_M,
     Capsules,
     ContactMonitor,
     HumanGroundTruth,
+    capped_distance_kernel,
     footprint_distance,
     footprint_outline_xy,
+    note_lower_bound,
 )
 from safety_sim.setup_ik import HOME_Q_RAD
 from safety_sim.workspace import WorkspaceCircle
+from tests.oracles.ground_truth_oracle import (
+    HumanStepOracle,
+    distance_reference,
+    footprint_distance_reference,
+)
+
+DIST_TOL_M = 1e-9  # mj_geomDistance's floats, visited in another order
 
 
 def _dense_footprint(caps, n=400):
@@ -35,6 +46,7 @@ def test_footprint_distance_against_sampling():
         b = a + rng.normal(size=(3, 3)) * 0.4
         caps = Capsules(a, b, rng.uniform(0.03, 0.2, size=3))
         exact = footprint_distance(caps, circle)
+        assert exact == pytest.approx(footprint_distance_reference(caps, circle), abs=1e-12)
         pts = _dense_footprint(caps)
         sampled = np.min(np.linalg.norm(pts - circle.center_xy_m, axis=1)) - circle.radius_m
         assert abs(exact - sampled) < 2e-3 or (exact < 0 and sampled < 0.002)
@@ -48,34 +60,27 @@ def test_outline_hull_contains_footprint():
     assert np.all(hull.find_simplex(_dense_footprint(caps)) >= 0)
 
 
-def _brute(m, d, mon, robot_geoms=None, margins=None):
-    """Every human-robot pair by mj_geomDistance, minus the robot geom's margin."""
-    robot_geoms = mon.robot_geoms if robot_geoms is None else robot_geoms
-    margins = mon.margin_m if margins is None else margins
-    return min(
-        mujoco.mj_geomDistance(m, d, int(h), int(r), 10.0, None) - e
-        for h in mon.human_geoms
-        for r, e in zip(robot_geoms, margins, strict=True)
-    )
-
-
-def test_contact_monitor_matches_brute_force(scene):
+def test_contact_monitor_matches_every_pair(scene):
+    """The monitor's distance (culled, nearest pairs first, early stop) equals the oracle's
+    every pair in index order, with and without the visual margins, capped or not."""
     m, ix = scene.model, scene.index
     d = mujoco.MjData(m)
     mon = ContactMonitor(m, ix.human_geoms, ix.robot_collision_geoms)
     plain = ContactMonitor(m, ix.human_geoms, ix.robot_collision_geoms, visual=False)
     assert len(mon.robot_geoms) == len(ix.robot_collision_geoms)  # every visual mesh covered
     assert 0.006 < mon.margin_m.max() < 0.007 and np.all(mon.margin_m > 0.0)
-    for x in (3.0, 1.0, 0.6, 0.35):
+    assert np.all(plain.margin_m == 0.0)
+    for x in (3.0, 1.0, 0.6, 0.35, 0.1):
         d.mocap_pos[:, 0] = x
         mujoco.mj_kinematics(m, d)
-        brute = _brute(m, d, mon)
-        assert abs(mon.distance(d, 10.0) - brute) < 1e-9
-        assert abs(mon.distance(d, 0.3) - min(brute, 0.3)) < 1e-9
-        raw = _brute(m, d, plain, ix.robot_collision_geoms, np.zeros(len(mon.margin_m)))
-        assert abs(plain.distance(d, 10.0) - raw) < 1e-9
-        assert raw - mon.margin_m.max() - 1e-9 <= brute <= raw
-    assert mon.in_contact(d) == (brute <= 0)
+        every = distance_reference(mon, d)
+        assert mon.distance(d, FAR_M) == pytest.approx(every, abs=DIST_TOL_M)
+        assert mon.distance(d, 0.3) == pytest.approx(min(every, 0.3), abs=DIST_TOL_M)
+        raw = distance_reference(plain, d)
+        assert plain.distance(d, FAR_M) == pytest.approx(raw, abs=DIST_TOL_M)
+        # the margins lower the distance by at most the largest margin, never raise it
+        assert raw - mon.margin_m.max() - 1e-9 <= every <= raw + 1e-12
+    assert every <= 0.0  # the last pose is inside the robot: a contact
 
 
 def test_geoms_no_margin_covers_are_judged_as_they_are(scene):
@@ -96,7 +101,7 @@ def test_geoms_no_margin_covers_are_judged_as_they_are(scene):
     d = mujoco.MjData(m)
     d.mocap_pos[:, 0] = 0.45
     mujoco.mj_kinematics(m, d)
-    assert abs(mon.distance(d, 10.0) - _brute(m, d, mon)) < 1e-9
+    assert mon.distance(d, FAR_M) == pytest.approx(distance_reference(mon, d), abs=DIST_TOL_M)
 
 
 # -- the visual meshes --------------------------------------------------------------------
@@ -264,23 +269,24 @@ def _rot(axis, angle):
 
 def _speeds(motions, radius=0.05, half=0.15, dt=1e-3):
     """(HumanGroundTruth's speed, brute-force fastest surface point, fastest end point) [m/s]
-    for one capsule moving from pose 0 to pose 1 in ``dt``; step and step_reference agree."""
+    for one capsule moving from pose 0 to pose 1 in ``dt``; the kernel and the oracle agree."""
     model = SimpleNamespace(geom_size=np.array([[radius, half, 0.0]]))
     circle = WorkspaceCircle(np.zeros(2), 0.5, 0.0, 0.0)
     truth = HumanGroundTruth(model, np.array([0]), circle, dt_s=dt)
+    oracle = HumanStepOracle(model, np.array([0]), circle, dt_s=dt)
     pts = _surface_points(radius, half)
     tips = np.array([[0.0, 0.0, -half], [0.0, 0.0, half]])
     out = []
     for (x0, r0), (x1, r1) in motions:
         for x, r in ((x0, r0), (x1, r1)):
             data = SimpleNamespace(geom_xpos=np.array([x], float), geom_xmat=r.reshape(1, 9))
-            fast, ref = truth.step(data), truth.step_reference(data)
-            assert fast == ref
+            fast, ref = truth.step(data), oracle.step(data)
+            assert fast == pytest.approx(ref, rel=1e-9, abs=1e-9)
         brute = np.linalg.norm((x1 + pts @ r1.T) - (x0 + pts @ r0.T), axis=1).max() / dt
         ends = np.linalg.norm((x1 + tips @ r1.T) - (x0 + tips @ r0.T), axis=1).max() / dt
         out.append((fast[1], brute, ends))
-        truth._have_prev = False
-        truth._prev_reference = None
+        truth.have_prev[0] = 0.0  # the next motion starts afresh
+        oracle.prev = None
     return out
 
 
@@ -346,24 +352,29 @@ def test_human_speed_of_the_scene_human_swinging_an_arm(scene):
 
 
 def _runner_pattern(m, d, mon, poses, every=20, near=0.05):
-    """The runner's calls per step (capped distance; every ``every`` steps the sampled distance
-    and the lower-bound note); returns (its min_sep, brute force at every step, at samples)."""
+    """The step's ground-truth calls (``step._part_a``): the capped distance every step; every
+    ``every`` steps, when that is not near, the exact distance below the minimum so far and
+    the lower-bound note. Returns (its minimum, the contact state's exact minimum, the oracle's
+    distance at every step, at the samples)."""
+    contact, state = mon.arrays(), np.array([0.0, 0.0, FAR_M])
     min_sep, brute, sampled = np.inf, [], []
     for i, (x, q) in enumerate(poses):
         d.mocap_pos[:, 0], d.qpos[:7] = x, q
         mujoco.mj_kinematics(m, d)
-        d3 = mon.capped_distance(d, near)
+        d3 = capped_distance_kernel(
+            m._address, d._address, d.geom_xpos, d.geom_xmat, contact, state, near
+        )
         if i % every == 0 and d3 >= near:
-            d_far = mon.distance(d, min(min_sep, 10.0))
+            d_far = mon.distance(d, min(min_sep, FAR_M, state[C_MIN]))
             min_sep = min(min_sep, d_far)
-            mon.note_lower_bound(d_far, near)
+            note_lower_bound(state, d_far, near)
         if d3 < near:
             min_sep = min(min_sep, d3)
-        brute.append(_brute(m, d, mon))
-        assert d3 == min(brute[-1], near) or abs(d3 - min(brute[-1], near)) < 1e-9
+        brute.append(distance_reference(mon, d))
+        assert d3 == pytest.approx(min(brute[-1], near), abs=DIST_TOL_M)
         if i % every == 0:
             sampled.append(brute[-1])
-    return min_sep, np.array(brute), np.array(sampled)
+    return min(min_sep, state[C_MIN]), state[C_MIN], np.array(brute), np.array(sampled)
 
 
 def test_min_separation_is_exact_between_samples(scene):
@@ -378,10 +389,10 @@ def test_min_separation_is_exact_between_samples(scene):
     away = np.r_[np.linspace(0.9, 2.5, 250), np.linspace(2.5, 0.9, 250)]
     xs = np.r_[np.full(20, 0.9), dip, 0.9, away, dip]
     assert np.abs(np.diff(xs)).max() <= CLOSING_M_PER_CALL
-    min_sep, brute, sampled = _runner_pattern(m, d, mon, [(x, HOME_Q_RAD) for x in xs])
+    min_sep, exact_min, brute, sampled = _runner_pattern(m, d, mon, [(x, HOME_Q_RAD) for x in xs])
     assert sampled.min() > brute.min() + 0.05  # what sampling alone reported
-    assert abs(min_sep - brute.min()) < 1e-9
-    assert abs(mon.min_distance_m - brute.min()) < 1e-9
+    assert min_sep == pytest.approx(brute.min(), abs=DIST_TOL_M)
+    assert exact_min == pytest.approx(brute.min(), abs=DIST_TOL_M)
 
 
 def test_min_separation_is_exact_while_the_robot_moves(scene):
@@ -395,6 +406,6 @@ def test_min_separation_is_exact_while_the_robot_moves(scene):
         q = np.array(HOME_Q_RAD, dtype=float)
         q[0] = 0.6 * np.sin(2.5 * i * 1e-3)
         poses.append((0.75, q))
-    min_sep, brute, sampled = _runner_pattern(m, d, mon, poses)
-    assert abs(min_sep - brute.min()) < 1e-9
+    min_sep, _, brute, sampled = _runner_pattern(m, d, mon, poses)
+    assert min_sep == pytest.approx(brute.min(), abs=DIST_TOL_M)
     assert sampled.min() >= brute.min()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import numbers
 
 import numpy as np
 import pytest
@@ -22,11 +23,12 @@ def test_warm_up_runs_once_per_configuration(monkeypatch):
     monkeypatch.setattr(runner, "_WARM", set())
     s = _short_camera_run()
     assert runner.warm_up(s) > 0.0
-    assert runner._warm_key(s) in runner._WARM
+    assert len(runner._WARM) == 1
     assert runner.warm_up(s) == 0.0
+    assert runner.warm_up(dataclasses.replace(s, duration_s=0.2)) == 0.0  # same configuration
     other = dataclasses.replace(s, controller=dataclasses.replace(s.controller, mode="none"))
-    assert runner._warm_key(other) != runner._warm_key(s)
-    assert runner.warm_up(other) > 0.0
+    assert runner.warm_up(other) > 0.0  # another policy: other compiled code
+    assert len(runner._WARM) == 2
 
 
 def test_warm_up_does_not_change_the_run(monkeypatch):
@@ -39,10 +41,11 @@ def test_warm_up_does_not_change_the_run(monkeypatch):
         results.append((summary, grab.columns))
     (cold, cold_cols), (warm, warm_cols) = results
     assert cold["warm_up_s"] == 0.0 and warm["warm_up_s"] > 0.0
+    assert set(cold_cols) == set(warm_cols)
     for k in cold_cols:
-        if k != "update_us":
-            assert np.array_equal(cold_cols[k], warm_cols[k], equal_nan=True), k
-    assert _untimed(cold) == _untimed(warm)
+        if k != "update_us":  # wall-clock
+            np.testing.assert_allclose(cold_cols[k], warm_cols[k], rtol=0, atol=1e-12, err_msg=k)
+    _assert_close(_untimed(cold), _untimed(warm))
 
 
 def _untimed(summary: dict) -> dict:
@@ -50,6 +53,22 @@ def _untimed(summary: dict) -> dict:
     out = {k: v for k, v in summary.items() if k not in TIMING | {"controller_update_us"}}
     out["sensing"] = {k: v for k, v in out["sensing"].items() if k != "sensing_cost_ms"}
     return out
+
+
+def _assert_close(a, b, path="summary"):
+    """Equal structure and strings; numbers within 1e-9 (the summary's floats are rounded)."""
+    if isinstance(a, dict):
+        assert set(a) == set(b), path
+        for k in a:
+            _assert_close(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, list):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _assert_close(x, y, f"{path}[{i}]")
+    elif isinstance(a, numbers.Number) and not isinstance(a, bool):
+        assert a == pytest.approx(b, abs=1e-9), path
+    else:
+        assert a == b, path
 
 
 def test_a_failing_warm_up_leaves_the_error_to_the_run(monkeypatch):
@@ -61,6 +80,18 @@ def test_a_failing_warm_up_leaves_the_error_to_the_run(monkeypatch):
     monkeypatch.setattr(runner, "ClosedLoop", broken)
     s = _short_camera_run()
     runner.warm_up(s)
-    assert runner._warm_key(s) not in runner._WARM
+    assert not runner._WARM  # not marked warm: the next run tries again
     with pytest.raises(RuntimeError, match="scene exploded"):
         runner.run_scenario(s)
+
+
+def test_the_summary_says_which_path_each_plugin_ran():
+    s = _short_camera_run(0.1)
+    s = dataclasses.replace(s, sensing=dataclasses.replace(s.sensing, source="ground_truth"))
+    summary = runner.run_scenario(s)
+    assert summary["plugins"] == {
+        "policy": "braking_qp (compiled)",
+        "braking_model": "constant (compiled)",
+        "reference": "packed (compiled)",
+    }
+    assert summary["sim_time_s"] == pytest.approx(0.1)
