@@ -1,154 +1,262 @@
+"""The controller's update (control.controller.control_step) as the step calls it: its
+Jacobian, pose error, velocity bounds, time scaling, regularisation target, the modes (hold,
+no modulation) and the braking-stop fallback when a solve fails."""
+
 import mujoco
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from mink.lie import SO3
-from scipy.optimize import lsq_linear
 
 from safety_sim.braking import PANDA_LIMITS
-from safety_sim.control import (
-    BrakingVelocityLimit,
-    JointPositionLimit,
-    LimitContext,
-    MaxVelocityLimit,
-    PiqpBoxSolver,
-    PoseTask,
-    VelocityQpController,
-    build_qp,
+from safety_sim.control import kernels as kn
+from safety_sim.control.controller import (
+    N_REF_OUT,
+    REF_NOMINAL,
+    REF_POS,
+    REF_TWIST,
+    QpController,
+    TaskGains,
+    control_step,
 )
-from safety_sim.control.controller import time_scaling
-from safety_sim.control.limits import intersect
-from safety_sim.control.qp import QpSolution
-from safety_sim.control.task import pose_error
+from safety_sim.scene import EE_SITE
 from safety_sim.setup_ik import HOME_Q_RAD, site_rotation
-from safety_sim.trajectory import ShuttleTrajectory, TimeScaledReference
+from safety_sim.trajectory import (
+    REFERENCES,
+    STATE_PROGRESS,
+    STATE_TAU,
+    ShuttleParams,
+    ShuttleTrajectory,
+)
 
 LIM = PANDA_LIMITS
+DT = 0.001
 
 
-def _data_at(scene, q):
-    d = mujoco.MjData(scene.model)
-    d.qpos[:] = q
-    mujoco.mj_kinematics(scene.model, d)
-    mujoco.mj_comPos(scene.model, d)
-    return d
+class Update:
+    """control_step on its own MjData, with the shuttle reference; ``__call__`` is one update
+    at (q, q̇, |q̇_brake|) returning (command, lower, upper, α, tracking error, fallback, rank)."""
+
+    def __init__(self, scene, **controller) -> None:
+        self.m, ix = scene.model, scene.index
+        self.qpos_adr, self.dof_adr = ix.robot_qpos_adr, ix.robot_dof_adr
+        self.d = mujoco.MjData(self.m)
+        rot = site_rotation(self.m, EE_SITE, HOME_Q_RAD)
+        p = ShuttleParams()
+        self.traj = ShuttleTrajectory(p.start_m, p.length_m, rot)
+        self.task = REFERENCES.make("shuttle", p, rot=rot)
+        self.ctl = QpController(self.m, ix.ee_site, self.dof_adr, LIM, **controller)
+        self.ctrl = self.ctl.arrays(self.d)
+        f = self.task.function
+        self.ref = (f.pointer, f.params, f.state)
+        self.ref_io = np.zeros(2 + N_REF_OUT)
+        self.seek(0.0)
+        self.last_cmd = np.zeros(7)
+        self.clock = np.zeros(2, dtype=np.int64)
+
+    def seek(self, tau: float) -> None:
+        """The reference at τ (its state, and its nominal twist there in ref_io)."""
+        s = self.traj.sample(tau)
+        self.task.function.state[STATE_TAU], self.task.function.state[2:5] = tau, s.pos_m
+        self.ref_io[2 + REF_NOMINAL :] = s.twist
+
+    def set_q(self, q) -> None:
+        self.d.qpos[self.qpos_adr] = q
+        mujoco.mj_kinematics(self.m, self.d)
+        mujoco.mj_comPos(self.m, self.d)
+
+    def __call__(self, q, bound, qd=None, have=True):
+        self.set_q(q)
+        qd = np.zeros(7) if qd is None else qd
+        out = control_step(
+            self.m._address, self.d._address, DT, self.ctrl, self.ref, self.ref_io,
+            np.ascontiguousarray(self.task.quat_wxyz), q, qd, np.asarray(bound, float), have,
+            self.last_cmd, self.clock,
+        )  # fmt: skip
+        assert out[-1] == 0  # the reference plug-in's status
+        return out[:7]
+
+
+@pytest.fixture(scope="module")
+def update(scene):
+    return Update(scene)
 
 
 def test_pose_error_recovers_small_rotations_and_offsets():
+    """Eq. (7)'s error: p_d − p and the world-frame rotation vector w with R_d = exp(w) R."""
     rng = np.random.default_rng(0)
-    for _ in range(20):
+    out, mat = np.zeros(3), np.zeros(9)
+    for _ in range(50):
         r = SO3.exp(rng.normal(size=3))
         w = rng.normal(size=3) * 0.3
         des = SO3.exp(w) @ r
-        dp = rng.normal(size=3)
-        err = pose_error(np.zeros(3) + dp, des, np.zeros(3), r.wxyz)
-        np.testing.assert_allclose(err[:3], dp)
-        np.testing.assert_allclose(err[3:], w, atol=1e-9)
+        mujoco.mju_quat2Mat(mat, r.wxyz)
+        kn.rotation_error(mat, des.wxyz, out)
+        np.testing.assert_allclose(out, w, atol=1e-9)
+        kn.rotation_error(mat, r.wxyz, out)  # no rotation: no error
+        np.testing.assert_allclose(out, 0.0, atol=1e-12)
 
 
-def test_jacobian_matches_finite_differences(scene):
-    ix = scene.index
-    task = PoseTask(scene.model, ix.ee_site, ix.robot_dof_adr)
+def test_jacobian_matches_finite_differences(update):
+    """The Jacobian the update uses (QpController.JJ rows 0-5) is d(site pose)/dq."""
     rng = np.random.default_rng(1)
+
+    def pose(q):
+        update.set_q(q)
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, update.d.site_xmat[update.ctl.site_id])
+        return update.d.site_xpos[update.ctl.site_id].copy(), SO3(wxyz=quat)
+
     for _ in range(3):
         q = HOME_Q_RAD + rng.normal(size=7) * 0.3
-        pos, quat, jac = task.read(_data_at(scene, q))
-        jac = jac.copy()
+        update(q, np.full(7, 1.0))
+        jac = update.ctl.JJ[:6].copy()
+        np.testing.assert_allclose(update.ctl.JJ[6:], jac.T @ jac, atol=1e-12)
+        pos, rot = pose(q)
         eps = 1e-6
         for j in range(7):
             dq = np.zeros(7)
             dq[j] = eps
-            pos2, quat2, _ = task.read(_data_at(scene, q + dq))
+            pos2, rot2 = pose(q + dq)
             np.testing.assert_allclose((pos2 - pos) / eps, jac[:3, j], atol=1e-5)
-            rot = SO3(wxyz=quat2).lminus(SO3(wxyz=quat)) / eps
-            np.testing.assert_allclose(rot, jac[3:, j], atol=1e-5)
-
-
-def test_qp_matches_box_least_squares_reference():
-    rng = np.random.default_rng(2)
-    solver = PiqpBoxSolver(7)
-    for _ in range(30):
-        J = rng.normal(size=(6, 7))
-        v = rng.normal(size=6)
-        qd_reg = rng.normal(size=7)
-        b = rng.uniform(0.05, 1.5, size=7)
-        qp = build_qp(J, v, qd_reg, 1e-7, -b, b)
-        sol = solver.solve(qp)
-        assert sol.found
-        A = np.vstack([J, np.sqrt(1e-7) * np.eye(7)])
-        y = np.concatenate([v, np.sqrt(1e-7) * qd_reg])
-        ref = lsq_linear(A, y, bounds=(-b, b), method="bvls", tol=1e-14).x
-
-        def cost(x, J=J, v=v, qd_reg=qd_reg):
-            return np.sum((v - J @ x) ** 2) + 1e-7 * np.sum((qd_reg - x) ** 2)
-
-        assert cost(sol.x) <= cost(ref) * (1 + 1e-7) + 1e-14
-        assert np.all(np.abs(sol.x) <= b + 1e-9)
-        np.testing.assert_allclose(J @ sol.x, J @ ref, atol=1e-5)
-        np.testing.assert_allclose(sol.x, ref, atol=1e-5)
+            np.testing.assert_allclose(rot2.lminus(rot) / eps, jac[3:, j], atol=1e-5)
 
 
 @settings(max_examples=100, deadline=None)
-@given(st.lists(st.floats(-4, 4), min_size=7, max_size=7))
-def test_limits_always_contain_zero_and_stop_at_position_limits(q):
-    q = np.array(q)
-    ctx = LimitContext(q, np.zeros(7), np.full(7, 0.5), 0.001)
-    lo, hi = intersect(
-        [MaxVelocityLimit(LIM), JointPositionLimit(LIM), BrakingVelocityLimit()], ctx, 7
-    )
+@given(
+    st.lists(st.floats(-4, 4), min_size=7, max_size=7),
+    st.lists(st.floats(0, 3), min_size=7, max_size=7),
+)
+def test_bounds_contain_zero_and_stop_at_position_limits(update, q, brake):
+    """Eq. (10)'s box: Table I's q̇_max ∩ the joint-position look-ahead ∩ |q̇_brake| always
+    contains 0 (stopping is allowed), is closed toward a limit within the margin, and never
+    exceeds |q̇_brake| or q̇_max."""
+    q, brake = np.array(q), np.array(brake)
+    cmd, lo, hi, _, _, _, _ = update(q, brake)
     assert np.all(lo <= 0) and np.all(hi >= 0)
     past_hi = q >= LIM.q_max_rad - 0.02
     past_lo = q <= LIM.q_min_rad + 0.02
     assert np.all(hi[past_hi] == 0) and np.all(lo[past_lo] == 0)
-    assert np.all(hi <= 0.5) and np.all(lo >= -0.5)
+    assert np.all(hi <= np.minimum(brake, LIM.qd_max_rad_s))
+    assert np.all(-lo <= np.minimum(brake, LIM.qd_max_rad_s))
+    # the look-ahead: the speed toward a limit reaches it in no less than 50 ms
+    gap_hi = np.maximum(LIM.q_max_rad - 0.02 - q, 0)
+    assert np.all(hi <= gap_hi / 0.05 + 1e-12)
+    # the command (the QP's answer, or the braking stop: mju_boxQP fails on bounds ~1e-246)
+    # stays in the box
+    assert np.all(cmd >= lo) and np.all(cmd <= hi)
 
 
-def test_time_scaling_limits():
-    J = np.random.default_rng(3).normal(size=(6, 7))
-    twist = np.array([0, 0.6, 0, 0, 0, 0.0])
-    assert time_scaling(J, twist, np.full(7, 10.0)) == 1.0
-    assert time_scaling(J, twist, np.zeros(7)) == 0.0
-    assert 0 < time_scaling(J, twist, np.full(7, 0.01)) < 1
-    assert time_scaling(J, np.zeros(6), np.zeros(7)) == 1.0
+def test_time_scaling_slows_and_holds_the_reference(update):
+    """α: 1 with slack bounds, 0 with zero bounds, in between with tight ones, 1 while the
+    reference is at rest; the reference advances by α·Δt and its twist is scaled by α."""
+    q = HOME_Q_RAD
+    tau = 0.9  # cruising: the nominal twist is 0.6 m/s along Y
+    for bound, expect in ((np.full(7, 10.0), 1.0), (np.zeros(7), 0.0)):
+        update.seek(tau)
+        alpha = update(q, bound)[3]
+        assert alpha == expect
+        assert update.task.function.state[STATE_TAU] == pytest.approx(tau + expect * DT)
+    update.seek(tau)
+    nominal = update.ref_io[2 + REF_NOMINAL :].copy()
+    alpha = update(q, np.full(7, 0.01))[3]
+    assert 0 < alpha < 1
+    assert update.task.function.state[STATE_TAU] == pytest.approx(tau + alpha * DT, abs=1e-15)
+    twist = update.ref_io[2 + REF_TWIST : 2 + REF_NOMINAL]
+    np.testing.assert_allclose(twist, alpha * update.ref_io[2 + REF_NOMINAL :], rtol=1e-15)
+    np.testing.assert_allclose(update.ref_io[2 + REF_NOMINAL :], nominal, atol=1e-12)
+    update.seek(0.0)  # at rest at the start: nothing to slow
+    assert update(q, np.zeros(7))[3] == 1.0
 
 
-def _controller(scene):
-    ix = scene.index
-    rot = site_rotation(scene.model, "panda/ee_site", HOME_Q_RAD)
-    ref = TimeScaledReference(ShuttleTrajectory((0.45, -0.35, 0.4), 0.7, rot))
-    limits = [MaxVelocityLimit(LIM), JointPositionLimit(LIM), BrakingVelocityLimit()]
-    return VelocityQpController(scene.model, ix.ee_site, ix.robot_dof_adr, ref, LIM, limits)
+def test_modes_hold_and_full_speed(scene):
+    """No frame yet (``have`` False): the reference holds whatever the bounds; without the
+    modulation the reference runs at full speed however tight the bounds."""
+    u = Update(scene)
+    u.seek(0.9)
+    progress = u.task.function.state[STATE_PROGRESS]
+    cmd, _, _, alpha, _, fallback, _ = u(HOME_Q_RAD, np.full(7, 10.0), have=False)
+    assert alpha == 0.0 and not fallback
+    assert u.task.function.state[STATE_TAU] == 0.9
+    assert u.task.function.state[STATE_PROGRESS] == progress
+    assert not np.any(u.ref_io[2 + REF_TWIST : 2 + REF_NOMINAL])
+    fixed = Update(scene, modulate=False)
+    fixed.seek(0.9)
+    cmd, _, _, alpha, _, _, _ = fixed(HOME_Q_RAD, np.full(7, 0.01))
+    assert alpha == 1.0 and np.all(np.abs(cmd) <= 0.01)
+    assert fixed.task.function.state[STATE_TAU] == pytest.approx(0.9 + DT)
 
 
-def test_regularisation_target_is_the_middle_of_the_range(scene):
-    c = _controller(scene)
-    assert np.all(c.q_reg_rad > LIM.q_min_rad) and np.all(c.q_reg_rad < LIM.q_max_rad)
-    assert c.q_reg_rad[3] == pytest.approx((-3.0718 - 0.0698) / 2)
+def test_regularisation_target_is_the_middle_of_the_range(update):
+    """Eq. (9)'s q_reg: the paper's (q_max − q_min)/2 is half the range's width (for joint 4
+    outside the range); the controller pulls toward the middle."""
+    K = update.ctl.K
+    q_reg = K[kn.KP_REG_Q_REG] / K[kn.KP_REG]
+    assert np.all(q_reg > LIM.q_min_rad) and np.all(q_reg < LIM.q_max_rad)
+    assert q_reg[3] == pytest.approx((-3.0718 - 0.0698) / 2)
 
 
-def test_controller_respects_braking_bound(scene):
-    c = _controller(scene)
-    d = _data_at(scene, HOME_Q_RAD)
+def test_controller_respects_braking_bound_and_reports(update):
+    update.seek(0.9)
+    update.last_cmd[:] = 0.0
     bound = np.full(7, 0.05)
-    out = c.update(d, HOME_Q_RAD, np.zeros(7), bound, 0.001)
-    assert not out.fallback
-    assert np.all(np.abs(out.qd_cmd_rad_s) <= bound + 1e-12)
+    cmd, lo, hi, alpha, err_m, fallback, rank = update(HOME_Q_RAD, bound)
+    assert not fallback and rank >= 0
+    assert np.all(np.abs(cmd) <= bound + 1e-12)
+    assert np.any(np.abs(cmd) > 0.01)  # it moves (toward the reference, 0.2 m away)
+    np.testing.assert_array_equal(update.last_cmd, cmd)  # kept for the next update
+    pos_des = update.ref_io[2 + REF_POS : 2 + REF_TWIST]
+    pos = update.d.site_xpos[update.ctl.site_id]
+    assert err_m == pytest.approx(np.linalg.norm(pos_des - pos), rel=1e-12)
+    assert update.ctl.W[kn.NORMS, kn.TRACKING_ERROR] == err_m
 
 
-@pytest.mark.parametrize("bad", ["not_found", "nan", "out_of_bounds"])
-def test_solver_failure_commands_a_braking_stop(scene, monkeypatch, bad):
-    c = _controller(scene)
-    d = _data_at(scene, HOME_Q_RAD)
-    c.last_cmd_rad_s = np.array([0.5, -0.5, 0.2, 0.0, 0.1, -0.1, 1.0])
-    x = {"not_found": np.zeros(7), "nan": np.full(7, np.nan), "out_of_bounds": np.full(7, 5.0)}[bad]
-    monkeypatch.setattr(
-        c.solver, "solve", lambda qp: QpSolution(bad != "not_found", x, 0.0, "test")
-    )
-    out = c.update(d, HOME_Q_RAD, np.zeros(7), np.full(7, 2.0), 0.001)
-    assert out.fallback and c.fallbacks == 1
-    assert np.all(np.isfinite(out.qd_cmd_rad_s))
-    expected = np.sign([0.5, -0.5, 0.2, 0, 0.1, -0.1, 1.0]) * np.maximum(
-        np.abs([0.5, -0.5, 0.2, 0, 0.1, -0.1, 1.0]) - LIM.qdd_max_rad_s2 * 0.001, 0
-    )
-    np.testing.assert_allclose(out.qd_cmd_rad_s, expected)
+LAST = np.array([0.5, -0.5, 0.2, 0.0, 0.1, -0.1, 1.0])
+
+
+def _braking_stop(last, lo, hi):
+    stop = np.sign(last) * np.maximum(np.abs(last) - LIM.qdd_max_rad_s2 * DT, 0.0)
+    lo = np.where(np.isnan(lo), -np.inf, np.minimum(lo, 0.0))
+    hi = np.where(np.isnan(hi), np.inf, np.maximum(hi, 0.0))
+    return np.clip(stop, lo, hi)
+
+
+@pytest.mark.parametrize("bad", ["solver_failure", "nan_bound"])
+def test_a_failed_solve_commands_the_braking_stop(scene, bad):
+    """When mju_boxQP fails (here: an indefinite Hessian, ω_reg < 0) or the problem holds a
+    NaN (a NaN |q̇_brake|), the update sends each joint's maximum-deceleration stop from the
+    last command, within the bounds widened to contain 0 (a NaN bound constrains nothing)."""
+    gains = TaskGains(w_reg=-1.0) if bad == "solver_failure" else TaskGains()
+    u = Update(scene, gains=gains)
+    u.seek(0.9)
+    u.last_cmd[:] = LAST
+    bound = np.full(7, 2.0)
+    if bad == "nan_bound":
+        bound[3] = np.nan
+    cmd, lo, hi, alpha, _, fallback, rank = u(HOME_Q_RAD, bound)
+    assert fallback and rank == -1
+    if bad == "nan_bound":
+        assert alpha == 0.0 and np.isnan(lo[3]) and np.isnan(hi[3])  # the reference holds
+    assert np.all(np.isfinite(cmd))
+    np.testing.assert_allclose(cmd, _braking_stop(LAST, lo, hi), atol=1e-15)
+    # the bounds (2 rad/s) do not clip it: every joint slowed by exactly q̈_max·Δt
+    np.testing.assert_allclose(np.sign(cmd), np.sign(LAST))
+    np.testing.assert_allclose(np.abs(cmd), np.abs(LAST) - LIM.qdd_max_rad_s2 * DT * (LAST != 0))
+    np.testing.assert_array_equal(u.last_cmd, cmd)
+    for _ in range(200):  # failing on, it brakes to a standstill and stays there
+        cmd = u(HOME_Q_RAD, bound)[0]
+    assert not np.any(cmd)
+
+
+def test_the_braking_stop_stays_inside_tight_bounds(scene):
+    """A fallback never leaves the (widened) box: with |q̇_brake| below the stop's speed the
+    command is clipped to it."""
+    u = Update(scene, gains=TaskGains(w_reg=-1.0))
+    u.seek(0.9)
+    u.last_cmd[:] = LAST
+    bound = np.full(7, 0.05)
+    cmd, lo, hi, _, _, fallback, _ = u(HOME_Q_RAD, bound)
+    assert fallback
+    assert np.all(np.abs(cmd) <= 0.05 + 1e-15)
+    np.testing.assert_allclose(cmd, _braking_stop(LAST, lo, hi), atol=1e-15)

@@ -1,8 +1,9 @@
-"""The compiled reference (trajectory.sample_into / advance_into) against the Python one: every
-float the same, bit for bit (signed zeros included), over long time-scaled runs."""
+"""The compiled reference (trajectory.sample_into / advance_into) against the trapezoidal
+profile written out below in plain Python from its definition (rest-to-rest, accelerate at
+a_max to v_max, cruise, brake at a_max; the shuttle there and back, the waypoint cycle segment
+by segment with a dwell at each point), within rounding."""
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -10,295 +11,238 @@ from mink.lie import SO3
 from numba import njit
 
 from safety_sim.trajectory import (
+    PACKED_LAYOUT,
     ShuttleTrajectory,
-    TimeScaledReference,
     WaypointTrajectory,
     advance_into,
-    packed_reference,
     sample_into,
 )
 
 ROT = SO3.from_rpy_radians(0.3, -0.2, 1.1)
 PICK = ((0.45, -0.3, 0.25), (0.55, 0.25, 0.45), (0.35, 0.1, 0.2), (0.5, 0.0, 0.6))
+POS_TOL_M, SPEED_TOL_M_S = 1e-12, 1e-11
 
 
-def _waypoints_with_rest_segment() -> WaypointTrajectory:
-    """A cycle whose second segment has zero length. As a Python object it cannot be sampled
-    (the zero-length profile's duration divides 0 by 0: see test_zero_length_raises_as_python),
-    so its profile is given the duration 0 a valid one would have, to reach sample()'s at-rest
-    branch (return p0, zero twist) in both implementations."""
-    pts = (PICK[0], PICK[1], PICK[1], PICK[2])
-    traj = WaypointTrajectory(pts, ROT, dwell_s=0.2)
-    traj._segments[1][2].__dict__["duration_s"] = 0.0
-    return traj
+# --- The oracle --------------------------------------------------------------------------------
 
 
-def _trajectories() -> dict[str, ShuttleTrajectory | WaypointTrajectory]:
-    return {
-        "shuttle": ShuttleTrajectory((0.45, -0.35, 0.4), 0.7, ROT),
-        "shuttle_neg_dwell": ShuttleTrajectory((0.45, 0.35, 0.4), -0.7, ROT, dwell_s=0.25),
-        "shuttle_triangular": ShuttleTrajectory((0, -0.1, 1), 0.2, ROT, 0.6, 0.8, 0.1),
-        "shuttle_neg_triangular": ShuttleTrajectory((0.3, 0.1, 0.5), -0.13, ROT, 0.35, 1.7),
-        "waypoints": WaypointTrajectory(PICK, ROT),
-        "waypoints_no_dwell": WaypointTrajectory(PICK[:3], ROT, 0.45, 1.3, 0.0),
-        "waypoints_two": WaypointTrajectory(PICK[:2], ROT, dwell_s=0.05),
-        "waypoints_rest_segment": _waypoints_with_rest_segment(),
-    }
+def trapezoid(length_m: float, v_max: float, a_max: float, t_s: float) -> tuple[float, float]:
+    """(distance [m], speed [m/s]) at ``t_s`` along a rest-to-rest profile over ``length_m``,
+    held at its ends outside [0, duration]."""
+    t_acc = min(v_max / a_max, math.sqrt(length_m / a_max))  # triangular when short
+    v_top = a_max * t_acc
+    d_acc = 0.5 * a_max * t_acc**2  # covered while accelerating (and again while braking)
+    t_cruise = (length_m - 2 * d_acc) / v_top
+    total = 2 * t_acc + t_cruise
+    t = min(max(t_s, 0.0), total)
+    if t <= t_acc:
+        return 0.5 * a_max * t * t, a_max * t
+    if t <= t_acc + t_cruise:
+        return d_acc + v_top * (t - t_acc), v_top
+    left = total - t  # braking: the acceleration phase mirrored in time
+    return length_m - 0.5 * a_max * left * left, a_max * left
 
 
-TRAJ = _trajectories()
+def duration(length_m: float, v_max: float, a_max: float) -> float:
+    """The profile's duration [s]: accelerate, cruise, brake."""
+    t_acc = min(v_max / a_max, math.sqrt(length_m / a_max))
+    return 2 * t_acc + (length_m - a_max * t_acc**2) / (a_max * t_acc)
 
 
-def _bits(a) -> np.ndarray:
-    return np.asarray(a, dtype=np.float64).view(np.uint64)
-
-
-def _same(a, b) -> bool:
-    """Bit-for-bit equality (tells -0.0 from 0.0)."""
-    return np.array_equal(_bits(a), _bits(b))
-
-
-def _boundary_taus(traj) -> np.ndarray:
-    """τ at and one ulp around every phase change (acceleration end, deceleration start, arrival,
-    dwell end) over several periods, both signs, plus random τ."""
-    packed = traj.packed()
-    period = packed[1]
-    starts, t0 = [], 0.0
-    if packed[0] == 1:
-        prof = packed[11:16]
-        seg = packed[6]
-        for half in (0.0, seg):
-            ta, T = prof[2], prof[4]
-            starts += [half, half + ta, half + T - ta, half + T]
+def shuttle_oracle(traj: ShuttleTrajectory, tau_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Position, twist of the shuttle: there along ±Y, dwell, back, dwell, repeated."""
+    L, v, a = abs(traj.length_m), traj.v_max_m_s, traj.a_max_m_s2
+    leg = duration(L, v, a) + traj.dwell_s
+    t = tau_s - 2 * leg * math.floor(tau_s / (2 * leg))
+    sign = 1.0 if traj.length_m >= 0 else -1.0
+    pos, twist = np.array(traj.start_m, float), np.zeros(6)
+    if t < leg:
+        s, speed = trapezoid(L, v, a, t)
+        pos[1] += sign * s
+        twist[1] = sign * speed
     else:
-        for k in range(int(packed[6])):
-            j = 7 + 15 * k
-            ta, T = packed[j + 3], packed[j + 5]
-            starts += [t0, t0 + ta, t0 + T - ta, t0 + T]
-            t0 += packed[j]
+        s, speed = trapezoid(L, v, a, t - leg)
+        pos[1] += sign * (L - s)
+        twist[1] = -sign * speed
+    return pos, twist
+
+
+def waypoint_oracle(traj: WaypointTrajectory, tau_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Position, twist of the waypoint cycle: each segment a profile, then a dwell."""
+    pts = [np.array(p, float) for p in traj.waypoints_m]
+    v, a = traj.v_max_m_s, traj.a_max_m_s2
+    legs = []
+    for k, p0 in enumerate(pts):
+        p1 = pts[(k + 1) % len(pts)]
+        length = float(np.linalg.norm(p1 - p0))
+        legs.append((p0, p1, length, duration(length, v, a) + traj.dwell_s))
+    period = sum(leg[3] for leg in legs)
+    t = tau_s - period * math.floor(tau_s / period)
+    for k, (p0, p1, length, leg) in enumerate(legs):
+        if t < leg or k == len(legs) - 1:
+            s, speed = trapezoid(length, v, a, t)
+            direction = (p1 - p0) / length
+            return p0 + direction * s, np.concatenate([direction * speed, np.zeros(3)])
+        t -= leg
+    raise AssertionError("unreachable")
+
+
+def oracle(traj, tau_s: float) -> tuple[np.ndarray, np.ndarray]:
+    f = shuttle_oracle if isinstance(traj, ShuttleTrajectory) else waypoint_oracle
+    return f(traj, tau_s)
+
+
+# --- The cases ---------------------------------------------------------------------------------
+
+TRAJ = {
+    "shuttle": ShuttleTrajectory((0.45, -0.35, 0.4), 0.7, ROT),
+    "shuttle_neg_dwell": ShuttleTrajectory((0.45, 0.35, 0.4), -0.7, ROT, dwell_s=0.25),
+    "shuttle_triangular": ShuttleTrajectory((0, -0.1, 1), 0.2, ROT, 0.6, 0.8, 0.1),
+    "shuttle_neg_triangular": ShuttleTrajectory((0.3, 0.1, 0.5), -0.13, ROT, 0.35, 1.7),
+    "waypoints": WaypointTrajectory(PICK, ROT),
+    "waypoints_no_dwell": WaypointTrajectory(PICK[:3], ROT, 0.45, 1.3, 0.0),
+    "waypoints_two": WaypointTrajectory(PICK[:2], ROT, dwell_s=0.05),
+}
+
+
+def _phase_taus(traj) -> np.ndarray:
+    """τ at and just around every phase change (end of acceleration, start of braking,
+    arrival, end of dwell) over several periods, negative τ included, plus random τ."""
+    v, a = traj.v_max_m_s, traj.a_max_m_s2
+    if isinstance(traj, ShuttleTrajectory):
+        L = abs(traj.length_m)
+        lengths = [L, L]
+    else:
+        pts = traj.waypoints_m
+        lengths = [math.dist(p, pts[(k + 1) % len(pts)]) for k, p in enumerate(pts)]
+    starts, t0 = [], 0.0
+    for length in lengths:
+        ta, T = min(v / a, math.sqrt(length / a)), duration(length, v, a)
+        starts += [t0, t0 + ta, t0 + T - ta, t0 + T]
+        t0 += T + traj.dwell_s
+    period = t0
+    assert period == pytest.approx(traj.period_s, rel=1e-14)
     base = np.array(starts)
-    taus = np.concatenate([base + m * period for m in (-2, -1, 0, 1, 2, 7)] + [[period * 3]])
-    taus = np.concatenate([taus, np.nextafter(taus, np.inf), np.nextafter(taus, -np.inf)])
+    taus = np.concatenate([base + m * period for m in (-2, -1, 0, 1, 2, 7)])
+    taus = np.concatenate([taus, taus + 1e-9, taus - 1e-9])
     rng = np.random.default_rng(7)
-    return np.concatenate([taus, rng.uniform(-3 * period, 5 * period, 3000), [0.0, -0.0]])
-
-
-@njit(cache=True)
-def _mod(x, y):
-    return x % y
-
-
-def test_numba_float_mod_is_pythons():
-    rng = np.random.default_rng(1)
-    ys = [5.287330834, 2.0, 0.1, 3.0]
-    xs = [0.0, -0.0, 1e-300, -1e-300, 5e-324, -5e-324, 1e300, -1e300, math.inf, -math.inf]
-    xs += [math.nan, *rng.uniform(-50, 50, 2000), *np.arange(-20, 20) * 0.1]
-    for y in ys:
-        xs_y = [*xs, *(k * y for k in range(-4, 5)), *(math.nextafter(k * y, 0) for k in (-3, 3))]
-        for x in xs_y:
-            x = float(x)
-            with np.errstate(invalid="ignore"):  # inf % y
-                py, nb, npy = x % y, _mod(x, y), np.float64(x) % np.float64(y)
-            assert _same(py, nb) or (math.isnan(py) and math.isnan(nb)), (x, y)
-            assert _same(py, npy) or (math.isnan(py) and math.isnan(npy)), (x, y)
+    return np.concatenate([taus, rng.uniform(-3 * period, 5 * period, 2000), [0.0, -0.0]])
 
 
 @pytest.mark.parametrize("name", list(TRAJ))
-def test_sample_into_is_sample_bit_for_bit(name):
+def test_sample_into_is_the_trapezoid(name):
     traj = TRAJ[name]
     packed = traj.packed()
-    pos, twist = np.empty(3), np.empty(6)
-    for tau in _boundary_taus(traj):
-        ref = traj.sample(float(tau))
-        sample_into(packed, float(tau), pos, twist)
-        assert _same(pos, ref.pos_m) and _same(twist, ref.twist), (name, tau)
-    ref = traj.sample(math.nan)
-    sample_into(packed, math.nan, pos, twist)
-    assert np.array_equal(pos, ref.pos_m, equal_nan=True)
-    assert np.array_equal(twist, ref.twist, equal_nan=True)
+    taus = _phase_taus(traj).tolist()
+    pos, twist = np.empty((len(taus), 3)), np.empty((len(taus), 6))
+    for k, tau in enumerate(taus):
+        sample_into(packed, tau, pos[k], twist[k])
+    expected = [oracle(traj, tau) for tau in taus]
+    np.testing.assert_allclose(pos, [e[0] for e in expected], rtol=0, atol=POS_TOL_M)
+    np.testing.assert_allclose(twist, [e[1] for e in expected], rtol=0, atol=SPEED_TOL_M_S)
+    for k in range(0, len(taus), 50):  # the Python entry point is the same kernel
+        r = traj.sample(taus[k])
+        np.testing.assert_array_equal(r.pos_m, pos[k])
+        np.testing.assert_array_equal(r.twist, twist[k])
+
+
+def test_a_nan_time_gives_no_valid_pose():
+    for traj in (TRAJ["shuttle"], TRAJ["waypoints"]):
+        pos, twist = np.empty(3), np.empty(6)
+        sample_into(traj.packed(), math.nan, pos, twist)
+        assert np.isnan(pos).any() and np.isnan(twist).any()
 
 
 @njit(cache=True)
-def _run_chunk(packed, state, alphas, dt_s, pos, twist, states):
-    """What a compiled control loop does: many advance_into calls without returning."""
-    nominal = np.empty(6)
+def _run_chunk(packed, state, alphas, dt_s, pos, twist, nominal, states):
+    """What the compiled step does: many advance_into calls without returning to Python."""
     for k in range(alphas.shape[0]):
-        advance_into(packed, state, alphas[k], dt_s, pos[k], twist[k], nominal)
+        advance_into(packed, state, alphas[k], dt_s, pos[k], twist[k], nominal[k])
         states[k] = state
 
 
 def _alphas(n: int, seed: int) -> np.ndarray:
+    """Random α in [0, 1] with runs at full speed and at rest."""
     rng = np.random.default_rng(seed)
     alphas = rng.random(n)
     pick = rng.random(n)
     alphas[pick < 0.2] = 0.0
     alphas[pick > 0.8] = 1.0
-    alphas[: n // 20] = 1.0  # a stretch at full speed, one at rest
+    alphas[: n // 20] = 1.0
     alphas[n // 20 : n // 10] = 0.0
     return alphas
 
 
-def _python_run(traj, alphas, dt_s):
-    ref = TimeScaledReference(traj)
-    n = len(alphas)
-    pos, twist, states = np.empty((n, 3)), np.empty((n, 6)), np.empty((n, 5))
-    peeks = np.empty((n, 6))
-    for k, a in enumerate(alphas.tolist()):
-        r = ref.advance(a, dt_s)
-        pos[k], twist[k] = r.pos_m, r.twist
-        states[k] = (ref.tau_s, ref.path_progress_m, *ref._last_pos_m)
-        peeks[k] = ref.peek().twist
-    return ref, pos, twist, states, peeks
-
-
 @pytest.mark.parametrize("name", list(TRAJ))
-def test_advance_into_is_advance_bit_for_bit(name):
+def test_advance_into_moves_tau_by_alpha_dt_and_sums_the_path(name):
+    """τ grows by α·Δt; the position and the nominal twist are the trajectory's at τ, the
+    twist is α times the nominal one; the progress is the sum of the steps' lengths. Over about
+    3.5 periods of random α (the rounding of τ and the sum stay within tolerances)."""
     traj = TRAJ[name]
-    dt_s = 0.001 if name == "shuttle" else 0.004
-    n = int(3.5 * traj.period_s / dt_s / 0.5)  # α averages ~0.5: about 3.5 periods
+    dt_s = 0.004
+    n = int(3.5 * traj.period_s / dt_s / 0.5)  # α averages ~0.5
     alphas = _alphas(n, seed=len(name))
-    ref, pos, twist, states, peeks = _python_run(traj, alphas, dt_s)
-    assert ref.tau_s > 3 * traj.period_s
+    packed = traj.packed()
+    p0, _ = oracle(traj, 0.0)
+    state = np.array([0.0, 0.0, *p0])
+    pos, twist, nominal = np.empty((n, 3)), np.empty((n, 6)), np.empty((n, 6))
+    states = np.empty((n, 5))
+    _run_chunk(packed, state, alphas, dt_s, pos, twist, nominal, states)
 
-    packed = packed_reference(TimeScaledReference(traj))
-    state = TimeScaledReference(traj).state_array()
-    kpos, ktwist, kstates = np.empty((n, 3)), np.empty((n, 6)), np.empty((n, 5))
-    _run_chunk(packed, state, alphas, dt_s, kpos, ktwist, kstates)
-    assert _same(kpos, pos) and _same(ktwist, twist) and _same(kstates, states)
+    taus = np.cumsum(alphas * dt_s)
+    assert taus[-1] > 3 * traj.period_s
+    np.testing.assert_allclose(states[:, 0], taus, rtol=1e-12, atol=1e-15)
+    expected = [oracle(traj, float(t)) for t in states[:, 0]]
+    np.testing.assert_allclose(pos, [e[0] for e in expected], rtol=0, atol=POS_TOL_M)
+    np.testing.assert_allclose(nominal, [e[1] for e in expected], rtol=0, atol=SPEED_TOL_M_S)
+    np.testing.assert_allclose(twist, alphas[:, None] * nominal, rtol=1e-15, atol=0)
+    np.testing.assert_array_equal(states[:, 2:], pos)  # the last position, for the next step
+    steps = np.linalg.norm(np.diff(np.vstack([p0, pos]), axis=0), axis=1)
+    np.testing.assert_allclose(states[:, 1], np.cumsum(steps), rtol=1e-12)
+    assert np.all(steps[alphas == 0.0] == 0.0)  # α = 0 holds the reference
 
-    # One call at a time from Python (np.float64 α); the nominal twist is what peek() returns.
-    state = TimeScaledReference(traj).state_array()
-    p, tw, peek_tw = np.empty(3), np.empty(6), np.empty(6)
-    for k in range(0, min(n, 3000)):
-        advance_into(packed, state, alphas[k], dt_s, p, tw, peek_tw)
-        assert _same(p, pos[k]) and _same(tw, twist[k]) and _same(state, states[k])
-        assert _same(peek_tw, peeks[k])
-
-
-def test_chunk_then_python_continues_identically():
-    """advance_into for a chunk, load_state, then Python advance: the same floats as all-Python."""
-    for traj in (TRAJ["shuttle_neg_dwell"], TRAJ["waypoints"]):
-        alphas = _alphas(6000, seed=3)
-        dt_s = 0.002
-        all_python, pos, twist, states, _ = _python_run(traj, alphas, dt_s)
-
-        ref = TimeScaledReference(traj)
-        state = ref.state_array()
-        assert _same(state, [0.0, 0.0, *traj.sample(0.0).pos_m])
-        kpos, ktwist, kstates = np.empty((4000, 3)), np.empty((4000, 6)), np.empty((4000, 5))
-        _run_chunk(ref.trajectory.packed(), state, alphas[:4000], dt_s, kpos, ktwist, kstates)
-        ref.load_state(state)
-        assert _same(ref.state_array(), states[3999])
-        assert _same(ref.peek().pos_m, pos[3999])
-        assert _same(ref.peek().twist, traj.sample(states[3999, 0]).twist)
-        for k in range(4000, 6000):
-            r = ref.advance(float(alphas[k]), dt_s)
-            assert _same(r.pos_m, pos[k]) and _same(r.twist, twist[k])
-        assert _same(ref.state_array(), all_python.state_array())
-
-
-def test_every_used_packed_value_matters():
-    """A packed value off by a relative 1e-12 changes some sample: the kernel reads each value
-    the Python sampler uses (so a wrongly packed one cannot pass the bit-for-bit tests)."""
-    for name in ("shuttle_neg_dwell", "waypoints"):
-        traj = TRAJ[name]
-        packed = traj.packed()
-        taus = _boundary_taus(traj)
-        unused = set(range(2, 6))  # rot: constant, not the sampler's
-        if packed[0] == 2:
-            n = int(packed[6])
-            unused |= {7 + 15 * k + m for k in range(n) for m in range(9, 12)}  # p1
-            unused |= {7 + 15 * (n - 1)}  # the last segment's time: nothing follows it
-            # v_peak of a triangular profile: only its (empty) cruise phase reads it
-            unused |= {
-                7 + 15 * k + 4
-                for k, (_, _, pr) in enumerate(traj._segments)
-                if pr.t_acc_s < pr.v_max_m_s / pr.a_max_m_s2
-            }
-            structural = {0, 6}
-        else:
-            structural = {0}
-        pos, twist = np.empty(3), np.empty(6)
-        for i in sorted(set(range(len(packed))) - unused - structural):
-            bad = packed.copy()
-            bad[i] = packed[i] * (1 + 1e-12) if packed[i] else 1e-12
-            differs = False
-            for tau in taus:
-                ref = traj.sample(float(tau))
-                sample_into(bad, float(tau), pos, twist)
-                if not (_same(pos, ref.pos_m) and _same(twist, ref.twist)):
-                    differs = True
-                    break
-            assert differs, (name, i)
+    # Called one step at a time from Python, it continues where the chunk stopped.
+    p, tw, nom = np.empty(3), np.empty(6), np.empty(6)
+    advance_into(packed, state, 0.5, dt_s, p, tw, nom)
+    ep, etw = oracle(traj, taus[-1] + 0.5 * dt_s)
+    np.testing.assert_allclose(p, ep, atol=POS_TOL_M)
+    np.testing.assert_allclose(nom, etw, atol=SPEED_TOL_M_S)
+    assert state[1] == pytest.approx(states[-1, 1] + np.linalg.norm(p - pos[-1]), rel=1e-15)
 
 
 def test_packed_layout():
-    sh = ShuttleTrajectory((0.45, 0.35, 0.4), -0.7, ROT, dwell_s=0.25)
+    """The layout documented in PACKED_LAYOUT."""
+    assert "shuttle" in PACKED_LAYOUT and "waypoint" in PACKED_LAYOUT
+    sh = TRAJ["shuttle_neg_dwell"]
     p = sh.packed()
     assert p.dtype == np.float64 and p.shape == (16,)
-    assert p[0] == 1 and p[1] == sh.period_s and _same(p[2:6], ROT.wxyz)
-    assert p[6] == sh.profile.duration_s + 0.25 and _same(p[7:10], sh.start_m) and p[10] == -1.0
-    prof = sh.profile
-    assert _same(p[11:16], [0.7, 0.8, prof.t_acc_s, prof.v_peak_m_s, prof.duration_s])
+    assert p[0] == 1 and p[1] == pytest.approx(sh.period_s)
+    np.testing.assert_array_equal(p[2:6], ROT.wxyz)
+    assert p[6] == pytest.approx(duration(0.7, 0.6, 0.8) + 0.25)
+    np.testing.assert_array_equal(p[7:10], sh.start_m)
+    assert p[10] == -1.0
+    np.testing.assert_allclose(p[11:16], [0.7, 0.8, 0.75, 0.6, duration(0.7, 0.6, 0.8)])
     wp = TRAJ["waypoints"]
     p = wp.packed()
     assert p[0] == 2 and p[6] == 4 and p.shape == (7 + 15 * 4,)
-    for k, (p0, p1, prof) in enumerate(wp._segments):
+    for k in range(4):
         seg = p[7 + 15 * k : 7 + 15 * (k + 1)]
-        assert seg[0] == prof.duration_s + wp.dwell_s and seg[1] == prof.length_m
-        assert _same(seg[6:9], p0) and _same(seg[9:12], p1)
-        assert _same(seg[12:15], (p1 - p0) / prof.length_m)
+        p0, p1 = np.array(PICK[k]), np.array(PICK[(k + 1) % 4])
+        length = float(np.linalg.norm(p1 - p0))
+        assert seg[0] == pytest.approx(duration(length, 0.6, 0.8) + wp.dwell_s)
+        assert seg[1] == pytest.approx(length) and seg[2] == 0.8
+        np.testing.assert_array_equal(seg[6:9], p0)
+        np.testing.assert_array_equal(seg[9:12], p1)
+        np.testing.assert_allclose(seg[12:15], (p1 - p0) / length)
 
 
-def test_packed_reference_none_without_compiled_form():
-    class Still:
-        def sample(self, tau_s):
-            return TRAJ["shuttle"].sample(0.0)
-
-    assert packed_reference(TimeScaledReference(Still())) is None
-    assert _same(
-        packed_reference(TimeScaledReference(TRAJ["waypoints"])), TRAJ["waypoints"].packed()
-    )
-
-
-def test_zero_length_raises_as_python():
+def test_zero_length_raises():
+    """A zero-length profile has no duration: packing (and so sampling) refuses it."""
     for traj in (
         ShuttleTrajectory((0.4, 0.0, 0.4), 0.0, ROT, dwell_s=0.3),
         WaypointTrajectory((PICK[0], PICK[0], PICK[1]), ROT),
     ):
         with pytest.raises(ZeroDivisionError):
-            traj.sample(0.1)
-        with pytest.raises(ZeroDivisionError):
             traj.packed()
-
-
-def test_benchmark_advance(capsys):
-    """Printed, not asserted: per-call cost of the Python and the compiled advance."""
-    traj = TRAJ["waypoints"]
-    n = 20000
-    alphas = _alphas(n, seed=5)
-    ref = TimeScaledReference(traj)
-    packed, state = packed_reference(ref), ref.state_array()
-    pos, twist = np.empty(3), np.empty(6)
-    kpos, ktwist, kstates = np.empty((n, 3)), np.empty((n, 6)), np.empty((n, 5))
-    nominal = np.empty(6)
-    advance_into(packed, state.copy(), 0.5, 0.001, pos, twist, nominal)  # compiled / cached
-    _run_chunk(packed, state.copy(), alphas[:10], 0.001, kpos, ktwist, kstates)
-    a_list = alphas.tolist()
-
-    t0 = time.perf_counter()
-    for a in a_list:
-        ref.advance(a, 0.001)
-    t_python = (time.perf_counter() - t0) / n
-    t0 = time.perf_counter()
-    for a in a_list:
-        advance_into(packed, state, a, 0.001, pos, twist, nominal)
-    t_call = (time.perf_counter() - t0) / n
-    t0 = time.perf_counter()
-    _run_chunk(packed, state, alphas, 0.001, kpos, ktwist, kstates)
-    t_loop = (time.perf_counter() - t0) / n
-    with capsys.disabled():
-        print(
-            f"\nreference advance per call: Python {t_python * 1e6:.2f} µs, advance_into from "
-            f"Python {t_call * 1e6:.2f} µs, in a compiled loop {t_loop * 1e9:.0f} ns"
-        )
+        with pytest.raises(ZeroDivisionError):
+            traj.sample(0.1)

@@ -1,10 +1,12 @@
-"""The optimisation-based joint-velocity controller of Fig. 3 (Eqs. 7-10).
+"""Test oracle: the joint-velocity controller of Fig. 3 (Eqs. 7-10) stated with numpy, mink.lie
+and piqp, independently of the package's compiled ``control.controller.control_step``.
 
-One ``update`` per 1 ms control period: read the state, scale the reference by the braking
-capability (the paper's online modulation), form Eq. (7) and Eq. (9), intersect the plug-in
-velocity limits, solve Eq. (10) with piqp, check the answer, and return the command. A failed or
-non-finite solve never reaches the robot: the controller commands a maximum-deceleration stop
-instead and reports the event.
+Per 1 ms control period: :meth:`VelocityQpController.alpha` is the reference's time scaling from
+the braking capability (the paper's online modulation); the caller advances its reference by
+α·Δt and hands :meth:`VelocityQpController.update` the result as a plain (position, quaternion,
+twist) triple; ``update`` forms Eq. (7) and Eq. (9), intersects the velocity-limit objects,
+solves Eq. (10) with piqp, checks the answer and returns the command. A failed or non-finite
+solve never reaches the robot: the maximum-deceleration stop is commanded instead.
 """
 
 from __future__ import annotations
@@ -14,13 +16,20 @@ from typing import NamedTuple
 
 import mujoco
 import numpy as np
+from mink.lie import SO3
 from numpy.typing import NDArray
 
 from safety_sim.braking import JointLimits
-from tests.oracles.velocity_limits import LimitContext, VelocityBoundLimit, intersect
 from tests.oracles.piqp_qp import PiqpBoxSolver, build_qp
 from tests.oracles.pose_task import PoseTask, TaskGains, pose_error, regularisation_velocity
-from safety_sim.trajectory import TimeScaledReference
+from tests.oracles.velocity_limits import (
+    BrakingVelocityLimit,
+    JointPositionLimit,
+    LimitContext,
+    MaxVelocityLimit,
+    VelocityBoundLimit,
+    intersect,
+)
 
 FloatArray = NDArray[np.float64]
 BOUND_TOL_RAD_S = 1e-7
@@ -87,15 +96,29 @@ def time_scaling(
     return float(np.clip(np.min(ratio), 0.0, 1.0))
 
 
+class RefPose(NamedTuple):
+    """A reference sample: position [m] (3,), orientation (w, x, y, z) (4,), twist (6,) =
+    (linear [m/s], angular [rad/s]) in the world frame, already scaled by α."""
+
+    pos_m: FloatArray
+    quat_wxyz: FloatArray
+    twist: FloatArray
+
+
+def default_limits(limits: JointLimits) -> list[VelocityBoundLimit]:
+    """The bounds of Eq. (10) the package's controller applies: Table I's q̇_max, the
+    joint-position look-ahead and the safety policy's |q̇_brake|."""
+    return [MaxVelocityLimit(limits), JointPositionLimit(limits), BrakingVelocityLimit()]
+
+
 class VelocityQpController:
-    """Eq. (10) with plug-in limits.
+    """Eq. (10) with limit objects.
 
     Args:
         model: the compiled cell (for the Jacobian).
         site_id, dof_adr: end-effector site and robot dof addresses.
-        reference: the time-scaled task reference.
         limits: Table I (for q_reg and the fallback's deceleration).
-        velocity_limits: the bound objects intersected each step.
+        velocity_limits: the bound objects intersected each step (default: :func:`default_limits`).
         gains: Eq. (11).
         modulate: scale the reference with |q̇_brake| (the paper's online modulation).
     """
@@ -105,16 +128,16 @@ class VelocityQpController:
         model: mujoco.MjModel,
         site_id: int,
         dof_adr: NDArray[np.int_],
-        reference: TimeScaledReference,
         limits: JointLimits,
-        velocity_limits: list[VelocityBoundLimit],
+        velocity_limits: list[VelocityBoundLimit] | None = None,
         gains: TaskGains | None = None,
         modulate: bool = True,
     ) -> None:
         self.task = PoseTask(model, site_id, dof_adr)
-        self.reference = reference
         self.limits = limits
-        self.velocity_limits = velocity_limits
+        self.velocity_limits = (
+            default_limits(limits) if velocity_limits is None else velocity_limits
+        )
         self.gains = gains or TaskGains()
         self.modulate = modulate
         # The paper writes q_reg = (q_max − q_min)/2, which is half the range's width, not its
@@ -128,6 +151,26 @@ class VelocityQpController:
     def braking_stop(self, dt_s: float) -> FloatArray:
         return braking_stop(self.last_cmd_rad_s, self.limits, dt_s)
 
+    def alpha(
+        self,
+        data: mujoco.MjData,
+        twist_nominal: FloatArray,
+        qd_brake_rad_s: FloatArray,
+        hold: bool = False,
+    ) -> float:
+        """The reference's time scaling α for this period, from the nominal (unscaled) twist at
+        the reference's current τ. ``hold`` freezes the reference (α = 0) whatever the
+        modulation; without modulation α = 1; a NaN bound holds it (the update then falls
+        back)."""
+        if hold:
+            return 0.0
+        if not self.modulate:
+            return 1.0
+        if np.any(np.isnan(qd_brake_rad_s)):
+            return 0.0
+        _, _, jac = self.task.read(data)
+        return time_scaling(jac, twist_nominal, qd_brake_rad_s)
+
     def update(
         self,
         data: mujoco.MjData,
@@ -135,18 +178,15 @@ class VelocityQpController:
         qd_rad_s: FloatArray,
         qd_brake_rad_s: FloatArray,
         dt_s: float,
-        hold: bool = False,
+        reference: RefPose,
+        alpha: float = 1.0,
     ) -> ControlOutput:
-        """One control period. ``hold`` freezes the reference (α = 0) whatever the modulation."""
+        """One control period towards ``reference`` (the reference advanced by α·Δt, its twist
+        scaled by α; ``alpha`` is only reported)."""
         t0 = time.perf_counter()
         pos, quat, jac = self.task.read(data)
-        alpha = 1.0
-        if hold:
-            alpha = 0.0
-        elif self.modulate:
-            alpha = time_scaling(jac, self.reference.peek().twist, qd_brake_rad_s)
-        ref = self.reference.advance(alpha, dt_s)
-        error = pose_error(ref.pos_m, ref.rot, pos, quat)
+        ref = reference
+        error = pose_error(ref.pos_m, SO3(wxyz=np.asarray(ref.quat_wxyz, float)), pos, quat)
         v_des = PoseTask.desired_twist(self.gains, error, ref.twist)
         qd_reg = regularisation_velocity(self.gains, self.q_reg_rad, q_rad)
         ctx = LimitContext(q_rad=q_rad, qd_rad_s=qd_rad_s, qd_brake_rad_s=qd_brake_rad_s, dt_s=dt_s)
