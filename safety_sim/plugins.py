@@ -5,7 +5,7 @@ Three kinds of plug-in of the step, each with a registry (:data:`POLICIES`,
 plug-in is a module that defines a parameter dataclass and a factory, and registers them::
 
     @POLICIES.register("my_policy", MyParams)
-    def make_my_policy(params: MyParams, ctx: PluginContext) -> StepFunction: ...
+    def make_my_policy(params: MyParams, **context) -> Policy: ...  # limits, v_h_m_s, dt_s
 
 The scenario loader validates a scenario's parameter table against the dataclass (unknown keys,
 wrong types: a one-line error naming the field), and the runner calls the factory.

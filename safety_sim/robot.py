@@ -3,7 +3,7 @@
 Every 1 ms it takes a commanded joint velocity q̇_cmd, rate-limits it to Table I's acceleration
 and jerk limits (counting the commands it had to change, as libfranka's rate limiter would), and
 tracks the result with joint torques that compensate gravity and Coriolis terms, clipped to the
-joint torque limits. ``ideal`` mode integrates the command exactly (for unit tests).
+joint torque limits.
 
 Measured joint velocities come from the simulator state (``MjData.qvel``); safety checks read
 those, never the command.

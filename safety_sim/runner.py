@@ -142,7 +142,9 @@ class ClosedLoop:
         self.policy = POLICIES.make(
             c.mode, plugin_params(POLICIES, c.mode, c.params, "controller.params"), **ctx
         )
-        params = plugin_params(BRAKING_MODELS, c.braking_model, c.braking_params, "braking")
+        params = plugin_params(
+            BRAKING_MODELS, c.braking_model, c.braking_params, "controller.braking_params"
+        )
         self.brake = BRAKING_MODELS.make(c.braking_model, params, **ctx)
         self.controller = QpController(
             model, ix.ee_site, ix.robot_dof_adr, self.limits, modulate=c.modulate_trajectory
@@ -267,13 +269,15 @@ def run_scenario(
             i1 = i if not start_b and i % period == 0 else min((i // period + 1) * period, n_steps)
             end_a = i1 < n_steps
             c0 = clock()
-            n_rows = step.run(i, i1, start_b, end_a)
+            try:
+                step.run(i, i1, start_b, end_a)
+            finally:  # the chunk's rows and events, also those before a failing plug-in
+                if len(step.chunk_rows):
+                    log.extend(step.columns(), len(step.chunk_rows))
+                for k, code, a, b in step.events.tolist():
+                    emit(_event(int(k) * dt, EventKind(int(code)), a, b))
             c1 = clock()
             prof["step_calls"] += c1 - c0
-            if n_rows:
-                log.extend(step.columns(), n_rows)
-            for k, code, a, b in step.events.tolist():
-                emit(_event(int(k) * dt, EventKind(int(code)), a, b))
             if end_a:  # the capture at step i1 (after its physics), pushed, then recorded
                 reading = loop.source.capture(data, loop.rng)
                 if not reading.dropped:

@@ -30,7 +30,6 @@ def test_list_prints_one_line_per_scenario(capsys):
         (["run", "no_such_scenario"], "no_such_scenario"),
         (["run", "paper_fig5_approach", "--duration", "-3"], "--duration"),
         (["run", "paper_fig5_approach", "--mode", "fast"], "--mode"),
-        (["run", "paper_fig5_approach", "--loop", "jit"], "--loop 'jit': allowed compiled, python"),
         (["frobnicate"], "invalid choice"),
         (["acceptance"], "acceptance: name a SCENARIO (a cell) or give --tag"),
         (["acceptance", "paper_fig5_approach", "--kinds", "radial,spiral"], "--kinds"),

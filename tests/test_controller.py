@@ -273,11 +273,6 @@ def test_the_stalled_problem_has_an_interior_optimum():
     np.testing.assert_allclose(W[kn.CMD], sol.x, atol=1e-12)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="package bug: solve_eq10 restarts mju_boxQP from its own stalled answer (the same "
-    "stall, MAX_RESTARTS times) and KKT_ACCEPT = 1e-6 then accepts it, 8.6e-4 rad/s off",
-)
 def test_an_answer_accepted_when_the_restarts_ran_out_is_the_optimum():
     W, P, sol = _stalled_problem(STALL_X)
     rank, restarts = solve_eq10(W, P.copy(), np.zeros((7, 14)), 7)

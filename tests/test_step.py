@@ -272,17 +272,12 @@ def test_a_raising_python_plugin_stops_the_run_and_leaves_a_summary(
     assert summary["events"][-1]["kind"] == "error"
     assert summary["interrupted"] is False
     # the summary covers the steps logged before the failure (at least up to the frame before
-    # it, see the xfail below), the observers saw those steps and got the same summary
+    # it, see the test below), the observers saw those steps and got the same summary
     assert t_fail - FRAME_S < summary["sim_time_s"] <= t_fail + 1e-9
     assert len(grab.columns["t_s"]) == round(summary["sim_time_s"] * 1000)
     assert finished and finished[0]["error"] == summary["error"]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="runner.run_scenario drops the failing chunk's rows: Step.run keeps them in "
-    "step.chunk_rows, but the exception skips log.extend (the log ends at the last frame)",
-)
 def test_the_steps_before_a_failing_plugin_are_all_kept():
     grab, finished = ColumnGrabber(), []
     grab.on_finish = finished.append

@@ -14,13 +14,15 @@ import numpy as np
 import pytest
 
 from safety_sim.metrics import STOPPED_RAD_S
+from safety_sim.policies import BrakingQpParams
 from safety_sim.scenario import load_scenario
 from tests.helpers import run_with_columns
 
 
 def _run(rule: str) -> tuple[dict, dict]:
     base = load_scenario("paper_fig5_approach")
-    assert base.controller.workspace_margin_m == 0.1 and base.controller.lag_compensation
+    assert base.controller.workspace_margin_m == 0.1 and BrakingQpParams().lag_compensation
+    assert "lag_compensation" not in base.controller.params  # the default: on
     s = dc.replace(
         base,
         duration_s=4.0,  # the approach and the first second at the workspace edge

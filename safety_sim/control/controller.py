@@ -167,8 +167,9 @@ def solve_eq10(W, P, R, n):  # type: ignore[no-untyped-def]
     mju_boxQP can stop short of the optimum on these ill-conditioned problems (ω_reg = 1e-7):
     its answer is checked against the optimality conditions (``kernels.kkt_residual``) and the
     solver restarted from it, which converges (1-5 restarts in the cases seen,
-    ``tests/data/boxqp_stalls.npz``); an answer still short of ``KKT_ACCEPT`` after
-    ``MAX_RESTARTS`` is rejected like a failure (the braking-stop fallback)."""
+    ``tests/data/boxqp_stalls.npz``); when that stalls a second time, from 0, which does not
+    repeat the stall (a state of tests/test_controller.py); an answer still short of
+    ``KKT_ACCEPT`` after ``MAX_RESTARTS`` is rejected like a failure (the braking stop)."""
     p = mjc.ptr
     x, c = W[kn.X, :n], W[kn.C, :n]
     lo, hi = W[kn.LO, :n], W[kn.HI_QP, :n]
@@ -184,6 +185,8 @@ def solve_eq10(W, P, R, n):  # type: ignore[no-untyped-def]
             return -1, restarts
         if restarts == MAX_RESTARTS:
             return (rank if residual <= kn.KKT_ACCEPT else -1), restarts
+        if restarts == 1:  # a restart from its own answer stalled again: start from 0 instead
+            x[:] = 0.0  # (inside every box of Eq. 10), which does not repeat that stall
         rank = mjc.mju_boxQP(args[0], args[1], args[2], args[3], args[4], n,
                              p(lo.ctypes.data), p(hi.ctypes.data))  # fmt: skip
         restarts += 1

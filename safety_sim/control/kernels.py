@@ -1,10 +1,9 @@
-"""Compiled kernels of the fast controller's update (numba, ``cache=True``).
+"""Compiled kernels of the controller's update (numba, ``cache=True``), called by
+:func:`safety_sim.control.controller.control_step`.
 
-Why: at 1 kHz the update is bound by Python's per-call cost (about 1 µs per numpy call on the
-reference machine, some 60 calls per update), not by arithmetic on 7-vectors. Each kernel does
-the work of many numpy calls in one; the arithmetic is the straightforward formulation's, term by
-term (see :class:`~safety_sim.control.controller.VelocityQpController`), and
-``tests/test_control_kernels.py`` / ``tests/test_fast_controller.py`` compare them.
+The arithmetic is the straightforward formulation's term by term (the test oracle
+``tests/oracles/piqp_controller.py``, with mink and piqp); ``tests/test_control_kernels.py`` and
+``tests/test_controller.py`` compare them with tolerances.
 
 Numba's dispatch costs about 0.25 µs per argument, so the per-step state travels in a few packed
 arrays whose rows are named below.
@@ -32,7 +31,7 @@ INV_LOOKAHEAD, W_REG = range(2)
 # Modes of the time scaling.
 HOLD, MODULATE, FULL_SPEED = 0, 1, 2
 FF_REG = 1e-6  # Tikhonov term of the feed-forward solve, as in time_scaling
-BOX_WIDEN = 1e-12  # mju_boxQP needs lower < upper strictly; see FastVelocityQpController
+BOX_WIDEN = 1e-12  # mju_boxQP needs lower < upper strictly; see control_step
 # Violation of Eq. (10)'s optimality conditions, relative to 1 + max|c|, below which an answer
 # of mju_boxQP is taken as optimal. A converged answer reaches ~1e-15 (the rounding of Px + c is
 # ~1e-14); with ω_reg = 1e-7 (condition numbers ~1e7) the solver sometimes stops far from the
