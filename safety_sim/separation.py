@@ -7,10 +7,8 @@ exact geometry); the :class:`SeparationMonitor` holds readings until they are us
 
 from __future__ import annotations
 
-import math
 import time
 from collections import deque
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
@@ -20,20 +18,16 @@ from numpy.typing import NDArray
 
 from safety_sim.braking import available_stop_time
 from safety_sim.ground_truth import footprint_outline_xy, human_capsules
-from safety_sim.sensing import frame_kernels
 from safety_sim.sensing.ellipse import (
     Ellipse2D,
     ellipse_circle_distance,
     min_area_enclosing_ellipse,
-    normalised_angle,
 )
 from safety_sim.workspace import WorkspaceCircle
 
 FloatArray = NDArray[np.float64]
 TIMING_RULES = ("held", "conservative", "paper")
 V_HUMAN_M_S = 1.6  # ISO/TS 15066 walking speed used by the paper
-# The fit of every ellipse: min_area_enclosing_ellipse's defaults.
-_FIT_TOL, _FIT_MAX_ITER = 1e-7, 1000
 
 
 @dataclass(frozen=True)
@@ -58,96 +52,24 @@ class SeparationReading:
 def ellipse_separation(
     points_xy_m: FloatArray, circle: WorkspaceCircle
 ) -> tuple[float, Ellipse2D, FloatArray]:
-    """d_s [m], the circumscribed ellipse and its point nearest the circle (Sec. IV).
-
-    :func:`ellipse_separation_reference` in three compiled calls (``frame_kernels``): the same
-    d_s and ellipse up to rounding; inputs off the fit's main path (degenerate, invalid or not
-    converging) go to the reference itself, so its errors and warnings are unchanged.
-    """
-    pts = points_xy_m
-    if not (
-        type(pts) is np.ndarray
-        and pts.dtype == np.float64
-        and pts.ndim == 2
-        and pts.flags.c_contiguous
-    ):
-        try:
-            pts = np.ascontiguousarray(points_xy_m, dtype=np.float64)
-        except (TypeError, ValueError):
-            return ellipse_separation_reference(points_xy_m, circle)  # raises GeometryError
-    center = circle.center_xy_m
-    cx, cy, radius = float(center[0]), float(center[1]), float(circle.radius_m)
-    valid_circle = math.isfinite(cx) and math.isfinite(cy) and math.isfinite(radius)
-    if pts.ndim == 2 and pts.shape[1] == 2 and valid_circle and radius >= 0.0:
-        fit = frame_kernels.fit_axes(pts, _FIT_TOL, _FIT_MAX_ITER).tolist()
-        if fit[0] == frame_kernels.FIT_OK and fit[4] > 0.0:
-            angle = normalised_angle(fit[5])
-            shape = np.array([fit[1], fit[2], math.cos(angle), math.sin(angle), fit[3], fit[4]])
-            res = frame_kernels.enclose_distance(pts, shape, np.array([cx, cy, radius]))
-            if res[0] == frame_kernels.FIT_OK:
-                _, a, b, d_s = res[:4].tolist()
-                ellipse = Ellipse2D._checked_floats(fit[1], fit[2], a, b, angle)
-                nearest = res[4:6]
-                nearest.setflags(write=False)
-                return d_s, ellipse, nearest
-    return ellipse_separation_reference(points_xy_m, circle)
-
-
-def ellipse_separation_distance(points_xy_m: FloatArray, circle: WorkspaceCircle) -> float:
-    """``ellipse_separation(points_xy_m, circle)[0]`` without building the ellipse and the
-    nearest point (the ground truth's d_s, every frame): the same kernels, checks and value;
-    any input off the main path goes to :func:`ellipse_separation` itself."""
-    pts = points_xy_m
-    if (
-        type(pts) is np.ndarray
-        and pts.dtype == np.float64
-        and pts.ndim == 2
-        and pts.shape[1] == 2
-        and pts.flags.c_contiguous
-    ):
-        center = circle.center_xy_m
-        cx, cy, radius = float(center[0]), float(center[1]), float(circle.radius_m)
-        if math.isfinite(cx) and math.isfinite(cy) and math.isfinite(radius) and radius >= 0.0:
-            fit = frame_kernels.fit_axes(pts, _FIT_TOL, _FIT_MAX_ITER).tolist()
-            if fit[0] == frame_kernels.FIT_OK and fit[4] > 0.0:
-                angle = normalised_angle(fit[5])
-                shape = np.array([fit[1], fit[2], math.cos(angle), math.sin(angle), fit[3], fit[4]])
-                res = frame_kernels.enclose_distance(pts, shape, np.array([cx, cy, radius]))
-                status, a, b, d_s = res[:4].tolist()
-                # Ellipse2D._checked_floats's conditions: where they fail the full path raises.
-                finite = math.isfinite(fit[1]) and math.isfinite(fit[2]) and math.isfinite(a)
-                finite = finite and math.isfinite(b) and math.isfinite(angle)
-                if status == frame_kernels.FIT_OK and finite and a >= b >= 0.0:
-                    return d_s
-    return ellipse_separation(points_xy_m, circle)[0]
-
-
-def ellipse_separation_reference(
-    points_xy_m: FloatArray, circle: WorkspaceCircle
-) -> tuple[float, Ellipse2D, FloatArray]:
-    """:func:`ellipse_separation` through the public geometry API (the tests' reference)."""
-    ellipse = min_area_enclosing_ellipse(points_xy_m, tol=_FIT_TOL, max_iter=_FIT_MAX_ITER)
+    """d_s [m], the circumscribed ellipse and its point nearest the circle (Sec. IV): the
+    minimum-area enclosing ellipse of the points (N, 2) [m] and its distance to the workspace
+    circle (0 when they overlap). Invalid points raise ``GeometryError``."""
+    ellipse = min_area_enclosing_ellipse(points_xy_m)
     geo = ellipse_circle_distance(ellipse, circle.center_xy_m, circle.radius_m)
-    return float(geo.distance_m), ellipse, np.asarray(geo.nearest_on_ellipse_xy)
-
-
-SeparationFn = Callable[[FloatArray, WorkspaceCircle], tuple[float, Ellipse2D, FloatArray]]
+    return geo.distance_m, ellipse, geo.nearest_on_ellipse_xy
 
 
 def grouped_separation(
-    groups_xy_m: list[FloatArray],
-    circle: WorkspaceCircle,
-    separation: SeparationFn = ellipse_separation,
+    groups_xy_m: list[FloatArray], circle: WorkspaceCircle
 ) -> tuple[float, Ellipse2D, FloatArray]:
     """One ellipse per person (each group of points), d_s = the smallest distance (Sec. IV for
-    each human; a single ellipse around two people would be needlessly conservative).
-
-    ``separation`` fits one group (:func:`ellipse_separation_reference` for the reference)."""
+    each human; a single ellipse around two people would be needlessly conservative)."""
     best: tuple[float, Ellipse2D, FloatArray] | None = None
     for pts in groups_xy_m:
         if len(pts) == 0:
             continue
-        res = separation(pts, circle)
+        res = ellipse_separation(pts, circle)
         if best is None or res[0] < best[0]:
             best = res
     if best is None:

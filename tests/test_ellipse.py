@@ -23,6 +23,7 @@ from safety_sim.sensing.ellipse import (
     min_area_enclosing_ellipse,
     point_ellipse_distance,
 )
+from safety_sim.sensing.hull import convex_hull
 
 HYP = settings(deadline=None, database=None, max_examples=150)
 N_SAMPLES = 100_000
@@ -149,6 +150,44 @@ def sampled_distance(point: np.ndarray, ellipse: Ellipse2D, n: int = N_SAMPLES) 
         return 0.0
     bd = ellipse.boundary(n)
     return float(np.min(np.hypot(bd[:, 0] - point[0], bd[:, 1] - point[1])))
+
+
+def eberly_distance(point: np.ndarray, ellipse: Ellipse2D) -> tuple[float, np.ndarray]:
+    """Oracle: distance from one point to the filled ellipse and the nearest point, plain
+    Python. Eberly's bisection on the first quadrant of the local frame ("Distance from a Point
+    to an Ellipse"): the root t > 0 of (a y0 / (t + a^2))^2 + (b y1 / (t + b^2))^2 = 1 gives
+    x = (a^2 y0 / (t + a^2), b^2 y1 / (t + b^2)); bisected until the bracket stops shrinking."""
+    a, b = ellipse.semi_axes_m.tolist()
+    c, s = math.cos(ellipse.angle_rad), math.sin(ellipse.angle_rad)
+    dx, dy = point[0] - ellipse.center_m[0], point[1] - ellipse.center_m[1]
+    u, v = dx * c + dy * s, dy * c - dx * s
+
+    def sq(x: float, r: float) -> float:  # (x / r)^2 with 0/0 = 0 and x/0 = inf
+        return 0.0 if x == 0.0 else (math.inf if r == 0.0 else (x / r) ** 2)
+
+    if sq(u, a) + sq(v, b) <= 1.0:
+        return 0.0, np.array(point, dtype=float)
+    y0, y1 = abs(u), abs(v)
+    if a == 0.0:
+        x0 = x1 = 0.0
+    elif b == 0.0:
+        x0, x1 = min(y0, a), 0.0
+    elif y1 == 0.0:
+        x0, x1 = a, 0.0
+    elif y0 == 0.0:
+        x0, x1 = 0.0, b
+    else:
+        lo, hi = 0.0, math.hypot(a * y0, b * y1)
+        for _ in range(2000):
+            t = 0.5 * (lo + hi)
+            if t in (lo, hi):
+                break
+            f = (a * y0 / (t + a * a)) ** 2 + (b * y1 / (t + b * b)) ** 2 - 1.0
+            lo, hi = (t, hi) if f > 0.0 else (lo, t)
+        x0, x1 = a * a * y0 / (t + a * a), b * b * y1 / (t + b * b)
+    x0, x1 = math.copysign(x0, u), math.copysign(x1, v)
+    nearest = ellipse.center_m + np.array([c * x0 - s * x1, s * x0 + c * x1])
+    return math.hypot(u - x0, v - x1), nearest
 
 
 # ------------------------------------------------------------------------------------------------
@@ -617,17 +656,32 @@ def test_human_robot_pipeline_is_conservative():
             assert g.distance_m <= true_gap + 1e-12
 
 
-def test_boundary_kernel_equals_the_numpy_outline_bit_for_bit():
-    rng = np.random.default_rng(4)
-    for trial in range(50):
-        a = float(rng.uniform(0.01, 2.0))
-        b = a * float(rng.uniform(0.0, 1.0)) if trial % 7 else 0.0
-        ellipse = Ellipse2D(rng.normal(size=2) * 3.0, np.array([a, b]), float(rng.normal() * 3))
-        for n in (1, 2, 3, 64, 129):
-            for closed in (False, True):
-                fast = ellipse.boundary(n, closed)
-                again = ellipse.boundary(n, closed)  # from the cached angles
-                ref = ellipse._boundary_reference(n, closed)
-                assert fast.shape == (n, 2)
-                assert np.array_equal(fast.view(np.int64), ref.view(np.int64))
-                assert np.array_equal(again.view(np.int64), ref.view(np.int64))
+# ------------------------------------------------------------------------------------------------
+# oracles: the plain formulations
+# ------------------------------------------------------------------------------------------------
+
+
+def test_distance_matches_the_plain_bisection():
+    rng = np.random.default_rng(13)
+    for trial in range(200):
+        a = float(rng.uniform(0.05, 2.0))
+        b = a * 10.0 ** float(rng.uniform(-6, 0)) if trial % 9 else 0.0
+        e = Ellipse2D(rng.normal(size=2), [a, b], float(rng.uniform(-3, 3)))
+        pts = e.center_m + rng.normal(size=(20, 2)) * a * 2
+        d, nearest = point_ellipse_distance(pts, e)
+        for p, dp, n_p in zip(pts, d, nearest, strict=True):
+            d_ref, n_ref = eberly_distance(p, e)
+            assert dp == pytest.approx(d_ref, rel=1e-10, abs=1e-12)
+            np.testing.assert_allclose(n_p, n_ref, rtol=0, atol=1e-9 * max(1.0, a))
+
+
+@pytest.mark.parametrize("n", [3, 10, 255, 256, 5000, 20000])
+def test_hull_matches_scipy(n):
+    rng = np.random.default_rng(n)
+    for kind in ("isotropic", "disk", "arc", "uniform_square"):
+        pts = make_points(kind, n, rng) @ rotation(rng.uniform(-3, 3)).T + rng.normal(size=2)
+        hull = convex_hull(pts)
+        assert set(hull.tolist()) == set(ConvexHull(pts).vertices.tolist()), kind
+        ring = pts[hull]
+        edge, nxt = np.roll(ring, -1, axis=0) - ring, np.roll(ring, -2, axis=0) - ring
+        assert np.all(edge[:, 0] * nxt[:, 1] - edge[:, 1] * nxt[:, 0] > 0)  # counter-clockwise

@@ -79,32 +79,26 @@ def test_ground_truth_source_is_conservative_wrt_footprint(scene):
         assert r.ellipse.contains(r.points_m[:, :2], 1e-9).all()
 
 
-def test_separation_distance_equals_full_separation_and_its_errors():
-    from safety_sim.errors import SafetySimError
-    from safety_sim.separation import ellipse_separation, ellipse_separation_distance
+def test_ellipse_separation_is_a_lower_bound_of_the_points_distance():
+    """d_s is the fitted ellipse's distance to the circle: never above the nearest point's,
+    0 exactly when the ellipse reaches the circle, and the nearest point is on the ellipse."""
+    from safety_sim.sensing.ellipse import GeometryError
+    from safety_sim.separation import ellipse_separation, grouped_separation
     from safety_sim.workspace import WorkspaceCircle
 
     rng = np.random.default_rng(11)
     circle = WorkspaceCircle(np.array([0.2, -0.1]), 0.6, 0.5, 0.1)
     for _ in range(200):
-        n = int(rng.integers(3, 400))
+        n = int(rng.integers(1, 400))
         pts = rng.normal(size=(n, 2)) * rng.uniform(0.05, 0.5, 2) + rng.uniform(-3, 3, 2)
-        assert ellipse_separation_distance(pts, circle) == ellipse_separation(pts, circle)[0]
-    # Off the main path (a point, a segment, non-contiguous or lists): the same value or error.
-    cases = [
-        np.ones((5, 2)),
-        np.c_[np.arange(5.0), np.arange(5.0)],
-        rng.normal(size=(40, 3))[:, :2],
-        rng.normal(size=(30, 2)).tolist(),
-        np.array([[0.0, 0.0], [np.nan, 1.0], [1.0, 1.0]]),
-        np.zeros((0, 2)),
-    ]
-    for pts in cases:
-        try:
-            expected = ellipse_separation(pts, circle)[0]
-        except (SafetySimError, ValueError) as err:
-            with pytest.raises(type(err)):
-                ellipse_separation_distance(pts, circle)
-        else:
-            got = ellipse_separation_distance(pts, circle)
-            assert got == expected or (np.isnan(got) and np.isnan(expected))
+        d, ellipse, nearest = ellipse_separation(pts, circle)
+        true = np.min(np.linalg.norm(pts - circle.center_xy_m, axis=1)) - circle.radius_m
+        assert 0.0 <= d <= max(true, 0.0) + 1e-12
+        assert ellipse.contains(pts, tol=0.0).all() and ellipse.contains(nearest, tol=1e-9)
+        gap = np.linalg.norm(nearest - circle.center_xy_m) - circle.radius_m
+        assert d == pytest.approx(max(gap, 0.0), abs=1e-9)
+    two = [rng.normal(size=(30, 2)) + 3.0, rng.normal(size=(30, 2)) * 0.1 + [1.2, 0.0]]
+    assert grouped_separation(two, circle)[0] == ellipse_separation(two[1], circle)[0]
+    for bad in (np.zeros((0, 2)), np.array([[0.0, np.nan], [1.0, 1.0], [0.0, 1.0]])):
+        with pytest.raises(GeometryError):
+            ellipse_separation(bad, circle)
