@@ -53,6 +53,49 @@ def test_chamfer_distance_brackets_the_euclidean_one():
     assert np.all(d <= CHAMFER_FACTOR * exact.ravel() + 1e-9)
 
 
+def _grid_dijkstra(passable, seed, ny, nx, cell_m):
+    """Oracle: the 8-neighbour shortest path length [m] from the seeded cells (their seed
+    values, inf elsewhere) into ``passable`` cells (scipy's Dijkstra on the grid graph: a
+    source node, an edge to each seeded cell, edges into passable cells from any neighbour)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    n = ny * nx
+    seeded = np.isfinite(seed)
+    iy, ix = np.divmod(np.arange(n), nx)
+    rows, cols, w = [np.full(int(seeded.sum()), n)], [np.flatnonzero(seeded)], [seed[seeded]]
+    for dy, dx in [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]:
+        y, x = iy + dy, ix + dx
+        ok = (y >= 0) & (y < ny) & (x >= 0) & (x < nx)
+        j, i = np.flatnonzero(ok), (y * nx + x)[ok]
+        ok = passable[i] & (passable[j] | seeded[j])  # j -> i
+        rows, cols = rows + [j[ok]], cols + [i[ok]]
+        w += [np.full(int(ok.sum()), math.hypot(dy, dx) * cell_m)]
+    w[0] = w[0] + 1e-300  # a 0-weight entry would be no edge
+    graph = coo_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))),
+                       shape=(n + 1, n + 1)).tocsr()  # fmt: skip
+    return dijkstra(graph, indices=n)[:n]
+
+
+def test_geodesic_and_chamfer_distances_are_grid_shortest_paths():
+    from safety_sim.sensing.occupancy import geodesic_distance
+
+    rng = np.random.default_rng(4)
+    ny, nx = 40, 50
+    passable = rng.random(ny * nx) > 0.25
+    seed = np.where(rng.random(ny * nx) < 0.01, rng.uniform(0, 0.1, ny * nx), np.inf)
+    ref = _grid_dijkstra(passable, seed, ny, nx, 0.05)
+    got = geodesic_distance(passable, seed, ny, nx, 0.05)
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
+    capped = geodesic_distance(passable, seed, ny, nx, 0.05, 0.3)
+    np.testing.assert_array_equal(capped[ref <= 0.3 - 1e-9], got[ref <= 0.3 - 1e-9])
+    assert np.all(np.isinf(capped[ref > 0.3 + 1e-9]))
+    occ = rng.random(ny * nx) < 0.01
+    every = np.ones(ny * nx, dtype=bool)
+    ref = _grid_dijkstra(every, np.where(occ, 0.0, np.inf), ny, nx, 0.05)
+    np.testing.assert_allclose(chamfer_distance(occ, ny, nx, 0.05), ref, rtol=1e-12, atol=1e-12)
+
+
 def test_walking_distance_goes_around_a_wall():
     grid = FloorGrid.around(np.zeros(2), 3.0)
     wall = WallSpec((1.0, -2.0), (1.0, 2.0))

@@ -170,9 +170,44 @@ class CellMap:
         standable = accessible & (ring > 0.0) & passable
         reach_passable = passable & (ring > 0.0) if blocking else None
         band = accessible & (ring > 0.0) & (reach < band_m)
-        return CellMap(
-            grid, ring, reach, accessible, reach_passable, standable, passable, band
-        )
+        return CellMap(grid, ring, reach, accessible, reach_passable, standable, passable, band)
+
+
+@numba.njit(cache=True)
+def _sweep(
+    d: FloatArray, passable: BoolArray, ny: int, nx: int, cell_m: float, sign: int,
+    both_sides: bool, cap_m: float,
+) -> bool:  # fmt: skip
+    """One raster sweep of ``d`` (ny*nx,) [m], forward (``sign = 1``: rows, then columns,
+    ascending) or backward (-1): each ``passable`` cell takes ``min(d, d_j + w_j)`` over the
+    8-neighbours j the sweep has passed (all 8 with ``both_sides``), w = ``cell_m`` straight and
+    sqrt 2 ``cell_m`` diagonal, unless that exceeds ``cap_m``. Returns whether a cell changed."""
+    diag = math.sqrt(2.0) * cell_m
+    changed = False
+    for jy in range(ny):
+        iy = jy if sign > 0 else ny - 1 - jy
+        for jx in range(nx):
+            ix = jx if sign > 0 else nx - 1 - jx
+            i = iy * nx + ix
+            if not passable[i]:
+                continue
+            best = d[i]
+            for dy in range(-1, 2):
+                y = iy + dy
+                if y < 0 or y >= ny:
+                    continue
+                for dx in range(-1, 2):
+                    x = ix + dx
+                    ahead = sign * (3 * dy + dx)  # > 0: not passed yet; 0: the cell itself
+                    if ahead == 0 or x < 0 or x >= nx or (ahead > 0 and not both_sides):
+                        continue
+                    v = d[y * nx + x] + (cell_m if dx == 0 or dy == 0 else diag)
+                    if v < best:
+                        best = v
+            if best < d[i] and best <= cap_m:
+                d[i] = best
+                changed = True
+    return changed
 
 
 @numba.njit(cache=True)
@@ -184,31 +219,10 @@ def geodesic_distance(
     through ``passable`` cells, by chamfer sweeps repeated until nothing changes; lengths over
     ``cap_m`` are not propagated (they read inf)."""
     d = seed.copy()
-    diag = math.sqrt(2.0) * cell_m
     changed = True
     while changed:
-        changed = False
-        for sweep in range(2):
-            for jy in range(ny):
-                iy = jy if sweep == 0 else ny - 1 - jy
-                for jx in range(nx):
-                    ix = jx if sweep == 0 else nx - 1 - jx
-                    i = iy * nx + ix
-                    if not passable[i]:
-                        continue
-                    best = d[i]
-                    for dy in range(-1, 2):
-                        for dx in range(-1, 2):
-                            if dx == 0 and dy == 0:
-                                continue
-                            y, x = iy + dy, ix + dx
-                            if 0 <= y < ny and 0 <= x < nx:
-                                w = cell_m if dx == 0 or dy == 0 else diag
-                                if d[y * nx + x] + w < best:
-                                    best = d[y * nx + x] + w
-                    if best < d[i] and best <= cap_m:
-                        d[i] = best
-                        changed = True
+        changed = _sweep(d, passable, ny, nx, cell_m, 1, True, cap_m)
+        changed = _sweep(d, passable, ny, nx, cell_m, -1, True, cap_m) or changed
     return d
 
 
@@ -216,59 +230,10 @@ def geodesic_distance(
 def chamfer_distance(occupied: BoolArray, ny: int, nx: int, cell_m: float) -> FloatArray:
     """Distance [m] from each cell centre to the nearest ``occupied`` cell centre (ny*nx,), by the
     two-pass (1, sqrt 2) chamfer: >= the Euclidean distance, <= 1.0824 times it; inf if none."""
-    n = ny * nx
-    d = np.empty(n)
-    for i in range(n):
-        d[i] = 0.0 if occupied[i] else np.inf
-    diag = math.sqrt(2.0) * cell_m
-    for iy in range(ny):  # forward: the neighbours already passed (W, NW, N, NE)
-        for ix in range(nx):
-            i = iy * nx + ix
-            best = d[i]
-            if best == 0.0:
-                continue
-            if ix > 0:
-                v = d[i - 1] + cell_m
-                if v < best:
-                    best = v
-            if iy > 0:
-                j = i - nx
-                v = d[j] + cell_m
-                if v < best:
-                    best = v
-                if ix > 0:
-                    v = d[j - 1] + diag
-                    if v < best:
-                        best = v
-                if ix < nx - 1:
-                    v = d[j + 1] + diag
-                    if v < best:
-                        best = v
-            d[i] = best
-    for iy in range(ny - 1, -1, -1):  # backward: E, SE, S, SW
-        for ix in range(nx - 1, -1, -1):
-            i = iy * nx + ix
-            best = d[i]
-            if best == 0.0:
-                continue
-            if ix < nx - 1:
-                v = d[i + 1] + cell_m
-                if v < best:
-                    best = v
-            if iy < ny - 1:
-                j = i + nx
-                v = d[j] + cell_m
-                if v < best:
-                    best = v
-                if ix < nx - 1:
-                    v = d[j + 1] + diag
-                    if v < best:
-                        best = v
-                if ix > 0:
-                    v = d[j - 1] + diag
-                    if v < best:
-                        best = v
-            d[i] = best
+    d = np.where(occupied, 0.0, np.inf)
+    every = np.ones(ny * nx, dtype=np.bool_)
+    _sweep(d, every, ny, nx, cell_m, 1, False, np.inf)
+    _sweep(d, every, ny, nx, cell_m, -1, False, np.inf)
     return d
 
 
@@ -374,9 +339,7 @@ class FreeSpace:
     scanner only the low one (H its scan height; nothing is whole-slab free).
     """
 
-    def __init__(
-        self, sensor: RaySensor, grid: FloorGrid, used: BoolArray | None = None
-    ) -> None:
+    def __init__(self, sensor: RaySensor, grid: FloorGrid, used: BoolArray | None = None) -> None:
         """``used``: the cells whose evidence the fusion reads (outside the circle, not in a
         wall; :func:`fuse` masks the others), None for all; the others read not free."""
         self.sensor, self.grid = sensor, grid
@@ -576,9 +539,7 @@ def fuse(views: list[SensorView], t_new_s: float, v_h_m_s: float, cells: CellMap
     return not_full & (near <= threshold)
 
 
-def separation_to_occupied(
-    cells: CellMap, occupied: BoolArray, cap_m: float
-) -> tuple[float, int]:
+def separation_to_occupied(cells: CellMap, occupied: BoolArray, cap_m: float) -> tuple[float, int]:
     """d_s [m]: from the workspace circle to the nearest possibly occupied accessible cell
     outside it (the walking distance's lower bound ``reach_m``), minus half a cell diagonal
     (a cell's points lie that far from its centre),
