@@ -31,10 +31,30 @@ class Faults:
 
 
 @dataclass(frozen=True)
-class CameraSpec:
+class RaySpec:
+    """What every sensor has: a name, a range, a frame rate and latency, and faults.
+
+    Attributes:
+        name: unique within a scenario.
+        max_range_m: returns beyond this [m] are no return.
+        rate_hz: frames per second [Hz].
+        latency_s: capture to usable [s] (the paper's t_acq for the Kinect).
+        faults: the sensor's imperfections.
+    """
+
+    name: str = "sensor"
+    max_range_m: float = 5.0
+    rate_hz: float = 30.0
+    latency_s: float = 0.03
+    faults: Faults = field(default_factory=Faults)
+
+
+@dataclass(frozen=True)
+class CameraSpec(RaySpec):
     """A depth camera (defaults: Kinect v2, the paper's sensor, at the cell's calibrated pose)."""
 
     name: str = "camera"
+    max_range_m: float = 4.5
     pos_m: tuple[float, float, float] = (-0.6, -0.3, 2.3)
     target_m: tuple[float, float, float] = (1.5, 0.0, 0.5)
     width_px: int = 512
@@ -42,28 +62,21 @@ class CameraSpec:
     fov_x_deg: float = 70.6
     fov_y_deg: float = 60.0
     min_range_m: float = 0.5
-    max_range_m: float = 4.5
-    rate_hz: float = 30.0
-    latency_s: float = 0.03
-    faults: Faults = field(default_factory=Faults)
 
     kind = "camera"
 
 
 @dataclass(frozen=True)
-class ScannerSpec:
+class ScannerSpec(RaySpec):
     """A 2D safety laser scanner in a horizontal plane."""
 
     name: str = "scanner"
+    max_range_m: float = 5.5
     pos_m: tuple[float, float] = (0.0, 0.0)
     height_m: float = 0.2
     heading_deg: float = 0.0
     fov_deg: float = 275.0
     resolution_deg: float = 0.5
-    max_range_m: float = 5.5
-    rate_hz: float = 30.0
-    latency_s: float = 0.03
-    faults: Faults = field(default_factory=Faults)
 
     kind = "scanner"
 
