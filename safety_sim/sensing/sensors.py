@@ -231,9 +231,7 @@ class LaserScanner(RaySensor):
         )
         self.shape = (1, n)
         self.origin_m = np.array([spec.pos_m[0], spec.pos_m[1], spec.height_m], dtype=float)
-        self.rays = np.column_stack(
-            [np.cos(self.angles_rad), np.sin(self.angles_rad), np.zeros(n)]
-        )
+        self.rays = np.column_stack([np.cos(self.angles_rad), np.sin(self.angles_rad), np.zeros(n)])
         self._setup(model, data, caps)
 
     def rects(self, a: FloatArray, b: FloatArray, r: FloatArray) -> IntArray:

@@ -141,8 +141,11 @@ class SensorSuite:
         # possibly occupied cell that can matter has its sources on the grid.
         reach = max(
             [iso13855_intrusion_m(LOW_SLAB_TOP_M)]
-            + [iso13855_intrusion_m(s.height_m) for s in config.sensors
-               if isinstance(s, ScannerSpec)]
+            + [
+                iso13855_intrusion_m(s.height_m)
+                for s in config.sensors
+                if isinstance(s, ScannerSpec)
+            ]
         )
         self.grid = FloorGrid.around(
             circle.center_xy_m, circle.radius_m + config.cap_m + reach + 0.2, config.cell_m
