@@ -1,22 +1,20 @@
-"""Separation distance d_s (Sec. IV) and the timing rules that turn it into t'_stop (Eq. 4).
+"""Separation distance d_s (Sec. IV): the readings a source captures at its own rate.
 
-A :class:`SeparationSource` captures a reading at its own rate (a depth camera, or the human's
-exact geometry); the :class:`SeparationMonitor` holds readings until they are usable
+A :class:`SeparationSource` captures a reading at its own rate (the sensors, or the human's
+exact geometry); :mod:`safety_sim.timing` holds readings until they are usable
 (t_capture + t_acq), uses the newest usable one, and computes the available stopping time.
 """
 
 from __future__ import annotations
 
 import time
-from collections import deque
 from dataclasses import dataclass
-from typing import NamedTuple, Protocol
+from typing import Protocol
 
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from safety_sim.braking import available_stop_time
 from safety_sim.ground_truth import footprint_outline_xy, human_capsules
 from safety_sim.sensing.ellipse import (
     Ellipse2D,
@@ -26,8 +24,6 @@ from safety_sim.sensing.ellipse import (
 from safety_sim.workspace import WorkspaceCircle
 
 FloatArray = NDArray[np.float64]
-TIMING_RULES = ("held", "conservative", "paper")
-V_HUMAN_M_S = 1.6  # ISO/TS 15066 walking speed used by the paper
 
 
 @dataclass(frozen=True)
@@ -121,82 +117,3 @@ class GroundTruthSource:
             points_m=caps.endpoints_m,
             cost_s=time.perf_counter() - t0,
         )
-
-
-class SafetyState(NamedTuple):
-    """What the braking layer knows at time t (a NamedTuple: built every control step)."""
-
-    distance_m: float  # d_s of the reading in use [m] (inf before any)
-    t_col_s: float  # d_s / v_h [s]
-    t_stop_available_s: float  # Eq. (4), possibly minus the frame's age [s]
-    frame_age_s: float  # t − t_capture of the reading in use [s]
-    stale: bool  # no usable reading younger than the stale timeout
-    reading: SeparationReading | None
-
-
-class SeparationMonitor:
-    """Timing of Sec. IV.
-
-    ``paper``: t'_stop = t_col − Δt − t_acq (Eq. 4), with the reading's d_s as if it were current.
-    ``conservative``: t'_stop = t_col − Δt − age, age = t − t_capture ≥ t_acq: the human may have
-    approached at v_h since the frame was captured. Between frames the bound then falls and jumps
-    back up at every new frame, a 30 Hz sawtooth that makes the joints chatter when it binds.
-    ``held`` (default): t'_stop = t_col − Δt − max(age, t_acq + T_frame), T_frame the frame
-    period: the age a frame reaches just before the next one is due. It is never less
-    conservative than ``conservative`` (the subtracted time is at least the age), stays constant
-    between frames that arrive on time, and ages like ``conservative`` once frames are late.
-    Under every rule a reading older than ``stale_timeout_s`` is aged conservatively, so a dead
-    sensor drives the bounds to zero.
-
-    Args:
-        v_h_m_s: assumed maximum human speed [m/s].
-        dt_s: control period Δt [s].
-        t_acq_s: sensor acquisition time [s].
-        rule: ``conservative`` or ``paper``.
-        stale_timeout_s: frame age beyond which the sensor counts as stale [s].
-    """
-
-    def __init__(
-        self,
-        v_h_m_s: float = V_HUMAN_M_S,
-        dt_s: float = 0.001,
-        t_acq_s: float = 0.03,
-        rule: str = "held",
-        stale_timeout_s: float = 0.2,
-        frame_period_s: float = 1.0 / 30.0,
-    ) -> None:
-        if rule not in TIMING_RULES:
-            raise ValueError(f"timing rule {rule!r}: allowed {', '.join(TIMING_RULES)}")
-        self.v_h_m_s, self.dt_s, self.t_acq_s = v_h_m_s, dt_s, t_acq_s
-        self.rule, self.stale_timeout_s = rule, stale_timeout_s
-        self.frame_period_s = frame_period_s
-        self._pending: deque[SeparationReading] = deque()
-        self.current: SeparationReading | None = None
-        self.frames_used = 0
-
-    def push(self, reading: SeparationReading) -> None:
-        self._pending.append(reading)
-
-    def state(self, t_s: float) -> SafetyState:
-        newest: SeparationReading | None = None
-        while self._pending and self._pending[0].t_usable_s <= t_s + 1e-12:
-            head = self._pending.popleft()
-            if self.current is None or head.t_capture_s >= self.current.t_capture_s:
-                newest = head
-        if newest is not None:
-            self.current = newest
-            self.frames_used += 1
-        r = self.current
-        if r is None:  # nothing usable yet: assume the worst
-            return SafetyState(0.0, 0.0, 0.0, np.inf, True, None)
-        age = t_s - r.t_capture_s
-        stale = age > self.stale_timeout_s
-        t_col = r.distance_m / self.v_h_m_s
-        if self.rule == "paper" and not stale:
-            t_avail = available_stop_time(t_col, self.dt_s, self.t_acq_s)
-        elif self.rule == "held":
-            held = max(age, self.t_acq_s + self.frame_period_s)
-            t_avail = available_stop_time(t_col, self.dt_s, held)
-        else:
-            t_avail = available_stop_time(t_col, self.dt_s, max(age, self.t_acq_s))
-        return SafetyState(r.distance_m, t_col, t_avail, age, stale, r)

@@ -53,7 +53,7 @@ def test_bad_scenario_file_exit_2(tmp_path):
     r = _cli("run", str(bad))
     assert r.returncode == 2
     assert r.stderr.strip() == (
-        "safety_sim: error: controller.mode = 'magic': allowed braking_qp, none, zones, iso_ssm"
+        "safety_sim: error: controller.mode = 'magic': allowed braking_qp, iso_ssm, none, zones"
     )
 
 

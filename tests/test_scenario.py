@@ -44,7 +44,7 @@ def test_bad_fields_are_named(mutate, field):
 def test_choice_errors_list_allowed_values():
     table = _base()
     table["controller"]["mode"] = "magic"
-    with pytest.raises(ScenarioError, match="allowed braking_qp, none, zones, iso_ssm"):
+    with pytest.raises(ScenarioError, match="allowed braking_qp, iso_ssm, none, zones"):
         parse_scenario(table)
 
 

@@ -1,7 +1,31 @@
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
-from safety_sim.separation import GroundTruthSource, SeparationMonitor, SeparationReading
+from safety_sim.separation import GroundTruthSource, SeparationReading
+from safety_sim.timing import FrameTiming, frame_state
+
+
+class SeparationMonitor:
+    """The step's frame timing (timing.frame_state over a FrameTiming) driven from Python."""
+
+    def __init__(self, v_h_m_s=1.6, dt_s=0.001, t_acq_s=0.03, rule="held",
+                 stale_timeout_s=0.2, frame_period_s=1.0 / 30.0):  # fmt: skip
+        self.timing = FrameTiming(v_h_m_s, dt_s, t_acq_s, rule, stale_timeout_s, frame_period_s)
+
+    def push(self, reading):
+        self.timing.push(reading)
+
+    def state(self, t_s):
+        tm = self.timing
+        have, d, t_col, t_avail, age, stale = frame_state(tm.params, tm.readings, tm.n,
+                                                          tm.state, t_s)  # fmt: skip
+        cur = int(tm.state[1])
+        return SimpleNamespace(
+            reading=tm.sources[cur] if have else None, distance_m=d, t_col_s=t_col,
+            t_stop_available_s=t_avail, frame_age_s=age, stale=stale,
+        )  # fmt: skip
 
 
 def _reading(t, d, latency=0.03):
