@@ -45,8 +45,9 @@ def _oracle_state(script: HumanScript, t_s: float):
     targets: dict = dict.fromkeys(ARMS)
     t0 = 0.0
     for p in script.phases:
-        if p.kind == "walk":
-            duration = float(np.linalg.norm(np.asarray(p.to_m) - xy)) / p.speed_m_s
+        if p.kind == "walk":  # the package's rounding of the length, so that a phase boundary
+            dx, dy = p.to_m[0] - xy[0], p.to_m[1] - xy[1]  # falls on the very same float
+            duration = math.sqrt(dx * dx + dy * dy) / p.speed_m_s
         else:
             duration = p.duration_s
         running = t_s < t0 + duration
