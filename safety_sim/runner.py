@@ -11,15 +11,19 @@ from __future__ import annotations
 
 import functools
 import json
+import math
+import os
 import signal
 import sys
 import threading
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from dataclasses import replace as dc_replace
 from pathlib import Path
 from typing import Any, TextIO
 
+import mujoco
 import numpy as np
 
 from safety_sim.braking import PANDA_LIMITS, joint_stopping_times
@@ -49,7 +53,7 @@ from safety_sim.workspace import WorkspaceCircle, fit_workspace_circle
 
 OBSERVER_BATCH = 100  # steps per on_steps batch (100 ms)
 # Where a run's wall time goes (summary["profile_s"]); "sensing" includes the separation.
-PROFILE_SECTIONS = (*TIMER_SECTIONS, "sensing", "recording", "step_calls")
+PROFILE_SECTIONS = (*TIMER_SECTIONS, "sensing", "recording", "step_calls", "overlap_wait")
 
 
 @functools.lru_cache(maxsize=8)
@@ -214,13 +218,16 @@ def run_scenario(
     progress: bool = False,
     loop: ClosedLoop | None = None,
     warm: bool = True,
+    overlap_capture: bool = True,
 ) -> dict[str, Any]:
     """Run one scenario; returns the summary (also written to ``out_dir/summary.json``).
 
     The run alternates the compiled step (from one sensor frame to the next) with the frame's
     capture in Python. ``warm`` first loads the compiled code outside the timed loop
     (:func:`warm_up`; ``warm_up_s`` in the summary, part of ``wall_time_s``, not of
-    ``loop_wall_time_s``, from which the real-time factor is computed). Ctrl-C ends the run early
+    ``loop_wall_time_s``, from which the real-time factor is computed). ``overlap_capture`` (on
+    two cores or more) captures each frame on a snapshot while the step runs on (:class:`Overlap`;
+    the same run, bit for bit; ``overlap_capture`` in the summary). Ctrl-C ends the run early
     with ``"interrupted": true``; an exception is recorded as ``"error"`` and re-raised after the
     summary and the observers have been finalised.
     """
@@ -242,6 +249,13 @@ def run_scenario(
         for ob in observers:
             ob.on_event(event)
 
+    def take() -> None:
+        """The last chunk's rows and events (also those before a failing plug-in)."""
+        if len(step.chunk_rows):
+            log.extend(step.columns(), len(step.chunk_rows))
+        for k, code, a, b in step.events.tolist():
+            emit(_event(int(k) * dt, EventKind(int(code)), a, b))
+
     sim.reset(loop.q0_rad, loop.human_poses(0.0))
     learn = getattr(loop.source, "learn_background", None)
     if learn is not None and scenario.sensing.classifier == "realistic":
@@ -252,6 +266,7 @@ def run_scenario(
                 loop.task, loop.controller)  # fmt: skip
     bar = Progress(scenario.duration_s, enabled=progress)
     period = max(1, int(round(1.0 / (scenario.sensing.rate_hz * dt))))
+    overlap = Overlap(loop, dt, period) if overlap_capture and _cores() > 1 else None
     prof = dict.fromkeys(PROFILE_SECTIONS, 0.0)
     clock, flushed, interrupted, error = time.perf_counter, 0, False, None
     # Ctrl-C sets a flag read between chunks, so an interrupt never lands inside an observer.
@@ -271,20 +286,25 @@ def run_scenario(
             c0 = clock()
             try:
                 step.run(i, i1, start_b, end_a)
-            finally:  # the chunk's rows and events, also those before a failing plug-in
-                if len(step.chunk_rows):
-                    log.extend(step.columns(), len(step.chunk_rows))
-                for k, code, a, b in step.events.tolist():
-                    emit(_event(int(k) * dt, EventKind(int(code)), a, b))
+            finally:
+                take()
             c1 = clock()
             prof["step_calls"] += c1 - c0
             if end_a:  # the capture at step i1 (after its physics), pushed, then recorded
-                reading = loop.source.capture(data, loop.rng)
+                state = data if overlap is None else overlap.start(step, i1, n_steps)
+                reading = loop.source.capture(state, loop.rng)
+                record = frame_record(i1 * dt, state, loop.source, reading)
+                if overlap is not None:  # the step ran on meanwhile, up to the reading's use
+                    c_wait = clock()
+                    try:
+                        i1, end_a = overlap.join(reading), False
+                    finally:
+                        prof["overlap_wait"] += clock() - c_wait
+                        take()
                 if not reading.dropped:
                     loop.timing.push(reading)
                 c2 = clock()
                 prof["sensing"] += c2 - c1
-                record = frame_record(i1 * dt, data, loop.source, reading)
                 for ob in observers:
                     ob.on_frame(record)
             c3 = clock()
@@ -303,6 +323,8 @@ def run_scenario(
         error = f"{type(err).__name__}: {err}"
         emit(Event(log.n * dt, EventKind.ERROR.label, error))
     finally:
+        if overlap is not None:
+            overlap.close()
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
         for k, name in enumerate(TIMER_SECTIONS):  # the kernel's own sections
@@ -320,6 +342,7 @@ def run_scenario(
         summary["profile_s"] = {k: round(v, 4) for k, v in prof.items()}
         summary["warm_up_s"] = warm_up_s
         summary["plugins"] = loop.plugin_paths
+        summary["overlap_capture"] = overlap is not None
         summary["interrupted"] = interrupted
         if error:
             summary["error"] = error
@@ -332,6 +355,53 @@ def run_scenario(
     if error:
         raise RuntimeError(error)
     return summary
+
+
+def _cores() -> int:
+    """CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+class Overlap:
+    """A frame's capture beside the step: at a frame step the state is copied (``mj_copyData``)
+    and the capture reads the copy while a worker thread runs the step on (the kernel releases
+    the GIL) for as long as no reading can be used: ``lead`` = ⌊min latency / Δt⌋ − 1 steps,
+    the latency being the source's smallest (``min_latency_s``, else ``latency_s``). The
+    reading is pushed before the step that could first use it, so the run is exactly the
+    inline one."""
+
+    def __init__(self, loop: ClosedLoop, dt_s: float, period: int) -> None:
+        self.period = period  # steps between frames: the worker stops at the next frame step
+        src = loop.source
+        latency = getattr(src, "min_latency_s", getattr(src, "latency_s", 0.0))
+        self.lead = max(1, math.floor(latency / dt_s + 1e-9) - 1)
+        self.dt_s, self.model = dt_s, loop.scene.model
+        self.snapshot = mujoco.MjData(self.model)
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="safety_sim-step")
+        self._future: Future[int] | None = None
+        self._end = 0
+
+    def start(self, step: Step, i1: int, n_steps: int) -> Any:
+        """Copy the state at frame step ``i1`` (after its part A), start the step on from there
+        in the worker, and return the copy to capture from."""
+        mujoco.mj_copyData(self.snapshot, self.model, step.data)
+        self._end = min(i1 + self.lead, i1 + self.period, n_steps)
+        self._future = self._pool.submit(step.run, i1, self._end, True, False)
+        return self.snapshot
+
+    def join(self, reading: Any) -> int:
+        """Wait for the worker; returns the step the loop goes on from."""
+        assert self._future is not None
+        self._future.result()
+        if not reading.dropped and reading.t_usable_s <= (self._end - 1) * self.dt_s + 1e-12:
+            raise RuntimeError("a reading was usable before the step it ran on was pushed")
+        return self._end
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True)
 
 
 def _event(t_s: float, kind: EventKind, a: float, b: float) -> Event:

@@ -160,6 +160,8 @@ class SensorSuite:
         cams = [s for s in config.sensors if isinstance(s, CameraSpec)]
         self.camera_spec: CameraSpec | None = cams[0] if cams else None  # the recorder's view
         self.latency_s = max(s.spec.latency_s for s in self.sensors)
+        # no reading is usable sooner after its capture than this [s] (jitter only adds)
+        self.min_latency_s = min(s.spec.latency_s for s in self.sensors)
         self._next_due = [0.0] * len(self.sensors)
         self._latest: list[tuple[float, SensorView] | None] = [None] * len(self.sensors)
         self._human_points: list[tuple[FloatArray, IntArray] | None] = [None] * len(self.sensors)
