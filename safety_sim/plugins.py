@@ -1,7 +1,8 @@
 """Plug-ins of the 1 kHz step: registries and the one calling convention they share.
 
 Three kinds of plug-in of the step, each with a registry (:data:`POLICIES`,
-:data:`BRAKING_MODELS`, :data:`REFERENCES`), in the manner of qpsolvers' solver table: a
+:data:`BRAKING_MODELS`, :data:`REFERENCES`), and the separation sources (:data:`SOURCES`,
+called in Python at the frame rate), in the manner of qpsolvers' solver table: a
 plug-in is a module that defines a parameter dataclass and a factory, and registers them::
 
     @POLICIES.register("my_policy", MyParams)
@@ -160,3 +161,6 @@ class Registry(Generic[T]):
 POLICIES: Registry[Any] = Registry("controller.mode", "safety_sim.policies")
 BRAKING_MODELS: Registry[Any] = Registry("controller.braking_model", "safety_sim.braking")
 REFERENCES: Registry[Any] = Registry("task.kind", "safety_sim.trajectory")
+# Separation sources run at the frame rate in Python: factory(params, scenario=, model=, data=,
+# index=, workspace=) -> an object with capture(data, rng) -> separation.SeparationReading.
+SOURCES: Registry[Any] = Registry("sensing.source", "safety_sim.sensing.build")

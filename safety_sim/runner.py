@@ -219,6 +219,7 @@ def run_scenario(
     loop: ClosedLoop | None = None,
     warm: bool = True,
     overlap_capture: bool = True,
+    single_steps: bool = False,
 ) -> dict[str, Any]:
     """Run one scenario; returns the summary (also written to ``out_dir/summary.json``).
 
@@ -227,7 +228,9 @@ def run_scenario(
     (:func:`warm_up`; ``warm_up_s`` in the summary, part of ``wall_time_s``, not of
     ``loop_wall_time_s``, from which the real-time factor is computed). ``overlap_capture`` (on
     two cores or more) captures each frame on a snapshot while the step runs on (:class:`Overlap`;
-    the same run, bit for bit; ``overlap_capture`` in the summary). Ctrl-C ends the run early
+    the same run, bit for bit; ``overlap_capture`` in the summary). ``single_steps`` calls the
+    step once per control period (the same kernel: a driver for debugging, e.g. an observer
+    that inspects every step; slow). Ctrl-C ends the run early
     with ``"interrupted": true``; an exception is recorded as ``"error"`` and re-raised after the
     summary and the observers have been finalised.
     """
@@ -266,7 +269,8 @@ def run_scenario(
                 loop.task, loop.controller)  # fmt: skip
     bar = Progress(scenario.duration_s, enabled=progress)
     period = max(1, int(round(1.0 / (scenario.sensing.rate_hz * dt))))
-    overlap = Overlap(loop, dt, period) if overlap_capture and _cores() > 1 else None
+    use_overlap = overlap_capture and not single_steps and _cores() > 1
+    overlap = Overlap(loop, dt, period) if use_overlap else None
     prof = dict.fromkeys(PROFILE_SECTIONS, 0.0)
     clock, flushed, interrupted, error = time.perf_counter, 0, False, None
     # Ctrl-C sets a flag read between chunks, so an interrupt never lands inside an observer.
@@ -283,6 +287,8 @@ def run_scenario(
             # a frame step's part A (physics, ground truth) alone, then its capture
             i1 = i if not start_b and i % period == 0 else min((i // period + 1) * period, n_steps)
             end_a = i1 < n_steps
+            if single_steps and i1 > i + 1:  # the debugging driver: one step per call
+                i1, end_a = i + 1, False
             c0 = clock()
             try:
                 step.run(i, i1, start_b, end_a)
@@ -337,16 +343,10 @@ def run_scenario(
             for ob in observers:
                 ob.on_steps(log.view(flushed, log.n))
         bar.update(log.n * dt, final=True)
-        wall_loop = clock() - wall_loop0
-        summary = summarise(loop, step, log, events, wall_loop, clock() - wall0)
-        summary["profile_s"] = {k: round(v, 4) for k, v in prof.items()}
-        summary["warm_up_s"] = warm_up_s
-        summary["plugins"] = loop.plugin_paths
-        summary["overlap_capture"] = overlap is not None
-        summary["interrupted"] = interrupted
-        if error:
-            summary["error"] = error
-        summary = round_floats(summary)
+        run = {"profile_s": {k: round(v, 4) for k, v in prof.items()}, "warm_up_s": warm_up_s,
+               "overlap_capture": overlap is not None, "interrupted": interrupted}  # fmt: skip
+        run |= {"error": error} if error else {}
+        summary = summarise(loop, step, log, events, clock() - wall_loop0, clock() - wall0, run)
         if out_dir is not None:
             out_dir.mkdir(parents=True, exist_ok=True)
             (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
@@ -415,8 +415,10 @@ def _event(t_s: float, kind: EventKind, a: float, b: float) -> Event:
 
 def summarise(
     loop: ClosedLoop, step: Step, log: StepLog, events: list[Event], wall_loop_s: float,
-    wall_s: float,
+    wall_s: float, run: dict[str, Any],
 ) -> dict[str, Any]:  # fmt: skip
+    """The run's summary: the scenario, the safety and task metrics from the log and the
+    step's counters, the events, the expectations, and ``run`` (profile, flags), rounded."""
     sc = loop.scenario
     cols = log.view()
     sim_time = log.n * loop.dt_s
@@ -461,4 +463,5 @@ def summarise(
         for r in results
     ]
     summary["expectations_passed"] = all(r.passed for r in results)
-    return summary
+    summary["plugins"] = loop.plugin_paths
+    return round_floats(summary | run)

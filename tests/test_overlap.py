@@ -1,4 +1,4 @@
-"""runner.Overlap: a frame captured on a snapshot while the step runs on gives the inline run."""
+"""runner: the overlapped capture and the step-by-step driver give the inline run, bit for bit."""
 
 import dataclasses as dc
 from concurrent.futures import Future
@@ -65,3 +65,16 @@ def test_the_worker_stops_before_the_reading_can_be_used():
             ov.join(SimpleNamespace(dropped=False, t_usable_s=0.028))
     finally:
         ov.close()
+
+
+def test_the_step_by_step_driver_is_the_same_run():
+    """single_steps calls the same kernel once per control period: the debugging driver."""
+    s = dc.replace(load_scenario("sensor_dropout"), duration_s=0.3)
+    runs = []
+    for single in (False, True):
+        grab = Columns()
+        run_scenario(s, observers=[grab], single_steps=single, overlap_capture=False)
+        runs.append(grab.get())
+    for k in runs[0]:
+        if k != "update_us":
+            np.testing.assert_array_equal(runs[0][k], runs[1][k], err_msg=k)

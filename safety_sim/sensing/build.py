@@ -2,30 +2,58 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import mujoco
 import numpy as np
 
 from safety_sim.cell import WallSpec, blocking_boxes, wall_box
+from safety_sim.plugins import SOURCES
 from safety_sim.scene import BoxObstacle, CameraPose
 from safety_sim.sensing.specs import CameraSpec
 from safety_sim.separation import GroundTruthSource, SeparationSource
 from safety_sim.workspace import WorkspaceCircle
 
 
+@dataclass(frozen=True)
+class SourceParams:
+    """The built-in sources take their settings from ``[sensing]`` itself."""
+
+
 def make_source(
     sc: Any, model: mujoco.MjModel, data: mujoco.MjData, ix: Any, workspace: WorkspaceCircle
 ) -> SeparationSource:
-    """``sensing.source``: the human's exact capsules (``ground_truth``), or the sensors fused
-    by :class:`~safety_sim.sensing.suite.SensorSuite` (``camera``, ``sensors``)."""
-    sn, c = sc.sensing, sc.controller
-    if sn.source == "ground_truth":
-        return GroundTruthSource(
-            model, ix.human_geoms, workspace, rate_hz=sn.rate_hz, latency_s=c.t_acq_s,
-            owner=ix.human_geom_owner,
-        )  # fmt: skip
+    """The separation source ``sensing.source`` names in :data:`~safety_sim.plugins.SOURCES`."""
+    return SOURCES.make(  # type: ignore[no-any-return]
+        sc.sensing.source, scenario=sc, model=model, data=data, index=ix, workspace=workspace
+    )
+
+
+@SOURCES.register("ground_truth", SourceParams)
+def ground_truth_source(
+    params: SourceParams, scenario: Any, model: mujoco.MjModel, index: Any,
+    workspace: WorkspaceCircle, **_: Any,
+) -> SeparationSource:  # fmt: skip
+    """The human's exact capsules, at the sensing rate and latency (no sensor)."""
+    sn, ix = scenario.sensing, index
+    return GroundTruthSource(
+        model, ix.human_geoms, workspace, rate_hz=sn.rate_hz, latency_s=scenario.controller.t_acq_s,
+        owner=ix.human_geom_owner,
+    )  # fmt: skip
+
+
+@SOURCES.register("camera", SourceParams)
+@SOURCES.register("sensors", SourceParams)
+def sensor_suite(
+    params: SourceParams, scenario: Any, model: mujoco.MjModel, data: mujoco.MjData, index: Any,
+    workspace: WorkspaceCircle, **_: Any,
+) -> SeparationSource:  # fmt: skip
+    """The sensors fused by :class:`~safety_sim.sensing.suite.SensorSuite` (``camera``: the one
+    of the flat ``[sensing]`` fields; ``sensors``: the ``[[sensing.sensors]]`` list)."""
     from safety_sim.sensing.suite import SensorSuite, SuiteConfig
+
+    sc, sn, c, ix = scenario, scenario.sensing, scenario.controller, index
 
     obstacles = tuple((o.pos_m, o.half_size_m) for o in sc.obstacles)
     starts = np.array([h.start_xy_m for h in (sc.human, *sc.other_humans)], dtype=float)
