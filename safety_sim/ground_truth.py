@@ -56,14 +56,6 @@ class Capsules(NamedTuple):
         return np.concatenate([self.a_m, self.b_m])
 
 
-def _as_slice(ids: NDArray[np.int_]) -> slice | NDArray[np.int_]:
-    """A slice when the ids are contiguous (a view instead of a fancy-indexed copy)."""
-    ids = np.asarray(ids)
-    if len(ids) and np.array_equal(ids, np.arange(ids[0], ids[0] + len(ids))):
-        return slice(int(ids[0]), int(ids[0]) + len(ids))
-    return ids
-
-
 def human_capsules(model: mujoco.MjModel, data: mujoco.MjData, geoms: NDArray[np.int_]) -> Capsules:
     """The human's capsules from ``MjData`` (after kinematics). Capsule axes are local z."""
     ends, radius = _capsules_kernel(data.geom_xpos, data.geom_xmat, model.geom_size, geoms)
@@ -231,6 +223,7 @@ def visual_margins(
     key = tuple(int(g) for g in robot_geoms)
     if key in _MARGINS.setdefault(model, {}):
         return tuple(x.copy() for x in _MARGINS[model][key])  # type: ignore[return-value]
+    import trimesh
     from scipy.spatial import ConvexHull
 
     bodies = model.geom_bodyid[list(key)]
@@ -244,19 +237,33 @@ def visual_margins(
             local = model.mesh_vert[v0 : v0 + model.mesh_vertnum[mid]].astype(float)
             tris = model.mesh_face[f0 : f0 + model.mesh_facenum[mid]]
         elif model.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
-            corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * 3)).reshape(3, -1).T
-            local, tris = corners * model.geom_size[g], ConvexHull(corners).simplices
+            box = trimesh.creation.box(extents=2 * model.geom_size[g])
+            local, tris = box.vertices, box.faces
         else:
             return None
-        return data.geom_xpos[g] + local @ data.geom_xmat[g].reshape(3, 3).T, tris
+        # distinct vertices (the meshes repeat them, 374k → 66k for the arm), triangles into them
+        verts, index = np.unique(local, axis=0, return_inverse=True)
+        return data.geom_xpos[g] + verts @ data.geom_xmat[g].reshape(3, 3).T, index.ravel()[tris]
+
+    def outside(points: FloatArray, hull: ConvexHull) -> FloatArray:
+        """Distance [m] of each point (n, 3) to the hull, 0 inside: the least distance to the
+        facets whose planes it is outside of (the nearest point of the hull lies on one); only
+        a lower bound (its farthest plane's) beyond MAX_MARGIN_M, which is all the choice
+        below needs."""
+        planes = points @ np.ascontiguousarray(hull.equations[:, :3].T) + hull.equations[:, 3]
+        bound = planes.max(axis=1, initial=0.0)
+        dist = np.where((bound > 0.0) & (bound <= MAX_MARGIN_M), np.inf, bound)
+        p, f = np.nonzero((planes > 0.0) & (dist == np.inf)[:, None])
+        foot = trimesh.triangles.closest_point(hull.points[hull.simplices[f]], points[p])
+        np.minimum.at(dist, p, np.linalg.norm(points[p] - foot, axis=1))
+        return dist
 
     hulls = {j: ConvexHull(got[0]) for j, g in enumerate(key) if (got := shape(g)) is not None}
     margin, extra = np.zeros(len(key)), []
     for g in (g for g in range(model.ngeom) if g not in key and model.geom_bodyid[g] in bodies):
         ks, got = [j for j in hulls if bodies[j] == model.geom_bodyid[g]], shape(g)
         verts, tris = got if got is not None else (np.zeros((0, 3)), np.zeros((0, 3), dtype=int))
-        dist = [_hull_distances(verts, hulls[j].equations, hulls[j].points[hulls[j].simplices])
-                for j in ks]  # fmt: skip
+        dist = [outside(verts, hulls[j]) for j in ks]
         per_tri = np.stack(dist)[:, tris].max(axis=2) if dist and len(tris) else None
         if per_tri is None or per_tri.min(axis=0).max() > MAX_MARGIN_M:  # (pieces, triangles)
             extra.append(g)
@@ -266,66 +273,6 @@ def visual_margins(
             margin[j] = max(margin[j], float(need[best == col].max(initial=0.0)) + 1e-9)
     _MARGINS[model][key] = (margin, np.array(extra, dtype=int))
     return margin.copy(), np.array(extra, dtype=int)
-
-
-@njit(cache=True)
-def _hull_distances(points: FloatArray, planes: FloatArray, tris: FloatArray) -> FloatArray:
-    """Distance [m] of each point (n, 3) to the convex hull with facet planes (F, 4) (n·x + o ≤ 0
-    inside, |n| = 1) and triangles (F, 3, 3); 0 inside. The hull's nearest point lies on a facet
-    the point is outside of: the most violated plane's distance if the foot of the perpendicular
-    is in the hull, else the least distance to those facets (+1e-12 m for rounding)."""
-    out = np.zeros(len(points))
-    viol = np.empty(len(planes))
-    for i in range(len(points)):
-        p = (points[i, 0], points[i, 1], points[i, 2])
-        for j in range(len(planes)):
-            viol[j] = _dot(p, (planes[j, 0], planes[j, 1], planes[j, 2])) + planes[j, 3]
-        jm = np.argmax(viol)
-        s = viol[jm]
-        if s <= 0.0:
-            continue
-        q = (p[0] - s * planes[jm, 0], p[1] - s * planes[jm, 1], p[2] - s * planes[jm, 2])
-        out[i] = s
-        for j in range(len(planes)):
-            if _dot(q, (planes[j, 0], planes[j, 1], planes[j, 2])) + planes[j, 3] > 1e-12:
-                out[i] = np.inf
-                for t in range(len(planes)):
-                    if viol[t] > 0.0:
-                        out[i] = min(out[i], _point_triangle_distance(p, tris[t]))
-                break
-        out[i] += 1e-12
-    return out
-
-
-@njit(cache=True)
-def _dot(x: tuple[float, float, float], y: tuple[float, float, float]) -> float:
-    return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
-
-
-@njit(cache=True)
-def _segment_sq(w: tuple[float, float, float], u: tuple[float, float, float]) -> float:
-    # min over t ∈ [0, 1] of |w − t·u|²
-    uu = _dot(u, u)
-    t = min(max(_dot(w, u) / uu, 0.0), 1.0) if uu > 0.0 else 0.0
-    r = (w[0] - t * u[0], w[1] - t * u[1], w[2] - t * u[2])
-    return _dot(r, r)
-
-
-@njit(cache=True)
-def _point_triangle_distance(p: tuple[float, float, float], tri: FloatArray) -> float:
-    """Distance [m] from p to the triangle tri (3, 3): to the nearest point of its plane if that
-    is inside it (barycentric coordinates ≥ 0), else to the nearest edge."""
-    a, b, c = tri[0], tri[1], tri[2]
-    u, v = (b[0] - a[0], b[1] - a[1], b[2] - a[2]), (c[0] - a[0], c[1] - a[1], c[2] - a[2])
-    w = (p[0] - a[0], p[1] - a[1], p[2] - a[2])
-    uu, uv, vv, wu, wv = _dot(u, u), _dot(u, v), _dot(v, v), _dot(w, u), _dot(w, v)
-    det = uu * vv - uv * uv
-    s, t = ((vv * wu - uv * wv) / det, (uu * wv - uv * wu) / det) if det > 0.0 else (-1.0, -1.0)
-    if s >= 0.0 and t >= 0.0 and s + t <= 1.0:
-        r = (w[0] - s * u[0] - t * v[0], w[1] - s * u[1] - t * v[1], w[2] - s * u[2] - t * v[2])
-        return np.sqrt(_dot(r, r))
-    wb, bc = (p[0] - b[0], p[1] - b[1], p[2] - b[2]), (c[0] - b[0], c[1] - b[1], c[2] - b[2])
-    return np.sqrt(min(_segment_sq(w, u), _segment_sq(w, v), _segment_sq(wb, bc)))
 
 
 class ContactMonitor:
@@ -366,7 +313,6 @@ class ContactMonitor:
             margin = np.concatenate([margin, np.zeros(len(extra))])  # extras: as they are
         self.margin_m, self.human_geoms, self.robot_geoms = margin, human_geoms, robot_geoms
         self.near_m = near_m
-        self._sel_h, self._sel_r = _as_slice(human_geoms), _as_slice(robot_geoms)
         self._rh = model.geom_rbound[human_geoms][:, None]
         self._rr = (model.geom_rbound[robot_geoms] + margin)[None, :]
         self._rhr = self._rh + self._rr
