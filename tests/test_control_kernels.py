@@ -116,7 +116,7 @@ def test_qp_setup_is_eqs_7_9_10_and_the_limit_objects():
         last, qd = rng.normal(size=7), rng.normal(size=7)
         err_m = kn.qp_setup(
             JJ, site[None, :3], site[None, 3:], 0, ref[:3], ref[3:7], ref[7:], q, qd, brake,
-            last, K, P, W, True,
+            last, K, P, W,
         )  # fmt: skip
         e = pose_error(ref[:3], SO3(wxyz=ref[3:7]), site[:3], quat_site[0])
         v_des = gains.kp_per_s * e + ref[7:]
@@ -262,7 +262,7 @@ def test_a_nan_braking_bound_makes_the_update_fall_back():
     quat = np.array([1.0, 0, 0, 0])
     kn.qp_setup(
         JJ, site[None, :3], site[None, 3:], 0, np.zeros(3), quat, np.zeros(6), zeros, zeros,
-        brake, zeros, K, P, W, True,
+        brake, zeros, K, P, W,
     )  # fmt: skip
     assert np.isnan(W[kn.LO, 2]) and np.isnan(W[kn.HI, 2])
     assert kn.clip_command(W, 7) == np.inf

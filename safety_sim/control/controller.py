@@ -124,7 +124,7 @@ def control_step(  # type: ignore[no-untyped-def]
     status = fn(params.ctypes, state.ctypes, io_in.ctypes, io_out.ctypes)
     err_m = kn.qp_setup(
         JJ, site_xpos, site_xmat, site, io_out[REF_POS:REF_TWIST], quat_des,
-        io_out[REF_TWIST:REF_NOMINAL], q, qd, bound, last_cmd, K, P, W, True,
+        io_out[REF_TWIST:REF_NOMINAL], q, qd, bound, last_cmd, K, P, W,
     )  # fmt: skip
     rank, restarts = solve_eq10(W, P, R, n)
     dev = W[kn.NORMS, kn.OUT_OF_BOX] if rank >= 0 else np.inf

@@ -172,7 +172,6 @@ def qp_setup(
     K: np.ndarray,
     P: np.ndarray,
     W: np.ndarray,
-    inline_bounds: bool,
 ) -> float:
     """Eqs. (7), (9) and the Hessian and gradient of Eq. (10), and the box; returns the
     end-effector position error [m].
@@ -181,14 +180,13 @@ def qp_setup(
     ``site_id`` (passed whole: cheaper than copying the row out); ``pos_des`` [m] (3,),
     ``quat_des`` (wxyz) and ``twist_des`` ξ_d (6,) (already scaled by α): the reference;
     ``q``, ``qd`` the measured joint positions [rad] and velocities [rad/s] (7,). Writes into
-    ``W``:
-    the tracking error and v_des = K_p e + ξ_d (rows ERR, V_DES), the site position (EE_POS), the
-    bounds (LO, HI; computed here when ``inline_bounds``: Table I velocity ∩ joint-position
-    look-ahead ∩ |q̇_brake| of Eq. (6), as the three limit objects; given otherwise), the QP's
-    upper bound widened for mju_boxQP (HI_QP), the warm start (X: the previous command clipped
-    into the box) and the gradient c = −2 (Jᵀ v_des + ω_reg q̇_reg) (C), with
-    q̇_reg = K_reg (q_reg − q) of Eq. (9), the norms of the tracking error, of J_p q̇ (the
-    end-effector speed) and of v_des (NORMS); and P = 2 (JᵀJ + ω_reg I) into ``P``.
+    ``W`` the tracking error and v_des = K_p e + ξ_d (rows ERR, V_DES), the site position
+    (EE_POS), the bounds (LO, HI: Table I velocity ∩ joint-position look-ahead ∩ |q̇_brake| of
+    Eq. (6), as the three limit objects), the QP's upper bound widened for mju_boxQP (HI_QP),
+    the warm start (X: the previous command clipped into the box) and the gradient
+    c = −2 (Jᵀ v_des + ω_reg q̇_reg) (C), with q̇_reg = K_reg (q_reg − q) of Eq. (9), the norms
+    of the tracking error, of J_p q̇ (the end-effector speed) and of v_des (NORMS); and
+    P = 2 (JᵀJ + ω_reg I) into ``P``.
     """
     n = q.shape[0]
     inv_la, w = K[SCALARS, INV_LOOKAHEAD], K[SCALARS, W_REG]
@@ -199,16 +197,15 @@ def qp_setup(
     for r in range(6):
         W[V_DES, r] = K[KP, r] * W[ERR, r] + twist_des[r]
     for i in range(n):
-        if inline_bounds:
-            gap_hi = max(K[Q_MAX_M, i] - q[i], 0.0)
-            gap_lo = max(q[i] - K[Q_MIN_M, i], 0.0)
-            b_hi = min(min(gap_hi * inv_la, math.sqrt(K[TWO_A, i] * gap_hi)), K[CAP, i])
-            b_lo = min(min(gap_lo * inv_la, math.sqrt(K[TWO_A, i] * gap_lo)), K[CAP, i])
-            # a NaN |q̇_brake| stays NaN (as np.minimum keeps it) so the update falls back
-            brake = qd_brake[i]
-            W[HI, i] = brake if brake != brake else min(b_hi, brake)
-            W[LO, i] = -brake if brake != brake else -min(b_lo, brake)
-        lo, hi = W[LO, i], W[HI, i]
+        gap_hi = max(K[Q_MAX_M, i] - q[i], 0.0)
+        gap_lo = max(q[i] - K[Q_MIN_M, i], 0.0)
+        b_hi = min(min(gap_hi * inv_la, math.sqrt(K[TWO_A, i] * gap_hi)), K[CAP, i])
+        b_lo = min(min(gap_lo * inv_la, math.sqrt(K[TWO_A, i] * gap_lo)), K[CAP, i])
+        # a NaN |q̇_brake| stays NaN (as np.minimum keeps it) so the update falls back
+        brake = qd_brake[i]
+        hi = brake if brake != brake else min(b_hi, brake)
+        lo = -brake if brake != brake else -min(b_lo, brake)
+        W[HI, i], W[LO, i] = hi, lo
         W[HI_QP, i] = max(hi, lo + BOX_WIDEN)
         W[X, i] = min(max(last_cmd[i], lo), hi)
         s = 0.0
