@@ -72,51 +72,6 @@ class BodyPose(NamedTuple):
     quat_wxyz: FloatArray  # (4,)
 
 
-class BodyPoses(dict[str, BodyPose]):
-    """Poses by body name, also as one ``block`` [m, -] (k, 7) of rows (x, y, z, qw, qx, qy, qz)
-    in the order of ``names``; the poses' arrays are views of it. ``HumanMotion.body_poses``
-    returns a new one per call, except during a pause or after the script."""
-
-    __slots__ = ("block", "names")
-    block: FloatArray | None  # None once the dict was changed: no longer the poses
-    names: tuple[str, ...]
-
-    def _changed(self) -> None:
-        self.block = None
-
-    def __setitem__(self, key: str, value: BodyPose) -> None:
-        self._changed()
-        super().__setitem__(key, value)
-
-    def __delitem__(self, key: str) -> None:
-        self._changed()
-        super().__delitem__(key)
-
-    def __ior__(self, other):  # type: ignore[no-untyped-def, override, misc]
-        self._changed()
-        return super().__ior__(other)
-
-    def update(self, *args, **kwargs):  # type: ignore[no-untyped-def, override]
-        self._changed()
-        super().update(*args, **kwargs)
-
-    def pop(self, *args):  # type: ignore[no-untyped-def, override]
-        self._changed()
-        return super().pop(*args)
-
-    def popitem(self):  # type: ignore[no-untyped-def, override]
-        self._changed()
-        return super().popitem()
-
-    def setdefault(self, *args):  # type: ignore[no-untyped-def, override]
-        self._changed()
-        return super().setdefault(*args)
-
-    def clear(self) -> None:
-        self._changed()
-        super().clear()
-
-
 # The mocap bodies in the order of a pose block's rows (left arm, then right).
 _BODY_NAMES = (
     "human_root",
@@ -125,9 +80,6 @@ _BODY_NAMES = (
     "human_upper_arm_r",
     "human_lower_arm_r",
 )
-_NAMES: dict[str, tuple[str, ...]] = {}  # prefix -> _BODY_NAMES with "human_" replaced
-_POS_SLICES = tuple(slice(7 * row, 7 * row + 3) for row in range(len(_BODY_NAMES)))
-_QUAT_SLICES = tuple(slice(7 * row + 3, 7 * row + 7) for row in range(len(_BODY_NAMES)))
 _SHOULDER_OFFSETS_M = np.array([SHOULDER_OFFSET_M[arm] for arm in ARMS])  # (2, 3), as ARMS
 
 # The timeline table: one row per phase, then one for after the script (a pause). Per row: its
@@ -170,16 +122,6 @@ def _quat_from_to(
 
 
 @njit(cache=True)
-def _phase_index(t: float, ends_s: FloatArray) -> int:
-    """Index of the phase running at ``t`` [s]: the first that ends after it; len(ends_s) (the
-    row after the script) when none does."""
-    k = 0
-    while k < ends_s.shape[0] and not t < ends_s[k]:
-        k += 1
-    return k
-
-
-@njit(cache=True)
 def _phase_state(
     table: FloatArray, kinds: NDArray[np.int64], arms: NDArray[np.int64], k: int, s: float
 ) -> tuple[float, float, float, float, float]:
@@ -213,7 +155,9 @@ def _state_at(
     arms: NDArray[np.int64],
 ) -> tuple[int, float, float, float, float, float]:
     """(row, x, y, heading, reach left, reach right) at time ``t`` [s] (see _phase_state)."""
-    k = _phase_index(t, ends_s)
+    k = 0  # the phase running at t: the first that ends after it, else the row after the script
+    while k < ends_s.shape[0] and not t < ends_s[k]:
+        k += 1
     duration = table[k, _DURATION]
     s = 1.0
     if duration > 0:  # min(1.0, max(0.0, t - t0) / duration)
@@ -337,8 +281,6 @@ class HumanMotion:
         self._fill(table[n], t, 0.0, x, y, heading, reach, targets)
         self.duration_s = t
         self._timeline = _Timeline(ends, table, kinds, arms)
-        # Poses do not change during a pause or after the script: one object per such row.
-        self._static_cache: dict[tuple[int, str], BodyPoses] = {}
 
     @staticmethod
     def _fill(
@@ -367,29 +309,12 @@ class HumanMotion:
         }
         return HumanState(np.array([x, y]), heading, {"left": reach_l, "right": reach_r}, targets)
 
-    def body_poses(self, t_s: float, prefix: str = "human_") -> BodyPoses:
+    def body_poses(self, t_s: float, prefix: str = "human_") -> dict[str, BodyPose]:
         """Poses of the mocap bodies named in ``assets/human.xml`` at time ``t_s``, with the
-        names' "human_" replaced by ``prefix`` (see ``safety_sim.scene.human_prefix``).
-
-        A :class:`BodyPoses`: a dict that also holds the poses as one block, the row
-        :meth:`pose_blocks` gives for ``t_s``; during a pause and after the script the same
-        object each call.
-        """
-        t = float(t_s)
-        k = _phase_index(t, self._timeline.ends_s)
-        static = self._timeline.kinds[k] == _PAUSE
-        if static and (k, prefix) in self._static_cache:
-            return self._static_cache[(k, prefix)]
-        values = self.pose_blocks(np.array([t])).reshape(-1)
-        names = self._names(prefix)
-        poses = BodyPoses(  # dict's own insertion: not the overridden __setitem__
-            (name, BodyPose(values[_POS_SLICES[row]], values[_QUAT_SLICES[row]]))
-            for row, name in enumerate(names)
-        )
-        poses.block, poses.names = values.reshape(len(names), 7), names
-        if static:
-            self._static_cache[(k, prefix)] = poses
-        return poses
+        names' "human_" replaced by ``prefix`` (see ``safety_sim.scene.human_prefix``): the
+        row :meth:`pose_blocks` gives for ``t_s``."""
+        rows = self.pose_blocks(np.array([float(t_s)]))[0]
+        return {name: BodyPose(r[:3], r[3:]) for name, r in zip(_names(prefix), rows, strict=True)}
 
     def pose_blocks(self, t_s: FloatArray) -> FloatArray:
         """The poses of :meth:`body_poses` at every time of ``t_s`` [s], shape (n,), at once: the
@@ -406,11 +331,10 @@ class HumanMotion:
         _pose_blocks_kernel(t, *self._timeline, _SHOULDER_OFFSETS_M, out)
         return out
 
-    @staticmethod
-    def _names(prefix: str) -> tuple[str, ...]:
-        return _NAMES.get(prefix) or _NAMES.setdefault(
-            prefix, tuple(n.replace("human_", prefix, 1) for n in _BODY_NAMES)
-        )
+
+def _names(prefix: str) -> tuple[str, ...]:
+    """``_BODY_NAMES`` with "human_" replaced by ``prefix``."""
+    return tuple(n.replace("human_", prefix, 1) for n in _BODY_NAMES)
 
 
 class HumanTimeline:
@@ -428,40 +352,24 @@ class HumanTimeline:
     ) -> None:
         self.humans, self.dt_s, self.chunk_steps = humans, dt_s, max(1, int(chunk_steps))
         # mocap body names, in the order of a row's bodies
-        self.names: tuple[str, ...] = tuple(
-            name for prefix, _ in humans for name in HumanMotion._names(prefix)
-        )
+        self.names: tuple[str, ...] = tuple(name for prefix, _ in humans for name in _names(prefix))
         self._start = -1  # first step of the chunk held
         self._blocks = np.zeros((0, len(self.names), 7))
         self._same = np.zeros(0, dtype=bool)  # row k equals the step before it
 
-    def block(self, step: int) -> FloatArray | None:
-        """Poses at step ``step`` [m, -], shape (bodies, 7), rows (x, y, z, qw, qx, qy, qz) in
-        the order of ``names``; ``None`` when they equal the previous step's (a pause), so
-        nothing needs writing. Steps are asked for in increasing order."""
-        k = step - self._start
-        if self._start < 0 or not 0 <= k < len(self._blocks):
-            self._compute(step)
-            k = 0
-        return None if self._same[k] else self._blocks[k]
-
-    def _compute(self, start: int, n_steps: int | None = None) -> None:
-        steps = np.arange(start, start + (n_steps or self.chunk_steps))
-        t_s = (steps * self.dt_s).astype(np.float64, copy=False)  # the runner's i * dt floats
-        blocks = np.concatenate([m.pose_blocks(t_s) for _, m in self.humans], axis=1)
-        same = np.zeros(len(blocks), dtype=bool)
-        same[1:] = np.all(blocks[1:] == blocks[:-1], axis=(1, 2))
-        if len(self._blocks) and start == self._start + len(self._blocks):
-            same[0] = bool(np.array_equal(blocks[0], self._blocks[-1]))
-        self._start, self._blocks, self._same = start, blocks, same
-
     def window(self, first: int, last: int) -> tuple[FloatArray, NDArray[np.bool_]]:
         """Rows of steps ``first``..``last`` (inclusive) [m, -], shape (k, bodies, 7), and per
-        row whether it equals the previous step's (as :meth:`block` returns ``None``): views
-        for a compiled loop. Steps are asked for in increasing order."""
+        row whether it equals the previous step's (nothing to write then): views for a compiled
+        loop. Steps are asked for in increasing order."""
         k = first - self._start
         if self._start < 0 or k < 0 or last - self._start >= len(self._blocks):
-            self._compute(first, max(self.chunk_steps, last - first + 1))
-            k = 0
+            steps = np.arange(first, first + max(self.chunk_steps, last - first + 1))
+            t_s = (steps * self.dt_s).astype(np.float64, copy=False)  # the runner's i * dt floats
+            blocks = np.concatenate([m.pose_blocks(t_s) for _, m in self.humans], axis=1)
+            same = np.zeros(len(blocks), dtype=bool)
+            same[1:] = np.all(blocks[1:] == blocks[:-1], axis=(1, 2))
+            if len(self._blocks) and first == self._start + len(self._blocks):
+                same[0] = bool(np.array_equal(blocks[0], self._blocks[-1]))
+            self._start, self._blocks, self._same, k = first, blocks, same, 0
         stop = k + last - first + 1
         return self._blocks[k:stop], self._same[k:stop]

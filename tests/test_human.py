@@ -66,8 +66,9 @@ def test_a_reach_keeps_its_target_through_the_retract_and_after():
     assert m.state(5.0).reach == {"left": 0.0, "right": 0.0}
 
 
-def test_after_the_script_the_poses_are_one_object():
+def test_after_the_script_the_human_stands_still():
     m = _motion(Phase("walk", to_m=(1.0, 0.0), speed_m_s=1.0))
     after = m.body_poses(2.5)
-    assert m.body_poses(100.0) is after
+    for name, pose in m.body_poses(100.0).items():
+        assert np.array_equal(np.concatenate(pose), np.concatenate(after[name])), name
     np.testing.assert_allclose(after["human_root"].pos_m, [1.0, 0.0, 0.0], atol=1e-12)

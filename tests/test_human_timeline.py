@@ -148,7 +148,8 @@ def test_every_library_human_against_the_oracle(scenario, spec):
     blocks = motion.pose_blocks(t_s)  # body_poses is the same kernel: bit for bit
     fresh = HumanMotion(spec.script())
     for i in range(0, n_steps, 97):
-        assert np.array_equal(blocks[i], fresh.body_poses(i * DT_S).block), i * DT_S
+        rows = [np.concatenate(p) for p in fresh.body_poses(i * DT_S).values()]
+        assert np.array_equal(blocks[i], rows), i * DT_S
 
 
 # Scripts covering each branch of the kernels.
@@ -268,17 +269,14 @@ def test_shape_order_and_input_checks():
         motion.pose_blocks(np.zeros((3, 2)))
 
 
-def test_body_poses_is_the_kernels_row_and_one_object_while_still():
+def test_body_poses_is_the_kernels_row():
     motion = _EDGE_SCRIPTS["partial_retract_then_reach_again"]
     t_s = _loop_times(int(round((motion.duration_s + 0.2) / DT_S)))
     blocks = motion.pose_blocks(t_s)
     for i, t in enumerate(t_s.tolist()):
         poses = motion.body_poses(t, "human2_")
         assert list(poses) == [n.replace("human_", "human2_") for n in human._BODY_NAMES]
-        assert np.array_equal(poses.block, blocks[i])
-    pause, after = motion.body_poses(0.45), motion.body_poses(motion.duration_s + 1.0)
-    assert motion.body_poses(0.42) is pause and motion.body_poses(1e6) is after
-    assert motion.body_poses(0.3) is not motion.body_poses(0.3)  # a reach: new each call
+        assert np.array_equal([np.concatenate(p) for p in poses.values()], blocks[i])
 
 
 def test_state_is_the_poses_state():
@@ -327,37 +325,35 @@ def test_benchmark_pose_blocks_vs_body_poses():
         f"\nhuman poses over {t_s.size} steps: pose_blocks {per_block:.3f} us/step, "
         f"body_poses {per_call:.2f} us/step ({per_call / per_block:.0f}x)"
     )
-    assert np.array_equal(blocks[-1], rows[-1].block)
+    assert np.array_equal(blocks[-1], [np.concatenate(p) for p in rows[-1].values()])
 
 
 @pytest.mark.parametrize("name", ["two_humans", "paper_fig6_work_nearby", "reach_into_path"])
 @pytest.mark.parametrize("chunk_steps", [7, 1000])
 def test_timeline_rows_are_the_body_poses_of_every_step(name, chunk_steps):
     """HumanTimeline (what the step writes to the mocap bodies) against body_poses per step, as
-    the runner builds the humans: the same rows in the order of its names, and a skipped row
-    (None) is one equal to the step before."""
+    the runner builds the humans, read in windows of 37 steps: the same rows in the order of its
+    names, and a row marked the same is one equal to the step before."""
     from safety_sim.human import HumanTimeline
     from safety_sim.scene import human_prefix
 
     scenario = load_scenario(name)
     specs = (scenario.human, *scenario.other_humans)
     humans = [(human_prefix(i), HumanMotion(h.script())) for i, h in enumerate(specs)]
-    fresh = [(prefix, HumanMotion(m.script)) for prefix, m in humans]  # caches of their own
+    fresh = [(prefix, HumanMotion(m.script)) for prefix, m in humans]
     tl = HumanTimeline(humans, DT_S, chunk_steps=chunk_steps)
     assert len(tl.names) == 5 * len(humans)
-    held, previous, skipped = None, None, 0
-    for i in range(3000):
-        poses = {k: v for prefix, m in fresh for k, v in m.body_poses(i * DT_S, prefix).items()}
-        expected = np.array([np.concatenate(poses[n]) for n in tl.names])
-        block = tl.block(i)
-        if block is None:
-            skipped += 1
-            assert np.array_equal(expected, previous), i
-        else:
-            held = block.copy()
-        assert np.array_equal(held, expected), i
-        previous = expected
-    if name == "reach_into_path":  # it pauses before reaching: the skip path is exercised
+    previous, skipped = None, 0
+    for first in range(0, 2997, 37):
+        rows, same = tl.window(first, first + 36)
+        for i, row, unchanged in zip(range(first, first + 37), rows, same, strict=True):
+            poses = {k: v for p, m in fresh for k, v in m.body_poses(i * DT_S, p).items()}
+            expected = np.array([np.concatenate(poses[n]) for n in tl.names])
+            assert np.array_equal(row, expected), i
+            assert unchanged == (previous is not None and np.array_equal(expected, previous)), i
+            skipped += unchanged
+            previous = expected
+    if name == "reach_into_path":  # it pauses before reaching: the same rows are marked
         assert skipped > 0
     rows, same = HumanTimeline(humans, DT_S, chunk_steps=chunk_steps).window(100, 2099)
     blocks = np.concatenate([m.pose_blocks(np.arange(100, 2100) * DT_S) for _, m in humans], 1)

@@ -168,34 +168,20 @@ def test_capped_distance_skips_only_provably_far_steps(scene):
     assert skipped > 100
 
 
-def test_body_poses_block_is_their_storage():
+def test_body_poses_are_the_pose_block_row_and_set_human_writes_them(scene):
     m = HumanMotion(HumanScript((3.0, 0.0), 180.0, (Phase("walk", to_m=(1.0, 0.0)),)))
-    poses = m.body_poses(0.3, "human_")
-    assert list(poses) == list(poses.names)
-    for i, pose in enumerate(poses.values()):
+    poses, block = m.body_poses(0.3, "human_"), m.pose_blocks([0.3])[0]
+    for pose, row in zip(poses.values(), block, strict=True):
         assert isinstance(pose, BodyPose)
-        assert np.array_equal(poses.block[i], np.r_[pose.pos_m, pose.quat_wxyz])
-    assert m.body_poses(0.3, "human_").block is not poses.block  # never shared between calls
-
-
-def test_set_human_writes_a_changed_body_poses_body_by_body(scene):
-    m = HumanMotion(HumanScript((3.0, 0.0), 180.0, (Phase("walk", to_m=(1.0, 0.0)),)))
+        assert np.array_equal(row, np.r_[pose.pos_m, pose.quat_wxyz])
     moved = BodyPose(np.array([0.5, 0.5, 0.0]), np.array([0.0, 0.0, 0.0, 1.0]))
-    changes = [
-        lambda p: p.__setitem__("human_root", moved),
-        lambda p: p.update(human_root=moved),
-        lambda p: p.__ior__({"human_root": moved}),
-        lambda p: (p.pop("human_root"), p.setdefault("human_root", moved)),
-    ]
-    for change in changes:
-        poses = m.body_poses(0.3)
-        change(poses)
-        assert poses.block is None
-        sim = Simulation(scene)
-        sim.set_human(poses)
-        mid = sim.mocap_id("human_root")
-        assert np.array_equal(sim.data.mocap_pos[mid], moved.pos_m)
-        assert np.array_equal(sim.data.mocap_quat[mid], moved.quat_wxyz)
+    poses["human_root"] = moved
+    sim = Simulation(scene)
+    sim.set_human(poses)
+    for name, pose in poses.items():
+        mid = sim.mocap_id(name)
+        assert np.array_equal(sim.data.mocap_pos[mid], pose.pos_m)
+        assert np.array_equal(sim.data.mocap_quat[mid], pose.quat_wxyz)
 
 
 @pytest.mark.parametrize(
