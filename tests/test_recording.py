@@ -244,15 +244,6 @@ def test_camera_pose_matches_mujoco(scene) -> None:
     np.testing.assert_allclose(mat, data.cam_xmat[ix.camera], atol=1e-9)
 
 
-@pytest.mark.slow
-def test_recorder_overhead_runs() -> None:
-    from safety_sim.recording.bench import recorder_overhead
-
-    result = recorder_overhead(duration_s=0.3, pairs=1)
-    assert len(result.wall_on_s) == len(result.wall_off_s) == 1
-    assert result.mb_per_sim_s > 0
-
-
 def test_human_capsules_reproduce_mujoco_segments(scene) -> None:
     from safety_sim.ground_truth import human_capsules
 

@@ -17,7 +17,6 @@ from safety_sim.recording.depth import (
     DEPTH_METER,
     DepthBlocks,
     depth_mm_into,
-    depth_mm_reference,
 )
 from safety_sim.recording.points import PointRows
 from safety_sim.recording.recorder import _closed_outlines
@@ -25,6 +24,15 @@ from safety_sim.recording.static_scene import FLOOR_Z_M
 from safety_sim.records import FrameRecord
 
 RNG = np.random.default_rng(11)
+
+
+def depth_mm_reference(depth_m: np.ndarray) -> np.ndarray:
+    """The conversion in numpy (the recorder's previous one): no return (nan, ±inf) and
+    negative depths are 0, beyond 65.535 m saturates, the rest is truncated."""
+    mm = np.multiply(depth_m, DEPTH_METER, dtype=np.float64)
+    mm[~np.isfinite(mm)] = 0.0
+    np.clip(mm, 0.0, float(np.iinfo(np.uint16).max), out=mm)
+    return mm.astype(np.uint16)
 
 
 def _depth_image(shape: tuple[int, int], dtype: type = np.float32) -> np.ndarray:

@@ -40,9 +40,10 @@ def test_scalars_match_rerun(shape: tuple[int, ...]) -> None:
     _same(columns.scalars(v), rr.Scalars.columns(scalars=v))
 
 
-def test_transforms_match_rerun() -> None:
-    p, q = RNG.normal(size=(5, 3)), RNG.normal(size=(5, 4))
-    _same(columns.transforms(p, q), rr.Transform3D.columns(translation=p, quaternion=q))
+def test_body_transforms_match_rerun() -> None:
+    p, q = RNG.normal(size=(2, 5, 3)), RNG.normal(size=(2, 5, 4))
+    for k, ours in enumerate(columns.body_transforms(p, q)):
+        _same(ours, rr.Transform3D.columns(translation=p[k], quaternion=q[k]))
 
 
 def test_points_and_strips_match_rerun_with_empty_rows() -> None:

@@ -45,7 +45,9 @@ def default_blueprint() -> rrb.Blueprint:
         origin=paths.WORLD,
         contents=[f"{paths.SEPARATION}/**", f"{paths.SCAN}/**", f"{paths.HUMAN}/**"],
         eye_controls=rrb.EyeControls3D(
-            kind=rrb.Eye3DKind.Orbital, position=(1.0, 0.0, 9.0), look_target=(1.0, 0.0, 0.0),
+            kind=rrb.Eye3DKind.Orbital,
+            position=(1.0, 0.0, 9.0),
+            look_target=(1.0, 0.0, 0.0),
             eye_up=(1.0, 0.0, 0.0),
         ),
     )

@@ -86,15 +86,6 @@ def _rows(n: int) -> IntArray:
     return np.arange(n + 1, dtype=np.int32)
 
 
-def transforms(translation_m: FloatArray, quat_xyzw: FloatArray) -> list[rr.ComponentColumn]:
-    """``Transform3D`` translation (n, 3) and quaternion (n, 4, x y z w) columns, one per row."""
-    rows = _rows(len(translation_m))
-    return [
-        rr.ComponentColumn(_TRANSLATION, _Arrow(_fixed(translation_m, _VEC3)), offsets=rows),
-        rr.ComponentColumn(_QUATERNION, _Arrow(_fixed(quat_xyzw, _QUAT)), offsets=rows),
-    ]
-
-
 def points(positions_m: NDArray[np.floating], row_offsets: IntArray) -> rr.ComponentColumn:
     """``Points3D`` positions: all rows' points (N, 3) stacked, row ``i`` is ``[o[i]:o[i+1]]``."""
     return rr.ComponentColumn(_POSITIONS, _Arrow(_fixed(positions_m, _VEC3)), offsets=row_offsets)
@@ -115,8 +106,9 @@ def strips(
 def body_transforms(
     translation_m: FloatArray, quat_xyzw: FloatArray
 ) -> list[list[rr.ComponentColumn]]:
-    """``transforms`` of several bodies at once: translations (n_bodies, n, 3), quaternions
-    (n_bodies, n, 4); one float32 conversion and arrow array for all, sliced per body."""
+    """``Transform3D`` translation and quaternion columns, one transform per row, of several
+    bodies at once: translations (n_bodies, n, 3), quaternions (n_bodies, n, 4, x y z w); one
+    float32 conversion and arrow array for all, sliced per body."""
     n_bodies, n = translation_m.shape[:2]
     p = _fixed(translation_m, _VEC3)
     q = _fixed(quat_xyzw, _QUAT)

@@ -47,7 +47,7 @@ def depth_mm_into(depth_m: FloatArray, out: U16) -> None:
     """Depth [m] (any shape, float32 or float64) → uint16 mm in ``out`` (its size, flat).
 
     No return (nan, ±inf) and negative depths are 0, beyond 65.535 m saturates, the rest is
-    truncated: the values of ``depth_mm_reference``.
+    truncated, as numpy's float → uint16 cast (``tests/test_recording_buffers.py``).
     """
     d = np.ascontiguousarray(depth_m).reshape(-1)
     if d.dtype != np.float32:
@@ -55,14 +55,6 @@ def depth_mm_into(depth_m: FloatArray, out: U16) -> None:
     if out.shape != d.shape:
         raise ValueError(f"depth_mm_into: {d.size} pixels into a buffer of {out.size}")
     _to_mm(d, out)
-
-
-def depth_mm_reference(depth_m: FloatArray) -> U16:
-    """The same conversion in numpy (the recorder's previous one), for the tests."""
-    mm = np.multiply(depth_m, DEPTH_METER, dtype=np.float64)
-    mm[~np.isfinite(mm)] = 0.0
-    np.clip(mm, 0.0, _MAX_MM, out=mm)
-    return mm.astype(np.uint16)
 
 
 class DepthBlock(NamedTuple):

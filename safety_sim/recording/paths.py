@@ -14,7 +14,6 @@ N_JOINTS = 7
 WORLD = "world"
 ROBOT = "world/robot"  # world/robot/<body>/<geom>: static mesh in the body, body pose per frame
 HUMAN = "world/human"  # world/human/<body>/capsules: static capsules, body pose per frame
-POINT_CLOUD = "world/point_cloud"
 HUMAN_POINTS = "world/point_cloud/human"
 CLOUD_POINTS = "world/point_cloud/all"
 CAMERA = "world/camera"  # camera pose, pinhole, depth image
@@ -28,7 +27,6 @@ SCAN = "world/scan"  # the laser scanners' hit points, per frame
 EE_DESIRED = "world/ee/desired"
 EE_ACTUAL = "world/ee/actual"
 
-PLOTS = "plots"
 D_SENSED = "plots/separation/d_s"
 D_TRUE = "plots/separation/d_true"
 T_COL = "plots/time/t_col"

@@ -54,11 +54,3 @@ def circle_xy(center_xy_m: FloatArray, radius_m: float, z_m: float, n: int = 128
     return np.column_stack(
         [c[0] + radius_m * np.cos(ang), c[1] + radius_m * np.sin(ang), np.full(n + 1, z_m)]
     )
-
-
-def on_floor(xy_m: FloatArray, z_m: float, close: bool = True) -> FloatArray:
-    """Lift 2D points [m] (K, 2) to 3D at height ``z_m``; append the first point if ``close``."""
-    xy = np.asarray(xy_m, dtype=float).reshape(-1, 2)
-    if close and len(xy) > 1 and (xy[0] != xy[-1]).any():
-        xy = np.vstack([xy, xy[:1]])
-    return np.column_stack([xy, np.full(len(xy), z_m)])

@@ -335,7 +335,7 @@ class RerunRecorder:
         self._send_points(paths.OCCUPIED, tc, frames.occupied)
         self._send_points(paths.SCAN, tc, frames.scan)
         ellipses = frames.ellipse_xy_m
-        if self._has_rows(paths.ELLIPSE, ellipses):
+        if self._needs_send(paths.ELLIPSE, any(e is not None for e in ellipses)):
             outlines, lengths = _closed_outlines(ellipses)
             self._send(
                 paths.ELLIPSE,
@@ -349,7 +349,7 @@ class RerunRecorder:
                 ],
             )
         nearest = frames.nearest_xy_m
-        if self._has_rows(paths.NEAREST_POINT, nearest):
+        if self._needs_send(paths.NEAREST_POINT, any(p is not None for p in nearest)):
             present = [p for p in nearest if p is not None]
             xy = np.array(present, dtype=float).reshape(-1, 2) if present else np.zeros((0, 2))
             self._send(
@@ -362,19 +362,16 @@ class RerunRecorder:
                 ],
             )
 
-    def _has_rows(self, path: str, rows: Sequence[Any]) -> bool:
+    def _needs_send(self, path: str, present: bool) -> bool:
         """Whether ``path`` needs sending: it has data now, or had some that must be cleared."""
-        if any(r is not None for r in rows):
+        if present:
             self._had_rows.add(path)
         return path in self._had_rows
 
     def _send_points(self, path: str, tc: rr.TimeColumn, rows: PointRows) -> None:
         """One row of points per frame; a frame without points clears the previous ones."""
-        if rows.present:
-            self._had_rows.add(path)
-        if path not in self._had_rows:
-            return
-        self._send(path, tc, [columns.points(rows.points(), columns.offsets(rows.lengths))])
+        if self._needs_send(path, rows.present):
+            self._send(path, tc, [columns.points(rows.points(), columns.offsets(rows.lengths))])
 
     def _send_events(self, events: list[Event]) -> None:
         self._send(

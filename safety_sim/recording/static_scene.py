@@ -29,6 +29,18 @@ WORKSPACE_RGB = (40, 120, 220)
 NEAREST_RGB = (140, 60, 200)
 EE_DESIRED_RGB = (60, 180, 75)
 EE_ACTUAL_RGB = (255, 140, 0)
+# Styles of the per-frame entities (path, archetype, colour, radius [m]): logged static, so that
+# frames carry positions only. An occupied cell's centre is drawn as a dot the cell's size.
+_STYLES = (
+    (paths.HUMAN_POINTS, rr.Points3D, HUMAN_POINT_RGB, 0.02),
+    (paths.CLOUD_POINTS, rr.Points3D, CLOUD_POINT_RGB, 0.005),
+    (paths.ELLIPSE, rr.LineStrips3D, ELLIPSE_RGB, 0.008),
+    (paths.NEAREST_POINT, rr.Points3D, NEAREST_RGB, 0.04),
+    (paths.OCCUPIED, rr.Points3D, OCCUPIED_RGB, 0.025),
+    (paths.SCAN, rr.Points3D, SCAN_RGB, 0.015),
+    (paths.EE_DESIRED, rr.LineStrips3D, EE_DESIRED_RGB, 0.003),
+    (paths.EE_ACTUAL, rr.LineStrips3D, EE_ACTUAL_RGB, 0.003),
+)
 
 
 @dataclass(frozen=True)
@@ -90,19 +102,13 @@ class SceneLayout:
 
     posed_bodies: tuple[PosedBody, ...]
     camera: CameraModel | None
-    n_mesh_geoms: int
-    n_mesh_vertices: int
-    n_mesh_faces: int
 
 
-def _log_robot(
-    stream: rr.RecordingStream, model: mujoco.MjModel, ix: Any
-) -> tuple[list[PosedBody], tuple[int, int, int]]:
-    """Static meshes; returns the posed bodies and (geoms, vertices, faces) logged."""
+def _log_robot(stream: rr.RecordingStream, model: mujoco.MjModel, ix: Any) -> list[PosedBody]:
+    """Static meshes; returns the posed bodies."""
     geoms = getattr(ix, "robot_visual_geoms", None) if ix is not None else None
-    meshes = robot_visual_meshes(model, geoms)
     bodies: dict[int, str] = {}
-    for m in meshes:
+    for m in robot_visual_meshes(model, geoms):
         body_path = f"{paths.ROBOT}/{m.body_name}"
         bodies[m.body_id] = body_path
         stream.log(
@@ -119,12 +125,7 @@ def _log_robot(
             ),
             static=True,
         )
-    counts = (
-        len(meshes),
-        sum(len(m.vertices_m) for m in meshes),
-        sum(len(m.faces) for m in meshes),
-    )
-    return [PosedBody(b, p) for b, p in bodies.items()], counts
+    return [PosedBody(b, p) for b, p in bodies.items()]
 
 
 @dataclass(frozen=True)
@@ -241,7 +242,7 @@ def log_static_scene(stream: rr.RecordingStream, info: Any) -> SceneLayout:
     model: mujoco.MjModel = info.model
     ix = info.scene_index
     stream.log(paths.WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    robot, (n_geoms, n_verts, n_faces) = _log_robot(stream, model, ix)
+    robot = _log_robot(stream, model, ix)
     human = _log_human(stream, model, ix)
     ws = info.workspace
     if ws is not None:
@@ -270,31 +271,6 @@ def log_static_scene(stream: rr.RecordingStream, info: Any) -> SceneLayout:
                 rr.Transform3D(translation=pos, quaternion=rr.Quaternion(xyzw=xyzw(quat))),
                 static=True,
             )
-    # Styles of the per-frame entities: static, so that frames carry positions only.
-    stream.log(
-        paths.HUMAN_POINTS, rr.Points3D.from_fields(colors=HUMAN_POINT_RGB, radii=0.02), static=True
-    )
-    stream.log(
-        paths.CLOUD_POINTS,
-        rr.Points3D.from_fields(colors=CLOUD_POINT_RGB, radii=0.005),
-        static=True,
-    )
-    stream.log(
-        paths.ELLIPSE, rr.LineStrips3D.from_fields(colors=ELLIPSE_RGB, radii=0.008), static=True
-    )
-    stream.log(
-        paths.NEAREST_POINT, rr.Points3D.from_fields(colors=NEAREST_RGB, radii=0.04), static=True
-    )
-    stream.log(  # a cell's centre, drawn as a square-ish dot the cell's size
-        paths.OCCUPIED, rr.Points3D.from_fields(colors=OCCUPIED_RGB, radii=0.025), static=True
-    )
-    stream.log(paths.SCAN, rr.Points3D.from_fields(colors=SCAN_RGB, radii=0.015), static=True)
-    stream.log(
-        paths.EE_DESIRED,
-        rr.LineStrips3D.from_fields(colors=EE_DESIRED_RGB, radii=0.003),
-        static=True,
-    )
-    stream.log(
-        paths.EE_ACTUAL, rr.LineStrips3D.from_fields(colors=EE_ACTUAL_RGB, radii=0.003), static=True
-    )
-    return SceneLayout(tuple(posed), camera, n_geoms, n_verts, n_faces)
+    for path, kind, rgb, radius in _STYLES:
+        stream.log(path, kind.from_fields(colors=rgb, radii=radius), static=True)
+    return SceneLayout(tuple(posed), camera)
