@@ -49,16 +49,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from safety_sim.errors import ScenarioError
 from safety_sim.human import HumanMotion
 from safety_sim.overrides import Overrides
-from safety_sim.parallel import TaskFailure, progress_lines, run_local
 from safety_sim.scenario import HumanSpec, PhaseSpec, Scenario
-from safety_sim.sweep import FIGURES, FLAGS
-from safety_sim.variants import first_entry_s, footprint_distance_m, peak_speed_m_s
+from safety_sim.scenario import _validate as validate  # the loader's checks; ScenarioError
+from safety_sim.sweep import FIGURES, num, outcome, report, run_rows, split
+from safety_sim.variants import first_entry_s, footprint_distance_m, peak_speed_m_s, round4
 
 KINDS = ("radial", "diagonal", "reenter", "second")
+XY = Sequence[float] | NDArray[np.float64]  # a point on the floor (x, y) [m]
 TOP_SPEED_FRACTION = 0.98  # a top-speed window: nominal reference speed at least this · max
 ACCEPTANCE_EXPECT = {"workspace_entry": True, "stopped_before_workspace_entry": True,
                      "contact_while_moving": False, "human_respects_v_h": True}  # fmt: skip
@@ -123,9 +125,10 @@ class ApproachSettings:
 
 @dataclass(frozen=True)
 class Approach:
-    """One generated variant.
+    """One generated variant (also the task a worker runs: its scenario travels with it).
 
     Attributes:
+        cell: the base scenario's name.
         name: the variant's name (also ``scenario.name``), e.g. ``cell-radial-030``.
         kind: one of ``KINDS``.
         bearing_deg: bearing of the approach's start (``diagonal``: of its circle crossing).
@@ -135,6 +138,7 @@ class Approach:
         scenario: the cell with this approach's humans and duration.
     """
 
+    cell: str
     name: str
     kind: str
     bearing_deg: float
@@ -183,14 +187,6 @@ def workspace_radius(cell: Scenario) -> float:
     return float(ClosedLoop(dataclasses.replace(cell, sensing=gt)).workspace.radius_m)
 
 
-def validate(s: Scenario) -> None:
-    """The checks a scenario file gets when it loads (fields, human paths against the cell's
-    walls, ...); raises ScenarioError."""
-    from safety_sim.scenario import _validate  # the loader's own checks, on the dataclass
-
-    _validate(s)
-
-
 # --- the scripts --------------------------------------------------------------------------
 
 
@@ -223,39 +219,59 @@ def top_speed_times(cell: Scenario, horizon_s: float = 60.0) -> list[float]:
     return [float((t[a] + t[b]) / 2) for a, b in zip(starts, ends, strict=True)]
 
 
-def _r(x: float) -> float:
-    return round(float(x), 4)
+def _pt(xy: XY) -> tuple[float, float]:
+    return round4(xy[0]), round4(xy[1])
 
 
 def _xy(radius_m: float, bearing_deg: float) -> tuple[float, float]:
     a = math.radians(bearing_deg)
-    return _r(radius_m * math.cos(a)), _r(radius_m * math.sin(a))
+    return _pt((radius_m * math.cos(a), radius_m * math.sin(a)))
 
 
-def _walk(to: tuple[float, float], speed: float) -> PhaseSpec:
-    return PhaseSpec(kind="walk", to_m=to, speed_m_s=_r(speed))
+def _outside(radius_m: float, gap_m: float) -> float:
+    """The root's distance to the base [m] with the footprint, facing the base, ``gap_m``
+    outside the circle of ``radius_m``."""
+    return radius_m + front_reach_m() + gap_m
+
+
+def _walk(to: XY, speed: float) -> PhaseSpec:
+    return PhaseSpec(kind="walk", to_m=_pt(to), speed_m_s=round4(speed))
+
+
+def _in_and_out(
+    start: XY,
+    heading_deg: float,
+    near: XY,
+    out: XY,
+    back_deg: float,
+    v_h: float,
+    st: ApproachSettings,
+) -> HumanSpec:
+    """The walk of ``radial`` and ``diagonal``: from ``start`` facing ``heading_deg``, in at v_h
+    to ``near``, a pause, a turn to ``back_deg``, out to ``out`` (points [m], headings [deg])."""
+    return HumanSpec(
+        start_xy_m=_pt(start),
+        heading_deg=round4(heading_deg % 360.0),
+        phases=(
+            _walk(near, v_h),
+            PhaseSpec(kind="pause", duration_s=st.dwell_s),
+            PhaseSpec(kind="turn", heading_deg=round4(back_deg % 360.0), duration_s=st.turn_s),
+            _walk(out, min(st.leave_speed_m_s, v_h)),
+        ),
+    )
 
 
 def _radial(bearing: float, radius_m: float, v_h: float, st: ApproachSettings) -> HumanSpec:
-    """In at v_h to ``stop_radius_m``, a pause, a turn, out to ``leave_clear_m`` outside."""
-    out = radius_m + front_reach_m() + st.leave_clear_m
-    return HumanSpec(
-        start_xy_m=_xy(st.start_radius_m, bearing),
-        heading_deg=_r((bearing + 180.0) % 360.0),
-        phases=(
-            _walk(_xy(st.stop_radius_m, bearing), v_h),
-            PhaseSpec(kind="pause", duration_s=st.dwell_s),
-            PhaseSpec(kind="turn", heading_deg=_r(bearing % 360.0), duration_s=st.turn_s),
-            _walk(_xy(out, bearing), min(st.leave_speed_m_s, v_h)),
-        ),
-    )
+    out = _xy(_outside(radius_m, st.leave_clear_m), bearing)
+    start, near = _xy(st.start_radius_m, bearing), _xy(st.stop_radius_m, bearing)
+    return _in_and_out(start, bearing + 180.0, near, out, bearing, v_h, st)
 
 
 def _diagonal(
     bearing: float, offset: float, radius_m: float, v_h: float, st: ApproachSettings
 ) -> HumanSpec:
-    """In at v_h on the line crossing the circle at ``bearing`` ``offset`` off the radial, to the
-    line's point nearest the base; a pause, a turn, back out the way it came."""
+    """On the line through the circle's point at ``bearing``, ``offset`` [deg] off the radial
+    line there, to the line's point nearest the base and back."""
     c = np.array(_xy(radius_m, bearing))
     a = math.radians(bearing + 180.0 + offset)
     d = np.array([math.cos(a), math.sin(a)])
@@ -263,53 +279,30 @@ def _diagonal(
     near2 = radius_m**2 - along**2  # that point's squared distance to the base
     start = c - (-along + math.sqrt(st.start_radius_m**2 - near2)) * d  # start_radius_m out
     near = c + along * d
-    out = near - math.sqrt((radius_m + front_reach_m() + st.leave_clear_m) ** 2 - near2) * d
-    return HumanSpec(
-        start_xy_m=(_r(start[0]), _r(start[1])),
-        heading_deg=_r(math.degrees(a) % 360.0),
-        phases=(
-            _walk((_r(near[0]), _r(near[1])), v_h),
-            PhaseSpec(kind="pause", duration_s=st.dwell_s),
-            PhaseSpec(
-                kind="turn", heading_deg=_r((math.degrees(a) + 180.0) % 360.0), duration_s=st.turn_s
-            ),  # fmt: skip
-            _walk((_r(out[0]), _r(out[1])), min(st.leave_speed_m_s, v_h)),
-        ),
-    )
+    out = near - math.sqrt(_outside(radius_m, st.leave_clear_m) ** 2 - near2) * d
+    return _in_and_out(start, math.degrees(a), near, out, math.degrees(a) + 180.0, v_h, st)
 
 
 def _reenter(bearing: float, radius_m: float, v_h: float, st: ApproachSettings) -> HumanSpec:
-    """In to ``reenter_gap_m`` outside, back out ``reenter_back_m``, in again as ``radial``."""
     base = _radial(bearing, radius_m, v_h, st)
-    near = radius_m + front_reach_m() + st.reenter_gap_m
+    near = _outside(radius_m, st.reenter_gap_m)
     first = (_walk(_xy(near, bearing), v_h), _walk(_xy(near + st.reenter_back_m, bearing), v_h))
     return dataclasses.replace(base, phases=first + base.phases)
-
-
-def second_bearing(cell: Scenario, st: ApproachSettings) -> float:
-    """The bearing of ``second``'s standing person [deg]."""
-    if st.second_bearing_deg is not None:
-        return st.second_bearing_deg
-    x, y, _ = cell.sensing.camera_target_m
-    return _r(math.degrees(math.atan2(y, x)) % 360.0)
-
-
-def _standing(bearing: float, radius_m: float, st: ApproachSettings) -> HumanSpec:
-    """``second``'s first person, facing the base ``second_gap_m`` outside the circle."""
-    at = _xy(radius_m + front_reach_m() + st.second_gap_m, bearing)
-    return HumanSpec(start_xy_m=at, heading_deg=_r((bearing + 180.0) % 360.0))
-
-
-def _angle_between(a: float, b: float) -> float:
-    return abs((a - b + 180.0) % 360.0 - 180.0)
 
 
 def _candidates(
     cell: Scenario, radius_m: float, st: ApproachSettings
 ) -> list[tuple[str, float, float, tuple[HumanSpec, ...]]]:
     """(kind, bearing, offset, humans: the timed one first) for every approach asked."""
-    v_h = cell.controller.v_h_m_s
+    v_h, first = cell.controller.v_h_m_s, st.second_bearing_deg  # first: the standing person
+    if first is None:  # toward the camera's target
+        x, y, _ = cell.sensing.camera_target_m
+        first = round4(math.degrees(math.atan2(y, x)) % 360.0)
     coarse = bearings(max(st.every_deg, st.coarse_every_deg))
+    off = st.diagonal_offset_deg
+    at = _xy(_outside(radius_m, st.second_gap_m), first)
+    standing = HumanSpec(start_xy_m=at, heading_deg=round4((first + 180.0) % 360.0))
+    apart = [b for b in coarse if abs((b - first + 180.0) % 360.0 - 180.0) >= st.second_min_sep_deg]
     out: list[tuple[str, float, float, tuple[HumanSpec, ...]]] = []
     for kind in st.kinds:
         if kind == "radial":
@@ -317,17 +310,15 @@ def _candidates(
                 (kind, b, 0.0, (_radial(b, radius_m, v_h, st),)) for b in bearings(st.every_deg)
             ]
         elif kind == "diagonal":
-            for b in coarse:
-                for off in (st.diagonal_offset_deg, -st.diagonal_offset_deg):
-                    out.append((kind, b, off, (_diagonal(b, off, radius_m, v_h, st),)))
+            out += [
+                (kind, b, o, (_diagonal(b, o, radius_m, v_h, st),))
+                for b in coarse
+                for o in (off, -off)
+            ]
         elif kind == "reenter":
             out += [(kind, b, 0.0, (_reenter(b, radius_m, v_h, st),)) for b in coarse]
         else:
-            first = second_bearing(cell, st)
-            standing = _standing(first, radius_m, st)
-            for b in coarse:
-                if _angle_between(b, first) >= st.second_min_sep_deg:
-                    out.append((kind, b, 0.0, (_radial(b, radius_m, v_h, st), standing)))
+            out += [(kind, b, 0.0, (_radial(b, radius_m, v_h, st), standing)) for b in apart]
     return out
 
 
@@ -335,11 +326,6 @@ def _label(kind: str, bearing: float, offset: float, delay: int) -> str:
     b = f"{bearing:03.0f}" if float(bearing).is_integer() else f"{bearing:05.1f}"
     kind = f"{kind}{offset:+.0f}" if offset else kind
     return f"{kind}-{b}" + (f"-d{delay}" if delay else "")
-
-
-def _with_pause(spec: HumanSpec, pause_s: float) -> HumanSpec:
-    return dataclasses.replace(spec, phases=(PhaseSpec(kind="pause", duration_s=pause_s),
-                                             *spec.phases))  # fmt: skip
 
 
 def _timed(
@@ -387,7 +373,8 @@ def generate_approaches(
             continue
         for k, (pause, entry) in enumerate(timing):
             name = f"{cell.name}-{_label(kind, bearing, offset, k)}"
-            timed = (_with_pause(humans[0], pause), *humans[1:])
+            opening = (PhaseSpec(kind="pause", duration_s=pause), *humans[0].phases)
+            timed = (dataclasses.replace(humans[0], phases=opening), *humans[1:])
             ends = [HumanMotion(h.script()).duration_s for h in timed]
             variant = dataclasses.replace(
                 cell,
@@ -406,75 +393,53 @@ def generate_approaches(
             except ScenarioError as err:
                 skipped.append((kind, name, str(err)))
                 continue
-            approaches.append(Approach(name, kind, bearing, offset, k, round(entry, 3), variant))
+            approaches.append(
+                Approach(cell.name, name, kind, bearing, offset, k, round(entry, 3), variant)
+            )
     return ApproachSet(cell.name, radius, tuple(approaches), tuple(skipped))
 
 
 # --- running and judging ------------------------------------------------------------------
 
-COUNTS = ("runs", "crashed", "over_v_h", "entries", "contacts", "unsafe", "unsafe_at_entry",
-          "unsafe_at_contact")  # fmt: skip
-
-
-@dataclass(frozen=True)
-class AcceptanceTask:
-    """One approach to run; its scenario travels with it (workers load nothing)."""
-
-    cell: str
-    approach: Approach
+# The counts of a cell's report (and its table's columns): its name -> the sweep's report key.
+COUNTS = {"runs": "variants", "crashed": "crashed", "over_v_h": "over_v_h",
+          "entries": "workspace_entries", "contacts": "contacts", "unsafe": "unsafe",
+          "unsafe_at_entry": "unsafe_at_workspace_entry",
+          "unsafe_at_contact": "unsafe_at_contact"}  # fmt: skip
 
 
 def approach_row(
-    cell: str, approach: Approach, summary: dict[str, Any] | None, error: str | None = None
+    approach: Approach, summary: dict[str, Any] | None, error: str | None = None
 ) -> dict[str, Any]:
-    """One run's key figures and verdict (a row of acceptance.json). Unsafe: the robot moved
-    while the true footprint was inside the circle, or while touching the person."""
-    s = summary or {}
-    row: dict[str, Any] = {"cell": cell, **approach.meta()}
-    row["duration_s"] = approach.scenario.duration_s
-    row.update({k: s.get(k) for k in FLAGS})
-    row.update({k: s.get(k) for k in FIGURES})
-    if summary is None:
-        row.update(unsafe=None, unsafe_at_entry=None, unsafe_at_contact=None)
-    else:
-        at_entry = bool(s.get("workspace_entry")) and not s.get("stopped_before_workspace_entry")
-        at_contact = bool(s.get("contact_while_moving"))
-        row.update(unsafe=at_entry or at_contact, unsafe_at_entry=at_entry)
-        row["unsafe_at_contact"] = at_contact
-    row["workspace_radius_m"] = s.get("workspace", {}).get("radius_m")
-    row.update(error=error or s.get("error"), wall_time_s=s.get("wall_time_s"))
-    sc = approach.scenario
-    row["humans"] = [asdict(h) for h in (sc.human, *sc.other_humans)]
-    return row
+    """One run's row of acceptance.json: the approach, its outcome (``safety_sim.sweep.outcome``;
+    ``summary`` None for a run that failed with ``error``), the circle's radius [m] and the
+    humans' scripts."""
+    sc, radius_m = approach.scenario, (summary or {}).get("workspace", {}).get("radius_m")
+    return {
+        **approach.meta(),
+        "duration_s": sc.duration_s,
+        **outcome(summary, error, workspace_radius_m=radius_m),
+        "humans": [asdict(h) for h in (sc.human, *sc.other_humans)],
+    }
 
 
-def run_approach(task: AcceptanceTask) -> dict[str, Any]:
+def run_approach(approach: Approach) -> dict[str, Any]:
     """Worker: run one approach, return its row."""
     from safety_sim.runner import run_scenario
 
-    return approach_row(task.cell, task.approach, run_scenario(task.approach.scenario))
+    return approach_row(approach, run_scenario(approach.scenario))
 
 
 def _counts(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    done = [r for r in rows if r["error"] is None and r["unsafe"] is not None]
-    judged = [r for r in done if r["human_respects_v_h"]]
-    entry_speeds = [r["robot_max_joint_speed_at_workspace_entry_rad_s"] for r in judged
-                    if r["workspace_entry"]]  # fmt: skip
-    seps = [r["min_separation_m"] for r in judged if r["min_separation_m"] is not None]
+    """The sweep's tally (``safety_sim.sweep.report``) under the acceptance's names."""
+    rep = report(rows, "name")
     return {
-        "runs": len(rows),
-        "crashed": len(rows) - len(done),
-        "over_v_h": len(done) - len(judged),
-        "entries": sum(bool(r["workspace_entry"]) for r in judged),
-        "contacts": sum(bool(r["contact"]) for r in judged),
-        "unsafe": sum(bool(r["unsafe"]) for r in judged),
-        "unsafe_at_entry": sum(bool(r["unsafe_at_entry"]) for r in judged),
-        "unsafe_at_contact": sum(bool(r["unsafe_at_contact"]) for r in judged),
-        "max_entry_speed_rad_s": max(entry_speeds, default=None),
-        "min_separation_m": min(seps, default=None),
-        "unsafe_names": [r["name"] for r in judged if r["unsafe"]],
-        "crashed_names": [r["name"] for r in rows if r not in done],
-        "over_v_h_names": [r["name"] for r in done if not r["human_respects_v_h"]],
+        **{name: rep[key] for name, key in COUNTS.items()},
+        "max_entry_speed_rad_s": rep["distributions"][FIGURES[2]]["max"],
+        "min_separation_m": rep["distributions"]["min_separation_m"]["min"],
+        "unsafe_names": rep["unsafe_indices"],
+        "crashed_names": rep["crashed_indices"],
+        "over_v_h_names": [r["name"] for r in split(rows)[0] if not r["human_respects_v_h"]],
     }
 
 
@@ -496,18 +461,15 @@ def failed(rep: dict[str, Any]) -> bool:
     return bool(a["unsafe"] or a["crashed"] or a["over_v_h"] or a["runs"] == 0)
 
 
-def _num(value: Any) -> str:
-    return "-" if value is None else f"{value:.4g}"
-
-
 def format_cell(cell: str, radius_m: float, rep: dict[str, Any]) -> str:
     """One cell's table: a line per kind and the total, then the unsafe runs by name."""
-    head = ("kind", *COUNTS[:-2], "skipped", "max |qd| at entry", "min sep [m]")
+    counts = list(COUNTS)[:-2]
+    head = ("kind", *counts, "skipped", "max |qd| at entry", "min sep [m]")
     lines = [f"cell {cell}: workspace circle r = {radius_m:.3f} m"]
     table = []
     for kind, c in [*rep["kinds"].items(), ("all", rep["all"])]:
-        table.append((kind, *(str(c[k]) for k in COUNTS[:-2]), str(c["skipped"]),
-                      _num(c["max_entry_speed_rad_s"]), _num(c["min_separation_m"])))  # fmt: skip
+        figures = num(c["max_entry_speed_rad_s"], "-"), num(c["min_separation_m"], "-")
+        table.append((kind, *(str(c[k]) for k in counts), str(c["skipped"]), *figures))
     widths = [max(len(r[i]) for r in [head, *table]) for i in range(len(head))]
     for r in [head, *table]:
         lines.append("  " + "  ".join(f"{c:>{w}}" for c, w in zip(r, widths, strict=True)))
@@ -535,39 +497,25 @@ def run_acceptance(
     row) and returns that document; ``doc["failed"]`` is the verdict (see :func:`failed`).
     """
     wall0 = time.perf_counter()
-    sets = []
-    for cell in cells:
-        base = dataclasses.replace(overrides, duration_s=None).apply(cell)
-        sets.append(generate_approaches(base, settings))
-    tasks = []
-    for gen in sets:
-        for a in gen.approaches:
-            if overrides.duration_s is not None:
-                sc = dataclasses.replace(a.scenario, duration_s=overrides.duration_s)
-                a = dataclasses.replace(a, scenario=sc)
-            tasks.append(AcceptanceTask(gen.cell, a))
+    keep = dataclasses.replace(overrides, duration_s=None)
+    sets = [generate_approaches(keep.apply(cell), settings) for cell in cells]
+    tasks = [a for gen in sets for a in gen.approaches]
+    if overrides.duration_s is not None:
+        for i, a in enumerate(tasks):
+            sc = dataclasses.replace(a.scenario, duration_s=overrides.duration_s)
+            tasks[i] = dataclasses.replace(a, scenario=sc)
     skipped = sum(len(g.skipped) for g in sets)
     sys.stderr.write(f"acceptance: {len(cells)} cells, {len(tasks)} runs ({skipped} skipped), "
                      f"{jobs} jobs, {overrides.describe()}, output {out_dir}\n")  # fmt: skip
 
-    def line(i: int, result: dict[str, Any] | TaskFailure) -> str:
-        if isinstance(result, TaskFailure):
-            what = f"CRASH {result.message}"
-        else:
-            what = "UNSAFE" if result["unsafe"] else "safe"
-            what += "" if result["workspace_entry"] else " (no entry)"
-            what += f", max |qd| at entry {_num(result[FIGURES[2]])} rad/s"
-        return f"{tasks[i].approach.name} {what}"
+    def detail(row: dict[str, Any]) -> str:
+        entry = "" if row["workspace_entry"] else " (no entry)"
+        return f"{entry}, max |qd| at entry {num(row[FIGURES[2]], '-')} rad/s"
 
-    results = run_local(run_approach, tasks, jobs, progress_lines(len(tasks), line))
-    rows = [
-        approach_row(t.cell, t.approach, None, r.message) if isinstance(r, TaskFailure) else r
-        for t, r in zip(tasks, results, strict=True)
-    ]
+    rows = run_rows(run_approach, approach_row, tasks, jobs, "local", lambda a: a.name, detail)
     reports = {}
     for gen in sets:
-        mine = [r for r in rows if r["cell"] == gen.cell]
-        rep = cell_report(mine, gen.skipped, settings.kinds)
+        rep = cell_report([r for r in rows if r["cell"] == gen.cell], gen.skipped, settings.kinds)
         reports[gen.cell] = {"workspace_radius_m": gen.workspace_radius_m, **rep}
     doc = {
         "settings": {

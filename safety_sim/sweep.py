@@ -2,7 +2,8 @@
 counted.
 
 A run is **unsafe** when the robot moved while the human's footprint was inside the workspace
-circle (``stopped_before_workspace_entry`` false) or while touching it (``contact_while_moving``).
+circle (``unsafe_at_entry``: ``workspace_entry`` and not ``stopped_before_workspace_entry``) or
+while touching it (``unsafe_at_contact``: ``contact_while_moving``).
 The claim holds only for a human within v_h, so variants whose measured human speed exceeds v_h
 (``human_respects_v_h`` false) are counted apart and left out of the unsafe count's denominator
 and of the figures' distributions. Variants are drawn by ``safety_sim.variants``.
@@ -14,10 +15,10 @@ import csv
 import json
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -26,6 +27,8 @@ from safety_sim.overrides import Overrides
 from safety_sim.parallel import TaskFailure, progress_lines, run_tasks
 from safety_sim.scenario import Scenario
 from safety_sim.variants import VariantRanges, make_variant
+
+T = TypeVar("T")
 
 FLAGS = (
     "workspace_entry",
@@ -76,18 +79,34 @@ def variant_of(task: SweepTask) -> Scenario:
     return make_variant(task.base, task.seed, task.index, task.ranges)
 
 
-def record(index: int, summary: dict[str, Any], variant: Scenario) -> dict[str, Any]:
-    """A run's key figures, its verdict and its human script (one row of sweep.json)."""
-    row: dict[str, Any] = {"index": index}
-    row.update({k: summary.get(k) for k in FLAGS})
-    row.update({k: summary.get(k) for k in FIGURES})
-    at_entry = not summary.get("stopped_before_workspace_entry", False)
-    at_contact = bool(summary.get("contact_while_moving", False))
-    row.update(unsafe=at_entry or at_contact, unsafe_at_entry=at_entry)
-    row.update(unsafe_at_contact=at_contact, error=summary.get("error"))
-    row["wall_time_s"] = summary.get("wall_time_s")
-    row["human"] = asdict(variant.human)
+def outcome(
+    summary: dict[str, Any] | None, error: str | None = None, **extra: Any
+) -> dict[str, Any]:
+    """A run's flags, figures, verdict (unsafe: see the module's docstring), ``extra``, error and
+    wall time: the part of a row the sweep and ``acceptance`` share. ``summary`` None: a run that
+    raised or whose worker died, with ``error``; its flags, figures and verdict are None."""
+    s = summary or {}
+    row: dict[str, Any] = {k: s.get(k) for k in (*FLAGS, *FIGURES)}
+    if summary is None:
+        row.update(unsafe=None, unsafe_at_entry=None, unsafe_at_contact=None)
+    else:
+        at_entry = bool(s.get("workspace_entry")) and not s.get("stopped_before_workspace_entry")
+        at_contact = bool(s.get("contact_while_moving"))
+        row.update(unsafe=at_entry or at_contact, unsafe_at_entry=at_entry)
+        row["unsafe_at_contact"] = at_contact
+    row.update(extra, error=error or s.get("error"), wall_time_s=s.get("wall_time_s"))
     return row
+
+
+def record(
+    task: SweepTask,
+    summary: dict[str, Any] | None,
+    error: str | None = None,
+    variant: Scenario | None = None,
+) -> dict[str, Any]:
+    """One row of sweep.json: the variant's index, :func:`outcome` and its human script."""
+    human = (variant or variant_of(task)).human
+    return {"index": task.index, **outcome(summary, error), "human": asdict(human)}
 
 
 def run_variant(task: SweepTask) -> dict[str, Any]:
@@ -95,15 +114,45 @@ def run_variant(task: SweepTask) -> dict[str, Any]:
     from safety_sim.runner import run_scenario
 
     variant = variant_of(task)
-    return record(task.index, run_scenario(variant), variant)
+    return record(task, run_scenario(variant), variant=variant)
 
 
-def failed_record(task: SweepTask, failure: TaskFailure) -> dict[str, Any]:
-    """The row of a variant whose run raised or whose worker died."""
-    row: dict[str, Any] = {"index": task.index, **{k: None for k in (*FLAGS, *FIGURES)}}
-    row.update(unsafe=None, unsafe_at_entry=None, unsafe_at_contact=None, error=failure.message)
-    row.update(wall_time_s=None, human=asdict(variant_of(task).human))
-    return row
+def run_rows(
+    fn: Callable[[T], dict[str, Any]],
+    row: Callable[[T, None, str], dict[str, Any]],
+    tasks: Sequence[T],
+    jobs: int,
+    backend: str,
+    label: Callable[[T], str],
+    detail: Callable[[dict[str, Any]], str],
+) -> list[dict[str, Any]]:
+    """The rows of ``fn`` over ``tasks`` (``safety_sim.parallel.run_tasks``), in task order; a
+    task that failed gets ``row(task, None, message)``. One stderr line per finished run:
+    ``[k/n] <label> CRASH <message>``, else ``[k/n] <label> UNSAFE|safe<detail(row)>``."""
+
+    def line(i: int, result: dict[str, Any] | TaskFailure) -> str:
+        if isinstance(result, TaskFailure):
+            return f"{label(tasks[i])} CRASH {result.message}"
+        return f"{label(tasks[i])} {'UNSAFE' if result['unsafe'] else 'safe'}{detail(result)}"
+
+    results = run_tasks(fn, tasks, jobs, backend, progress_lines(len(tasks), line))
+    return [
+        row(t, None, r.message) if isinstance(r, TaskFailure) else r
+        for t, r in zip(tasks, results, strict=True)
+    ]
+
+
+def split(rows: Sequence[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """(completed rows, judged rows): judged are the completed runs within v_h."""
+    done = [r for r in rows if r["error"] is None and r["unsafe"] is not None]
+    return done, [r for r in done if r["human_respects_v_h"]]
+
+
+def meaningful(rows: Sequence[dict[str, Any]], key: str) -> list[dict[str, Any]]:
+    """The rows where figure ``key`` means something: set, and its event happened
+    (``CONDITIONAL``)."""
+    cond = CONDITIONAL.get(key)
+    return [r for r in rows if r.get(key) is not None and (cond is None or r[cond])]
 
 
 def _stats(values: Sequence[float]) -> dict[str, Any]:
@@ -118,39 +167,39 @@ def _stats(values: Sequence[float]) -> dict[str, Any]:
     }
 
 
-def report(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """Counts of outcomes and min/median/max of each figure over the judged runs.
+def report(rows: Sequence[dict[str, Any]], ident: str = "index") -> dict[str, Any]:
+    """Counts of outcomes and min/median/max of each figure over the judged runs (see
+    :func:`split`); the unsafe and the crashed runs by their ``ident`` (in row order).
 
-    Judged runs: completed and within v_h. Conditional figures (speed at entry / at contact,
-    entry time) are taken over the judged runs where the event happened.
+    Conditional figures (speed at entry / at contact, entry time) are taken over the judged runs
+    where the event happened (:func:`meaningful`).
     """
-    done = [r for r in rows if r["error"] is None and r["unsafe"] is not None]
-    judged = [r for r in done if r["human_respects_v_h"]]
-    distributions = {}
-    for k in FIGURES:
-        cond = CONDITIONAL.get(k)
-        vals = [r[k] for r in judged if r.get(k) is not None and (cond is None or r[cond])]
-        distributions[k] = _stats(vals)
+    done, judged = split(rows)
+
+    def n(key: str, among: Sequence[dict[str, Any]] = judged) -> int:
+        return sum(bool(r[key]) for r in among)
+
     return {
         "variants": len(rows),
         "completed": len(done),
         "crashed": len(rows) - len(done),
-        "over_v_h": sum(not r["human_respects_v_h"] for r in done),
-        "over_v_h_unsafe": sum(bool(r["unsafe"]) for r in done if not r["human_respects_v_h"]),
+        "over_v_h": len(done) - len(judged),
+        "over_v_h_unsafe": n("unsafe", [r for r in done if not r["human_respects_v_h"]]),
         "judged": len(judged),
-        "unsafe": sum(bool(r["unsafe"]) for r in judged),
-        "unsafe_at_workspace_entry": sum(bool(r["unsafe_at_entry"]) for r in judged),
-        "unsafe_at_contact": sum(bool(r["unsafe_at_contact"]) for r in judged),
-        "workspace_entries": sum(bool(r["workspace_entry"]) for r in judged),
-        "contacts": sum(bool(r["contact"]) for r in judged),
-        "unsafe_indices": [r["index"] for r in judged if r["unsafe"]],
-        "crashed_indices": sorted({r["index"] for r in rows} - {r["index"] for r in done}),
-        "distributions": distributions,
+        "unsafe": n("unsafe"),
+        "unsafe_at_workspace_entry": n("unsafe_at_entry"),
+        "unsafe_at_contact": n("unsafe_at_contact"),
+        "workspace_entries": n("workspace_entry"),
+        "contacts": n("contact"),
+        "unsafe_indices": [r[ident] for r in judged if r["unsafe"]],
+        "crashed_indices": [r[ident] for r in rows if r not in done],
+        "distributions": {k: _stats([r[k] for r in meaningful(judged, k)]) for k in FIGURES},
     }
 
 
-def _num(value: Any) -> str:
-    return "n/a" if value is None else f"{value:.4g}"
+def num(value: Any, none: str = "n/a") -> str:
+    """A figure in a message: 4 significant digits, ``none`` for None."""
+    return none if value is None else f"{value:.4g}"
 
 
 def format_report(rep: dict[str, Any]) -> str:
@@ -170,8 +219,8 @@ def format_report(rep: dict[str, Any]) -> str:
     lines.append(f"  {'figure':<{width}}  {'n':>3}  {'min':>9}  {'median':>9}  {'max':>9}")
     for k, st in rep["distributions"].items():
         lines.append(
-            f"  {k:<{width}}  {st['n']:>3}  {_num(st['min']):>9}  {_num(st['median']):>9}  "
-            f"{_num(st['max']):>9}"
+            f"  {k:<{width}}  {st['n']:>3}  {num(st['min']):>9}  {num(st['median']):>9}  "
+            f"{num(st['max']):>9}"
         )
     return "\n".join(lines)
 
@@ -193,7 +242,7 @@ def plot_histograms(rows: Sequence[dict[str, Any]], title: str, path: Path) -> N
     import matplotlib.pyplot as plt
     from matplotlib.ticker import MaxNLocator
 
-    judged = [r for r in rows if r["unsafe"] is not None and r["human_respects_v_h"]]
+    judged = split(rows)[1]
     panels = (
         ("min_separation_m", "min separation [m]"),
         ("robot_max_joint_speed_at_workspace_entry_rad_s", "robot speed at entry [rad/s]"),
@@ -201,8 +250,7 @@ def plot_histograms(rows: Sequence[dict[str, Any]], title: str, path: Path) -> N
     )
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     for ax, (key, label) in zip(axes, panels, strict=True):
-        cond = CONDITIONAL.get(key)
-        use = [r for r in judged if r.get(key) is not None and (cond is None or r[cond])]
+        use = meaningful(judged, key)
         safe = [r[key] for r in use if not r["unsafe"]]
         unsafe = [r[key] for r in use if r["unsafe"]]
         values = safe + unsafe
@@ -244,21 +292,13 @@ def run_sweep(
     )
     wall0 = time.perf_counter()
 
-    def line(i: int, result: dict[str, Any] | TaskFailure) -> str:
-        if isinstance(result, TaskFailure):
-            what = f"CRASH {result.message}"
-        else:
-            what = "UNSAFE" if result["unsafe"] else "safe"
-            if not result["human_respects_v_h"]:
-                what += " (human over v_h)"
-            what += f", min sep {_num(result['min_separation_m'])} m"
-        return f"variant {i} {what}"
+    def detail(row: dict[str, Any]) -> str:
+        over = "" if row["human_respects_v_h"] else " (human over v_h)"
+        return f"{over}, min sep {num(row['min_separation_m'])} m"
 
-    results = run_tasks(run_variant, tasks, jobs, backend, progress_lines(n, line))
-    rows = [
-        failed_record(t, r) if isinstance(r, TaskFailure) else r
-        for t, r in zip(tasks, results, strict=True)
-    ]
+    rows = run_rows(
+        run_variant, record, tasks, jobs, backend, lambda t: f"variant {t.index}", detail
+    )
     rep = report(rows)
     settings = {
         "scenario": scenario.name,

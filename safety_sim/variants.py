@@ -18,9 +18,10 @@ sampling the script and stretches a reach, retract or turn over ``v_h_margin`` Â
 walk over v_h), so variants respect v_h by construction; the run's ``human_respects_v_h`` stays
 the judge.
 
-:func:`footprint_distance_m`, :func:`peak_speed_m_s` and :func:`first_entry_s` predict a
-script's footprint and speed for whole time grids at once (``HumanMotion.pose_blocks``), for
-the acceptance generator (``safety_sim.approaches``).
+One model of the scripted body predicts for both generators: the capsules of
+``assets/human.xml`` placed by ``HumanMotion.pose_blocks`` on a whole time grid at once.
+:func:`phase_peak_speeds` (per phase, for the sweep), :func:`peak_speed_m_s`,
+:func:`footprint_distance_m` and :func:`first_entry_s` (for ``safety_sim.approaches``) read it.
 """
 
 from __future__ import annotations
@@ -39,7 +40,8 @@ from safety_sim.scenario import HumanSpec, PhaseSpec, Scenario
 from safety_sim.scene import HUMAN_XML
 
 FloatArray = NDArray[np.float64]
-SAMPLE_DT_S = 0.002  # speed prediction step [s]; the runner differentiates at 1 ms
+SAMPLE_DT_S = 0.002  # the sweep's speed prediction step [s]
+PREDICT_DT_S = 0.001  # the acceptance generator's: the runner's control step [s]
 STRETCH_PASSES = 4  # stretching a phase shifts later ones in time; a few passes settle it
 
 
@@ -77,7 +79,8 @@ def variant_rng(seed: int, index: int) -> np.random.Generator:
     return np.random.default_rng([seed, index])
 
 
-def _round(x: float) -> float:
+def round4(x: float) -> float:
+    """A generated script value rounded to 4 decimals (0.1 mm, 1e-4 deg, 0.1 ms, ...)."""
     return round(float(x), 4)
 
 
@@ -89,17 +92,17 @@ def _jitter_phase(
         dx, dy = rng.uniform(-r.walk_target_jitter_m, r.walk_target_jitter_m, 2)
         speed = rng.uniform(r.speed_min_fraction * v_h_m_s, v_h_m_s)
         return dataclasses.replace(
-            p, to_m=(_round(p.to_m[0] + dx), _round(p.to_m[1] + dy)), speed_m_s=_round(speed)
+            p, to_m=(round4(p.to_m[0] + dx), round4(p.to_m[1] + dy)), speed_m_s=round4(speed)
         )
-    duration = _round(p.duration_s * rng.uniform(*r.duration_scale))
+    duration = round4(p.duration_s * rng.uniform(*r.duration_scale))
     if p.kind == "turn":
         heading = p.heading_deg + rng.uniform(-r.heading_jitter_deg, r.heading_jitter_deg)
-        return dataclasses.replace(p, duration_s=duration, heading_deg=_round(heading))
+        return dataclasses.replace(p, duration_s=duration, heading_deg=round4(heading))
     if p.kind == "reach":
         assert p.target_m is not None  # validated at scenario load
         d = rng.uniform(-r.reach_target_jitter_m, r.reach_target_jitter_m, 3)
-        target = (_round(p.target_m[0] + d[0]), _round(p.target_m[1] + d[1]))
-        z = _round(max(0.1, p.target_m[2] + d[2]))
+        target = (round4(p.target_m[0] + d[0]), round4(p.target_m[1] + d[1]))
+        z = round4(max(0.1, p.target_m[2] + d[2]))
         return dataclasses.replace(p, duration_s=duration, target_m=(*target, z))
     return dataclasses.replace(p, duration_s=duration)  # pause, retract
 
@@ -112,37 +115,10 @@ def random_human(
     heading = base.heading_deg + rng.uniform(-ranges.heading_jitter_deg, ranges.heading_jitter_deg)
     phases = tuple(_jitter_phase(p, rng, v_h_m_s, ranges) for p in base.phases)
     return HumanSpec(
-        start_xy_m=(_round(base.start_xy_m[0] + dx), _round(base.start_xy_m[1] + dy)),
-        heading_deg=_round(heading),
+        start_xy_m=(round4(base.start_xy_m[0] + dx), round4(base.start_xy_m[1] + dy)),
+        heading_deg=round4(heading),
         phases=phases,
     )
-
-
-@functools.lru_cache(maxsize=1)
-def _capsule_end_points() -> dict[str, FloatArray]:
-    """Per mocap body of ``assets/human.xml``: its capsules' end points in the body frame [m]."""
-    model = mujoco.MjModel.from_xml_path(str(HUMAN_XML))
-    points: dict[str, list[FloatArray]] = {}
-    axis = np.zeros(3)
-    for g in range(model.ngeom):
-        mujoco.mju_rotVecQuat(axis, np.array([0.0, 0.0, 1.0]), model.geom_quat[g])
-        half = model.geom_size[g, 1]
-        body = model.body(model.geom_bodyid[g]).name
-        points.setdefault(body, []).extend(
-            [model.geom_pos[g] - half * axis, model.geom_pos[g] + half * axis]
-        )
-    return {b: np.array(p) for b, p in points.items()}
-
-
-def _end_points_world(motion: HumanMotion, t_s: float) -> FloatArray:
-    rot = np.zeros(9)
-    out = []
-    poses = motion.body_poses(t_s)
-    for body, local in _capsule_end_points().items():
-        pose = poses[body]
-        mujoco.mju_quat2Mat(rot, pose.quat_wxyz)
-        out.append(local @ rot.reshape(3, 3).T + pose.pos_m)
-    return np.concatenate(out)
 
 
 def phase_windows(spec: HumanSpec) -> list[tuple[float, float]]:
@@ -166,11 +142,7 @@ def phase_peak_speeds(spec: HumanSpec, dt_s: float = SAMPLE_DT_S) -> list[float]
     windows = phase_windows(spec)
     if not windows:
         return []
-    motion = HumanMotion(spec.script())
-    times = np.arange(0.0, windows[-1][1] + 2 * dt_s, dt_s)
-    pts = np.stack([_end_points_world(motion, float(t)) for t in times])
-    speed = np.max(np.linalg.norm(np.diff(pts, axis=0), axis=2), axis=1) / dt_s
-    mid = times[:-1] + dt_s / 2
+    mid, speed = _point_speeds(spec, windows[-1][1], dt_s)
     peaks = []
     for t0, t1 in windows:
         inside = (mid >= t0) & (mid < t1)
@@ -191,7 +163,7 @@ def enforce_speed_limit(spec: HumanSpec, v_h_m_s: float, margin: float) -> Human
         changed = False
         for i, (p, peak) in enumerate(zip(phases, phase_peak_speeds(spec), strict=True)):
             if p.kind == "walk" and peak > v_h_m_s * (1 + 1e-6):
-                phases[i] = dataclasses.replace(p, speed_m_s=_round(p.speed_m_s * limit / peak))
+                phases[i] = dataclasses.replace(p, speed_m_s=round4(p.speed_m_s * limit / peak))
                 changed = True
             elif p.kind in ("turn", "reach", "retract") and peak > limit and p.duration_s > 0:
                 stretched = np.ceil(p.duration_s * peak / limit * 1000) / 1000
@@ -214,9 +186,7 @@ def make_variant(
     return dataclasses.replace(scenario, name=f"{scenario.name}-v{index}", human=human)
 
 
-# --- vectorised predictions on a script (the approach generator's) -------------------------
-
-PREDICT_DT_S = 0.001  # the runner's control step [s]
+# --- the scripted body on a time grid -------------------------------------------------------
 
 
 @functools.lru_cache(maxsize=1)
@@ -270,11 +240,18 @@ def footprint_distance_m(spec: HumanSpec, radius_m: float, t_s: FloatArray) -> F
     return np.asarray(np.min(d, axis=1) - radius_m)
 
 
+def _point_speeds(spec: HumanSpec, end_s: float, dt_s: float) -> tuple[FloatArray, FloatArray]:
+    """The fastest capsule end point's speed [m/s] over each step of the grid 0, dt, ... past
+    ``end_s`` by 2 dt [s] (the displacement over the step / dt, as the runner measures it), and
+    the steps' mid times [s]."""
+    t = np.arange(0.0, end_s + 2 * dt_s, dt_s)
+    step = np.linalg.norm(np.diff(_capsules_world(spec, t), axis=0), axis=-1)
+    return t[:-1] + dt_s / 2, np.max(step, axis=(1, 2)) / dt_s
+
+
 def peak_speed_m_s(spec: HumanSpec, dt_s: float = PREDICT_DT_S) -> float:
     """The fastest capsule end point over the script [m/s], as the runner measures it."""
-    t = np.arange(0.0, HumanMotion(spec.script()).duration_s + 2 * dt_s, dt_s)
-    ends = _capsules_world(spec, t)
-    return float(np.max(np.linalg.norm(np.diff(ends, axis=0), axis=-1)) / dt_s)
+    return float(np.max(_point_speeds(spec, HumanMotion(spec.script()).duration_s, dt_s)[1]))
 
 
 def first_entry_s(spec: HumanSpec, radius_m: float) -> float | None:
