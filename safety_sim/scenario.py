@@ -9,6 +9,7 @@ import dataclasses
 import tomllib
 import types
 import typing
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,11 +18,10 @@ from safety_sim.cell import WallSpec, blocking_boxes, check_path
 from safety_sim.errors import ScenarioError
 from safety_sim.human import ARMS, PHASE_KINDS, HumanScript, Phase
 from safety_sim.plugins import BRAKING_MODELS, POLICIES, REFERENCES
-from safety_sim.sensing.specs import CameraSpec, Faults, ScannerSpec, SensorSpec
+from safety_sim.sensing.specs import CameraSpec, Faults, SensorSpec
 from safety_sim.timing import TIMING_RULES, V_HUMAN_M_S
 
-KINECT_V2 = CameraSpec()
-SENSOR_KINDS = {"camera": CameraSpec, "scanner": ScannerSpec}
+SENSOR_KINDS = {spec.kind: spec for spec in typing.get_args(SensorSpec)}
 MAX_REACH_Z_M = 1.8  # the hand stays inside the slab the sensors see (up to 1.95 m)
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
@@ -29,13 +29,9 @@ CONTROLLER_MODES = ("braking_qp", "none", "zones", "iso_ssm")  # the built-in po
 SENSING_SOURCES = ("ground_truth", "camera", "sensors")
 
 
-def _choices(*values: str) -> dict[str, tuple[str, ...]]:
-    return {"choices": values}
-
-
 @dataclass(frozen=True)
 class RobotSpec:
-    variant: str = field(default="panda_nohand", metadata=_choices("panda_nohand", "panda"))
+    variant: str = "panda_nohand"
 
 
 @dataclass(frozen=True)
@@ -66,7 +62,7 @@ class ControllerSpec:
     mode: str = "braking_qp"
     v_h_m_s: float = V_HUMAN_M_S
     t_acq_s: float = 0.03
-    timing_rule: str = field(default="held", metadata=_choices(*TIMING_RULES))
+    timing_rule: str = "held"
     stale_timeout_s: float = 0.2
     modulate_trajectory: bool = True
     workspace_margin_m: float = 0.10
@@ -75,62 +71,86 @@ class ControllerSpec:
     braking_params: dict[str, Any] = field(default_factory=dict)
 
 
+def _parse_sensors(entries: Any, path: str) -> tuple[SensorSpec, ...]:
+    """``[[sensing.sensors]]``: each table's ``kind`` picks its data sheet class (default name
+    ``<kind><index>``)."""
+    if not isinstance(entries, list):
+        raise ScenarioError(f"{path}: expected an array of tables ([[{path}]])")
+    out = []
+    for i, entry in enumerate(entries):
+        where = f"{path}[{i}]"
+        if not isinstance(entry, dict):
+            raise ScenarioError(f"{where}: expected a table")
+        table = {"name": f"{entry.get('kind')}{i}", **entry}
+        kind = table.pop("kind", None)
+        if kind not in SENSOR_KINDS:
+            raise ScenarioError(f"{where}.kind = {kind!r}: allowed {', '.join(SENSOR_KINDS)}")
+        out.append(_build(SENSOR_KINDS[kind], table, where))
+    return tuple(out)
+
+
+# The [sensing] keys of the one camera of ``source = "camera"``: CameraSpec's own fields, its pose
+# with a ``camera_`` prefix (its rate is ``rate_hz``, its latency ``controller.t_acq_s``, its faults
+# the fault keys). The fault keys are Faults' fields, ``dropout_prob`` spelt ``pixel_dropout_prob``.
+CAMERA_KEYS = {
+    f.name: f"camera_{f.name}" if f.name in ("pos_m", "target_m") else f.name
+    for f in dataclasses.fields(CameraSpec)
+    if f.name not in ("name", "rate_hz", "latency_s", "faults")
+}
+FAULT_KEYS = {"dropout_prob": "pixel_dropout_prob"}
+
+
 @dataclass(frozen=True)
 class SensingSpec:
     """Where d_s comes from.
 
-    ``ground_truth``: the human's exact capsules (no sensor). ``camera``: one depth camera
-    described by the flat fields below (a Kinect v2 at the paper's pose by default).
-    ``sensors``: the list ``[[sensing.sensors]]`` (``kind = "camera"`` or ``"scanner"``, each with
-    its pose, optics, rate, latency and ``faults``). With ``occupancy`` (default) whatever no
-    sensor has seen free counts as possibly occupied (:mod:`safety_sim.sensing.occupancy`);
-    ``occupancy = false`` reads only the human points (the negative twin of the coverage tests).
-    ``rate_hz`` is the fusion's tick: the sensors' frames are fused at this rate."""
+    ``ground_truth``: the human's exact capsules (no sensor). ``camera``: one depth camera,
+    ``camera``, whose fields are flat keys of ``[sensing]`` (``CAMERA_KEYS``; a Kinect v2 at the
+    paper's pose by default). ``sensors``: the list ``[[sensing.sensors]]`` (``kind = "camera"``
+    or ``"scanner"``, each with its pose, optics, rate, latency and ``faults``). With
+    ``occupancy`` (default) whatever no sensor has seen free counts as possibly occupied
+    (:mod:`safety_sim.sensing.occupancy`); ``occupancy = false`` reads only the human points (the
+    negative twin of the coverage tests). ``rate_hz`` is the fusion's tick: the sensors' frames
+    are fused at this rate."""
 
-    source: str = field(default="ground_truth", metadata=_choices(*SENSING_SOURCES))
+    source: str = "ground_truth"
     occupancy: bool = True
-    sensors: tuple[SensorSpec, ...] = ()
-    # The Kinect v2 data-sheet values are written once, in sensing.specs.CameraSpec.
-    rate_hz: float = KINECT_V2.rate_hz
-    width_px: int = KINECT_V2.width_px
-    height_px: int = KINECT_V2.height_px
-    fov_x_deg: float = KINECT_V2.fov_x_deg
-    fov_y_deg: float = KINECT_V2.fov_y_deg
-    min_range_m: float = KINECT_V2.min_range_m
-    max_range_m: float = KINECT_V2.max_range_m
-    camera_pos_m: tuple[float, float, float] = KINECT_V2.pos_m
-    camera_target_m: tuple[float, float, float] = KINECT_V2.target_m
-    classifier: str = field(default="ideal", metadata=_choices("ideal", "realistic"))
+    sensors: tuple[SensorSpec, ...] = field(default=(), metadata={"parse": _parse_sensors})
+    rate_hz: float = CameraSpec.rate_hz
+    camera: CameraSpec = field(default_factory=CameraSpec, metadata={"keys": CAMERA_KEYS})
+    classifier: str = "ideal"
     noise_std_at_1m_m: float = 0.0
     pixel_dropout_prob: float = 0.0
     frame_drop_prob: float = 0.0
     latency_jitter_s: float = 0.0
     outages_s: tuple[tuple[float, float], ...] = ()
 
+    @property
+    def camera_pos_m(self) -> tuple[float, float, float]:
+        return self.camera.pos_m
+
+    @property
+    def camera_target_m(self) -> tuple[float, float, float]:
+        return self.camera.target_m
+
+    @property
+    def faults(self) -> Faults:
+        """The fault keys of ``[sensing]`` as :class:`Faults`."""
+        names = (f.name for f in dataclasses.fields(Faults))
+        return Faults(**{n: getattr(self, FAULT_KEYS.get(n, n)) for n in names})
+
     def sensor_specs(self, t_acq_s: float) -> tuple[SensorSpec, ...]:
-        """The sensors this spec describes (``camera``: one from the flat fields). With
-        ``sensors``, fault fields set here apply to every sensor that sets none of its own (a
+        """The sensors this spec describes (``camera``: its one camera, latency ``t_acq_s`` [s]).
+        With ``sensors``, fault fields set here apply to every sensor that sets none of its own (a
         cell's sensors in a scenario that adds, e.g., a sensing outage)."""
-        faults = Faults(
-            noise_std_at_1m_m=self.noise_std_at_1m_m,
-            dropout_prob=self.pixel_dropout_prob,
-            frame_drop_prob=self.frame_drop_prob,
-            latency_jitter_s=self.latency_jitter_s,
-            outages_s=self.outages_s,
-        )
+        faults = self.faults
         if self.source == "sensors":
             return tuple(
                 dataclasses.replace(s, faults=faults) if s.faults == Faults() else s
                 for s in self.sensors
             )
-        return (
-            CameraSpec(
-                pos_m=self.camera_pos_m, target_m=self.camera_target_m, width_px=self.width_px,
-                height_px=self.height_px, fov_x_deg=self.fov_x_deg, fov_y_deg=self.fov_y_deg,
-                min_range_m=self.min_range_m, max_range_m=self.max_range_m,
-                rate_hz=self.rate_hz, latency_s=t_acq_s, faults=faults,
-            ),
-        )  # fmt: skip
+        camera = dataclasses.replace(self.camera, faults=faults, latency_s=t_acq_s)
+        return (dataclasses.replace(camera, rate_hz=self.rate_hz),)
 
 
 @dataclass(frozen=True)
@@ -139,15 +159,7 @@ class ObstacleSpec:
     half_size_m: tuple[float, float, float]
 
 
-@dataclass(frozen=True)
-class PhaseSpec:
-    kind: str = field(metadata=_choices(*PHASE_KINDS))
-    to_m: tuple[float, float] | None = None
-    speed_m_s: float = 1.0
-    duration_s: float = 1.0
-    heading_deg: float = 0.0
-    arm: str = field(default="right", metadata=_choices(*ARMS))
-    target_m: tuple[float, float, float] | None = None
+PhaseSpec = Phase  # a step of a human's script, as the file writes it
 
 
 @dataclass(frozen=True)
@@ -157,11 +169,7 @@ class HumanSpec:
     phases: tuple[PhaseSpec, ...] = ()
 
     def script(self) -> HumanScript:
-        return HumanScript(
-            start_xy_m=self.start_xy_m,
-            heading_deg=self.heading_deg,
-            phases=tuple(Phase(**dataclasses.asdict(p)) for p in self.phases),
-        )
+        return HumanScript(self.start_xy_m, self.heading_deg, self.phases)
 
 
 @dataclass(frozen=True)
@@ -183,21 +191,36 @@ class Scenario:
     source_path: str = ""
 
 
-def _type_name(tp: Any) -> str:
-    return getattr(tp, "__name__", str(tp))
+# The string fields that take one of a few values: (class, field) -> the values allowed.
+CHOICES = {
+    (RobotSpec, "variant"): ("panda_nohand", "panda"),
+    (ControllerSpec, "timing_rule"): TIMING_RULES,
+    (SensingSpec, "source"): SENSING_SOURCES,
+    (SensingSpec, "classifier"): ("ideal", "realistic"),
+    (PhaseSpec, "kind"): PHASE_KINDS,
+    (PhaseSpec, "arm"): ARMS,
+}
+# A scalar field's type: what the error says is expected, and the TOML values it accepts.
+SCALARS = {
+    bool: ("true or false", bool),
+    float: ("a number", int | float),
+    int: ("an integer", int),
+    str: ("a string", str),
+}
 
 
 def _convert(value: Any, tp: Any, path: str, meta: dict[str, Any]) -> Any:
+    """``value`` of the TOML file at ``path`` as a ``tp`` (``meta``: the field's metadata)."""
+    if "parse" in meta:
+        return meta["parse"](value, path)
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
         options = [a for a in typing.get_args(tp) if a is not type(None)]
         return _convert(value, options[0], path, meta)
-    if dataclasses.is_dataclass(tp):
+    if dataclasses.is_dataclass(tp) or origin is dict:
         if not isinstance(value, dict):
-            raise ScenarioError(f"{path}: expected a table")
-        return _build(tp, value, path)
-    if origin is dict and not isinstance(value, dict):
-        raise ScenarioError(f"{path}: expected a table, got {value!r}")
+            raise ScenarioError(f"{path}: expected a table, got {value!r}")
+        return _build(tp, value, path) if origin is None else dict(value)
     if origin is tuple:
         args = typing.get_args(tp)
         if not isinstance(value, list):
@@ -208,56 +231,53 @@ def _convert(value: Any, tp: Any, path: str, meta: dict[str, Any]) -> Any:
             raise ScenarioError(f"{path}: expected {len(args)} numbers, got {len(value)}")
         pairs = enumerate(zip(value, args, strict=True))
         return tuple(_convert(v, a, f"{path}[{i}]", {}) for i, (v, a) in pairs)
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ScenarioError(f"{path}: expected true or false, got {value!r}")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ScenarioError(f"{path}: expected a number, got {value!r}")
-        return float(value)
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ScenarioError(f"{path}: expected an integer, got {value!r}")
-        return value
-    if tp is str:
-        if not isinstance(value, str):
-            raise ScenarioError(f"{path}: expected a string, got {value!r}")
+    if tp in SCALARS:
+        what, types_ = SCALARS[tp]
+        if not isinstance(value, types_) or (isinstance(value, bool) and tp is not bool):
+            raise ScenarioError(f"{path}: expected {what}, got {value!r}")
         choices = meta.get("choices")
         if choices and value not in choices:
             raise ScenarioError(f"{path} = {value!r}: allowed {', '.join(choices)}")
-        return value
+        return float(value) if tp is float else value
     return value
 
 
-def _build(cls: Any, table: dict[str, Any], path: str) -> Any:
+def _build(cls: Any, table: dict[str, Any], path: str, keys: dict[str, str] | None = None) -> Any:
+    """``cls`` from the TOML ``table`` at ``path``, each field read under its key in ``keys``
+    (default: every field under its own name); a dataclass field with ``metadata["keys"]`` is read
+    from this same table, flat, under those keys (the ``[sensing]`` camera)."""
     hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.name != "source_path"}
-    unknown = set(table) - set(fields)
+    key = keys or {f.name: f.name for f in dataclasses.fields(cls) if f.name != "source_path"}
+    read = [f for f in dataclasses.fields(cls) if f.name in key]
+    allowed = [k for f in read for k in (f.metadata.get("keys") or {f.name: key[f.name]}).values()]
+    unknown = sorted(set(table) - set(allowed))
     if unknown:
-        key = sorted(unknown)[0]
         raise ScenarioError(
-            f"{path + '.' if path else ''}{key}: unknown field; allowed {', '.join(fields)}"
+            f"{path + '.' if path else ''}{unknown[0]}: unknown field; allowed {', '.join(allowed)}"
         )
     kwargs = {}
-    for name, f in fields.items():
-        fpath = f"{path}.{name}" if path else name
-        if name not in table:
-            no_default = (
-                f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
-            )
-            if no_default:
-                raise ScenarioError(f"{fpath}: missing (required)")
-            continue
-        kwargs[name] = _convert(table[name], hints[name], fpath, dict(f.metadata))
+    for f in read:
+        fpath = f"{path}.{key[f.name]}" if path else key[f.name]
+        if "keys" in f.metadata:
+            flat = {k: table[k] for k in f.metadata["keys"].values() if k in table}
+            kwargs[f.name] = _build(hints[f.name], flat, path, f.metadata["keys"])
+        elif key[f.name] in table:
+            meta = {"choices": CHOICES.get((cls, f.name)), **f.metadata}
+            kwargs[f.name] = _convert(table[key[f.name]], hints[f.name], fpath, meta)
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise ScenarioError(f"{fpath}: missing (required)")
     return cls(**kwargs)
+
+
+def _known(registry: Any, name: str) -> None:
+    if name not in registry:
+        raise ScenarioError(f"{registry.kind} = {name!r}: allowed {', '.join(registry.names())}")
 
 
 def plugin_params(registry: Any, name: str, table: dict[str, Any], path: str) -> Any:
     """The parameter dataclass of plug-in ``name`` of ``registry`` built from ``table``
     (a one-line ScenarioError naming the field otherwise)."""
-    if name not in registry:
-        raise ScenarioError(f"{registry.kind} = {name!r}: allowed {', '.join(registry.names())}")
+    _known(registry, name)
     return _build(registry.get(name).params, table, path)
 
 
@@ -271,38 +291,60 @@ def task_params(task: TaskSpec) -> Any:
     return cls(**values)
 
 
-def _validate(s: Scenario) -> None:
-    def positive(value: float, name: str) -> None:
-        if not value > 0:
-            raise ScenarioError(f"{name} = {value}: must be > 0")
+# A rule on a numeric field: (test of its value, what the error says is allowed).
+Rule = tuple[Callable[[Any], bool], str]
+POSITIVE: Rule = (lambda v: v > 0, "must be > 0")
+NON_NEGATIVE: Rule = (lambda v: v >= 0, "must be >= 0")
+PROBABILITY: Rule = (lambda v: 0 <= v <= 1, "allowed [0, 1]")
+PIXELS: Rule = (lambda v: 8 <= v <= 4096, "allowed 8 to 4096")
+# The fields of the sensors' data sheets (specs.py) and of their faults, by name.
+SENSOR_RULES: dict[str, Rule] = {
+    "rate_hz": POSITIVE,
+    "latency_s": NON_NEGATIVE,
+    "max_range_m": (lambda v: 0 < v < 100, "allowed 0 < max_range_m < 100"),
+    "width_px": PIXELS,
+    "height_px": PIXELS,
+    "fov_x_deg": (lambda v: 0 < v < 180, "allowed 0 < fov_x_deg < 180"),
+    "fov_y_deg": (lambda v: 0 < v < 180, "allowed 0 < fov_y_deg < 180"),
+    "fov_deg": (lambda v: 0 < v <= 360, "allowed 0 < fov_deg <= 360"),
+    "resolution_deg": (lambda v: 0.05 <= v <= 2, "allowed 0.05 to 2"),
+    "height_m": (lambda v: 0.05 <= v <= 1.0, "allowed 0.05 to 1.0"),
+    "noise_std_at_1m_m": NON_NEGATIVE,
+    "latency_jitter_s": NON_NEGATIVE,
+    "dropout_prob": PROBABILITY,
+    "frame_drop_prob": PROBABILITY,
+}
 
-    c = s.controller
+
+def _check(
+    obj: Any, where: str, rules: dict[str, Rule], keys: dict[str, str] | None = None
+) -> None:
+    """The one-line ScenarioError ``<where><key> = <value>: <rule>`` for the first field of
+    ``obj`` named in ``rules`` that breaks its rule (``keys``: a field's key in the file where it
+    is not the field's name)."""
+    for name, (ok, rule) in rules.items():
+        if hasattr(obj, name) and not ok(value := getattr(obj, name)):
+            raise ScenarioError(f"{where}{(keys or {}).get(name, name)} = {value}: {rule}")
+
+
+def _validate(s: Scenario) -> None:
+    """The checks of a loaded scenario beyond the fields' types: ranges, plug-in names and
+    parameters, the fields each kind needs, the humans' paths against walls, the expectations."""
+    c, sn, task = s.controller, s.sensing, s.task
     plugin_params(POLICIES, c.mode, c.params, "controller.params")
     plugin_params(BRAKING_MODELS, c.braking_model, c.braking_params, "controller.braking_params")
-    if s.task.kind not in REFERENCES:
-        raise ScenarioError(f"task.kind = {s.task.kind!r}: allowed {', '.join(REFERENCES.names())}")
-
-    positive(s.duration_s, "duration_s")
-    positive(s.controller.v_h_m_s, "controller.v_h_m_s")
-    positive(s.sensing.rate_hz, "sensing.rate_hz")
-    positive(s.task.v_max_m_s, "task.v_max_m_s")
-    positive(s.task.a_max_m_s2, "task.a_max_m_s2")
-    sn = s.sensing
-    for name in ("noise_std_at_1m_m", "latency_jitter_s"):
-        if getattr(sn, name) < 0:
-            raise ScenarioError(f"sensing.{name} = {getattr(sn, name)}: must be >= 0")
-    for name in ("pixel_dropout_prob", "frame_drop_prob"):
-        if not 0 <= getattr(sn, name) <= 1:
-            raise ScenarioError(f"sensing.{name} = {getattr(sn, name)}: allowed [0, 1]")
-    for name in ("width_px", "height_px"):
-        if not 8 <= getattr(sn, name) <= 4096:
-            raise ScenarioError(f"sensing.{name} = {getattr(sn, name)}: allowed 8 to 4096")
-    if not 0 < sn.min_range_m < sn.max_range_m:
-        raise ScenarioError("sensing.min_range_m: must be > 0 and below sensing.max_range_m")
-    for i, (t0, t1) in enumerate(sn.outages_s):
-        if not 0 <= t0 < t1:
-            raise ScenarioError(f"sensing.outages_s[{i}] = [{t0}, {t1}]: need 0 <= start < end")
-    if s.task.kind == "pick_place" and len(s.task.waypoints_m) < 2:
+    _known(REFERENCES, task.kind)
+    _check(s, "", {"duration_s": POSITIVE})
+    _check(c, "controller.", {"v_h_m_s": POSITIVE, "t_acq_s": NON_NEGATIVE})
+    _check(task, "task.", {"v_max_m_s": POSITIVE, "a_max_m_s2": POSITIVE})
+    _validate_sensor(dataclasses.replace(sn.camera, rate_hz=sn.rate_hz), "sensing.", CAMERA_KEYS)
+    _validate_faults(sn.faults, "sensing.", FAULT_KEYS)
+    for i, sensor in enumerate(sn.sensors):
+        _validate_sensor(sensor, f"sensing.sensors[{i}].")
+    names = [sensor.name for sensor in sn.sensors]
+    if len(set(names)) != len(names):
+        raise ScenarioError(f"sensing.sensors: sensor names must differ, got {names}")
+    if task.kind == "pick_place" and len(task.waypoints_m) < 2:
         raise ScenarioError("task.waypoints_m: pick_place needs at least 2 waypoints")
     if sn.source == "sensors" and not sn.sensors:
         raise ScenarioError("sensing.sensors: source = 'sensors' needs at least one sensor")
@@ -318,24 +360,18 @@ def _validate(s: Scenario) -> None:
         _validate_phases(label, spec)
         points = [spec.start_xy_m] + [p.to_m for p in spec.phases if p.kind == "walk" and p.to_m]
         check_path(label, points, boxes)
-    if s.controller.t_acq_s < 0:
-        raise ScenarioError(f"controller.t_acq_s = {s.controller.t_acq_s}: must be >= 0")
     from safety_sim.expectations import validate_expectations
 
     validate_expectations(s.expect)
 
 
 def _validate_phases(label: str, spec: HumanSpec) -> None:
-    def positive(value: float, name: str) -> None:
-        if not value > 0:
-            raise ScenarioError(f"{name} = {value}: must be > 0")
-
     for i, p in enumerate(spec.phases):
         where = f"{label}.phases[{i}]"
         if p.kind == "walk":
             if p.to_m is None:
                 raise ScenarioError(f"{where}.to_m: required for kind = 'walk'")
-            positive(p.speed_m_s, f"{where}.speed_m_s")
+            _check(p, f"{where}.", {"speed_m_s": POSITIVE})
         elif p.kind == "reach" and p.target_m is None:
             raise ScenarioError(f"{where}.target_m: required for kind = 'reach'")
         elif p.kind == "reach" and p.target_m and not p.target_m[2] <= MAX_REACH_Z_M:
@@ -343,54 +379,25 @@ def _validate_phases(label: str, spec: HumanSpec) -> None:
             raise ScenarioError(
                 f"{where}.target_m[2] = {p.target_m[2]}: must be <= {MAX_REACH_Z_M} m"
             )
-        elif p.kind in ("pause", "turn", "reach", "retract") and p.duration_s < 0:
-            raise ScenarioError(f"{where}.duration_s = {p.duration_s}: must be >= 0")
+        elif p.kind in ("pause", "turn", "reach", "retract"):
+            _check(p, f"{where}.", {"duration_s": NON_NEGATIVE})
 
 
-def _parse_sensors(entries: Any, path: str) -> tuple[SensorSpec, ...]:
-    if not isinstance(entries, list):
-        raise ScenarioError(f"{path}: expected an array of tables ([[{path}]])")
-    out = []
-    for i, entry in enumerate(entries):
-        where = f"{path}[{i}]"
-        if not isinstance(entry, dict):
-            raise ScenarioError(f"{where}: expected a table")
-        table = dict(entry)
-        kind = table.pop("kind", None)
-        if kind not in SENSOR_KINDS:
-            raise ScenarioError(f"{where}.kind = {kind!r}: allowed {', '.join(SENSOR_KINDS)}")
-        table.setdefault("name", f"{kind}{i}")
-        spec = _build(SENSOR_KINDS[kind], table, where)
-        _validate_sensor(spec, where)
-        out.append(spec)
-    names = [s.name for s in out]
-    if len(set(names)) != len(names):
-        raise ScenarioError(f"{path}: sensor names must differ, got {names}")
-    return tuple(out)
+def _validate_sensor(spec: SensorSpec, where: str, keys: dict[str, str] | None = None) -> None:
+    """A sensor's data sheet and faults against ``SENSOR_RULES`` (``where``: its path, dot
+    included; ``keys``: a field's key in the file where it is not the field's name)."""
+    _check(spec, where, SENSOR_RULES, keys)
+    if isinstance(spec, CameraSpec) and not 0 < spec.min_range_m < spec.max_range_m:
+        key = (keys or {}).get("min_range_m", "min_range_m")
+        raise ScenarioError(f"{where}{key} = {spec.min_range_m}: need 0 < min < max_range_m")
+    _validate_faults(spec.faults, f"{where}faults.")
 
 
-def _validate_sensor(spec: SensorSpec, where: str) -> None:
-    def check(ok: bool, name: str, rule: str) -> None:
-        if not ok:
-            raise ScenarioError(f"{where}.{name} = {getattr(spec, name)}: {rule}")
-
-    check(spec.rate_hz > 0, "rate_hz", "must be > 0")
-    check(spec.latency_s >= 0, "latency_s", "must be >= 0")
-    check(0 < spec.max_range_m < 100, "max_range_m", "allowed 0 < max_range_m < 100")
-    f = spec.faults
-    for name in ("dropout_prob", "frame_drop_prob"):
-        if not 0 <= getattr(f, name) <= 1:
-            raise ScenarioError(f"{where}.faults.{name} = {getattr(f, name)}: allowed [0, 1]")
-    if isinstance(spec, CameraSpec):
-        check(8 <= spec.width_px <= 4096, "width_px", "allowed 8 to 4096")
-        check(8 <= spec.height_px <= 4096, "height_px", "allowed 8 to 4096")
-        check(0 < spec.fov_x_deg < 180, "fov_x_deg", "allowed 0 < fov_x_deg < 180")
-        check(0 < spec.fov_y_deg < 180, "fov_y_deg", "allowed 0 < fov_y_deg < 180")
-        check(0 < spec.min_range_m < spec.max_range_m, "min_range_m", "need 0 < min < max_range_m")
-    else:
-        check(0 < spec.fov_deg <= 360, "fov_deg", "allowed 0 < fov_deg <= 360")
-        check(0.05 <= spec.resolution_deg <= 2, "resolution_deg", "allowed 0.05 to 2")
-        check(0.05 <= spec.height_m <= 1.0, "height_m", "allowed 0.05 to 1.0")
+def _validate_faults(faults: Faults, where: str, keys: dict[str, str] | None = None) -> None:
+    _check(faults, where, SENSOR_RULES, keys)
+    for i, (t0, t1) in enumerate(faults.outages_s):
+        if not 0 <= t0 < t1:
+            raise ScenarioError(f"{where}outages_s[{i}] = [{t0}, {t1}]: need 0 <= start < end")
 
 
 CELL_DIR = SCENARIO_DIR / "cells"
@@ -405,10 +412,7 @@ def _with_cell(table: dict[str, Any]) -> dict[str, Any]:
     if not isinstance(name, str) or not path.exists():
         names = ", ".join(sorted(p.stem for p in CELL_DIR.glob("*.toml")))
         raise ScenarioError(f"cell = {name!r}: no such cell; available: {names}")
-    try:
-        cell = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as err:
-        raise ScenarioError(f"cells/{path.name}: invalid TOML ({err})") from err
+    cell = _read_toml(path, f"cells/{path.name}")
     for key in cell:
         if key not in CELL_KEYS:
             allowed = ", ".join(CELL_KEYS)
@@ -423,23 +427,18 @@ def _with_cell(table: dict[str, Any]) -> dict[str, Any]:
 
 
 def parse_scenario(table: dict[str, Any], source: str = "") -> Scenario:
-    table = dict(table)
-    if "cell" in table:
-        table = _with_cell(table)
-    expect = table.pop("expect", {})
-    if not isinstance(expect, dict):
-        raise ScenarioError("expect: expected a table")
-    sensors: tuple[SensorSpec, ...] = ()
-    if isinstance(table.get("sensing"), dict) and "sensors" in table["sensing"]:
-        table["sensing"] = dict(table["sensing"])
-        sensors = _parse_sensors(table["sensing"].pop("sensors"), "sensing.sensors")
-    scenario = _build(Scenario, {**table}, "")
-    sensing = dataclasses.replace(scenario.sensing, sensors=sensors)
-    scenario = dataclasses.replace(
-        scenario, sensing=sensing, expect=dict(expect), source_path=source
-    )
+    """The scenario of a TOML table (``source``: its file); raises a one-line ScenarioError."""
+    scenario = _build(Scenario, _with_cell(dict(table)) if "cell" in table else table, "")
+    scenario = dataclasses.replace(scenario, source_path=source)
     _validate(scenario)
     return scenario
+
+
+def _read_toml(path: Path, label: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(f"{label}: invalid TOML ({err})") from err
 
 
 def resolve_path(name_or_path: str) -> Path:
@@ -455,11 +454,7 @@ def resolve_path(name_or_path: str) -> Path:
 
 def load_scenario(name_or_path: str) -> Scenario:
     path = resolve_path(name_or_path)
-    try:
-        table = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as err:
-        raise ScenarioError(f"{path.name}: invalid TOML ({err})") from err
-    return parse_scenario(table, str(path))
+    return parse_scenario(_read_toml(path, path.name), str(path))
 
 
 def list_scenarios() -> list[Scenario]:

@@ -4,6 +4,7 @@ import pytest
 
 from safety_sim.errors import ScenarioError
 from safety_sim.scenario import SCENARIO_DIR, list_scenarios, load_scenario, parse_scenario
+from safety_sim.sensing.specs import CameraSpec
 
 
 def _base():
@@ -30,6 +31,11 @@ def test_every_scenario_file_loads_with_description_seed_and_expectations():
         (lambda t: t.pop("seed"), "seed"),
         (lambda t: t["expect"].update(be_nice=True), "expect.be_nice"),
         (lambda t: t["expect"].update(min_path_progress_m="far"), "expect.min_path_progress_m"),
+        (lambda t: t.update(sensing={"camera_pos_m": [1, 2]}), "sensing.camera_pos_m"),
+        (lambda t: t.update(sensing={"width_px": 4}), "sensing.width_px"),
+        (lambda t: t.update(sensing={"pixel_dropout_prob": 2.0}), "sensing.pixel_dropout_prob"),
+        (lambda t: t.update(sensing={"outages_s": [[2.0, 1.0]]}), "sensing.outages_s[0]"),
+        (lambda t: t.update(sensing={"pos_m": [1, 2, 3]}), "sensing.pos_m"),
     ],
 )
 def test_bad_fields_are_named(mutate, field):
@@ -51,3 +57,17 @@ def test_choice_errors_list_allowed_values():
 def test_unknown_name_lists_available():
     with pytest.raises(ScenarioError, match="available: .*paper_fig5_approach"):
         load_scenario("nope")
+
+
+def test_the_flat_sensing_keys_are_the_camera_data_sheet():
+    """``source = "camera"``: CameraSpec's fields as flat ``[sensing]`` keys (the pose with a
+    ``camera_`` prefix), the rest from the data sheet; rate, latency and faults from the spec."""
+    table = {k: v for k, v in _base().items() if k != "cell"}
+    table["sensing"] = {"source": "camera", "width_px": 64, "camera_pos_m": [1.0, 2.0, 3.0]}
+    table["sensing"] |= {"rate_hz": 15.0, "pixel_dropout_prob": 0.1}
+    sensing = parse_scenario(table).sensing
+    (camera,) = sensing.sensor_specs(t_acq_s=0.05)
+    assert camera.width_px == 64 and camera.pos_m == sensing.camera_pos_m == (1.0, 2.0, 3.0)
+    assert (camera.rate_hz, camera.latency_s, camera.faults.dropout_prob) == (15.0, 0.05, 0.1)
+    assert camera.height_px == CameraSpec().height_px and camera.name == "camera"
+    assert sensing.camera_target_m == CameraSpec().target_m
