@@ -1,7 +1,8 @@
 """``check``: run scenarios in parallel and compare each summary with its expectations.
 
 This is the regression on braking before contact: every scenario of the library states what
-must hold (``[expect]`` in its TOML file) and ``check`` fails when one of them does not.
+must hold (``[expect]`` in its TOML file) and ``check`` fails when one of them does not. The
+worker task and the text tables are ``compare``'s and ``run``'s too.
 """
 
 from __future__ import annotations
@@ -14,17 +15,18 @@ from pathlib import Path
 from typing import Any
 
 from safety_sim.errors import ScenarioError
+from safety_sim.expectations import BOUNDS, split_key
 from safety_sim.overrides import Overrides
 from safety_sim.parallel import TaskFailure, progress_lines, run_local
 from safety_sim.scenario import Scenario, list_scenarios, load_scenario
 
 
 @dataclass(frozen=True)
-class CheckTask:
-    """One scenario to check; the worker loads ``scenario_path`` itself.
+class RunTask:
+    """One scenario to run in a worker process, which loads ``scenario_path`` itself.
 
     Attributes:
-        name: the scenario's name (for messages).
+        name: the run's name (for messages).
         scenario_path: absolute path of its TOML file.
         overrides: applied after loading.
         out_dir: where the worker writes ``summary.json``.
@@ -34,6 +36,14 @@ class CheckTask:
     scenario_path: str
     overrides: Overrides
     out_dir: Path
+
+
+def run_task(task: RunTask) -> dict[str, Any]:
+    """Worker: load, override, run; returns the summary (also written to ``out_dir``)."""
+    from safety_sim.runner import run_scenario
+
+    scenario = task.overrides.apply(load_scenario(task.scenario_path))
+    return run_scenario(scenario, out_dir=task.out_dir)
 
 
 @dataclass(frozen=True)
@@ -63,14 +73,6 @@ class CheckOutcome:
         return self.status == "PASS"
 
 
-def run_check_task(task: CheckTask) -> dict[str, Any]:
-    """Worker: load, override, run; returns the summary (also written to ``out_dir``)."""
-    from safety_sim.runner import run_scenario
-
-    scenario = task.overrides.apply(load_scenario(task.scenario_path))
-    return run_scenario(scenario, out_dir=task.out_dir)
-
-
 def select_scenarios(names: Sequence[str], tag: str | None) -> list[Scenario]:
     """The scenarios named (all in ``scenarios/`` if none), keeping those tagged ``tag``.
 
@@ -90,7 +92,10 @@ def select_scenarios(names: Sequence[str], tag: str | None) -> list[Scenario]:
     return selected
 
 
-def _fmt(value: Any) -> str:
+def fmt(value: Any) -> str:
+    """A summary figure in a table: 4 significant digits, booleans as TOML writes them, n/a."""
+    if value is None:
+        return "n/a"
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, float):
@@ -98,15 +103,21 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
+def columns(rows: Sequence[Sequence[str]], indent: str = "") -> list[str]:
+    """``rows`` as lines of left-aligned columns two spaces apart (the last column unpadded)."""
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]) - 1)]
+    padded = ([*(f"{c:<{w}}" for c, w in zip(r[:-1], widths, strict=True)), r[-1]] for r in rows)
+    return [(indent + "  ".join(cells)).rstrip() for cells in padded]
+
+
 def describe_failure(row: dict[str, Any]) -> str:
     """``"min_path_progress_m: path_progress_m = 0.7011, expected >= 1000"`` for one row of a
     summary's ``expectations``."""
     key, expected, actual = row["key"], row["expected"], row["actual"]
-    if key.startswith("min_"):
-        return f"{key}: {key[4:]} = {_fmt(actual)}, expected >= {_fmt(expected)}"
-    if key.startswith("max_"):
-        return f"{key}: {key[4:]} = {_fmt(actual)}, expected <= {_fmt(expected)}"
-    return f"{key} = {_fmt(actual)}, expected {_fmt(expected)}"
+    op, name = split_key(key)
+    if op == "eq":
+        return f"{key} = {fmt(actual)}, expected {fmt(expected)}"
+    return f"{key}: {name} = {fmt(actual)}, expected {BOUNDS[op][1]} {fmt(expected)}"
 
 
 def outcome(name: str, result: dict[str, Any] | TaskFailure) -> CheckOutcome:
@@ -125,22 +136,15 @@ def outcome(name: str, result: dict[str, Any] | TaskFailure) -> CheckOutcome:
 
 def format_table(outcomes: Sequence[CheckOutcome]) -> str:
     """The check table: one line per scenario, one more per extra failing expectation."""
-    header = ("scenario", "result", "expect", "sim [s]", "wall [s]", "failing figure")
-    rows: list[tuple[str, ...]] = []
+    rows = [("scenario", "result", "expect", "sim [s]", "wall [s]", "failing figure")]
     for o in outcomes:
         n_ok = o.n_expectations - (len(o.failures) if o.status == "FAIL" else 0)
         count = "-" if o.status == "CRASH" else f"{n_ok}/{o.n_expectations}"
         first = o.failures[0] if o.failures else ""
         rows.append((o.name, o.status, count, f"{o.sim_time_s:.1f}", f"{o.wall_time_s:.1f}", first))
         rows.extend(("", "", "", "", "", more) for more in o.failures[1:])
-    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header) - 1)]
-
-    def line(r: tuple[str, ...]) -> str:
-        return "  ".join(f"{c:<{w}}" for c, w in zip(r[:-1], widths, strict=True)) + "  " + r[-1]
-
-    n_pass = sum(o.passed for o in outcomes)
-    footer = f"{n_pass}/{len(outcomes)} scenarios pass"
-    return "\n".join([line(header).rstrip(), *(line(r).rstrip() for r in rows), footer])
+    footer = f"{sum(o.passed for o in outcomes)}/{len(outcomes)} scenarios pass"
+    return "\n".join([*columns(rows), footer])
 
 
 def run_check(
@@ -152,10 +156,9 @@ def run_check(
     """
     names: list[str] = []
     for s in scenarios:
-        name = s.name if s.name not in names else f"{s.name}-{len(names)}"
-        names.append(name)
+        names.append(s.name if s.name not in names else f"{s.name}-{len(names)}")
     tasks = [
-        CheckTask(n, str(Path(s.source_path).resolve()), overrides, out_dir / n)
+        RunTask(n, str(Path(s.source_path).resolve()), overrides, out_dir / n)
         for n, s in zip(names, scenarios, strict=True)
     ]
     sys.stderr.write(
@@ -168,9 +171,9 @@ def run_check(
         detail = f" ({o.failures[0]})" if o.failures else ""
         return f"{o.name} {o.status} {o.wall_time_s:.1f} s{detail}"
 
-    results = run_local(run_check_task, tasks, jobs, progress_lines(len(tasks), line))
+    results = run_local(run_task, tasks, jobs, progress_lines(len(tasks), line))
     outcomes = [outcome(n, r) for n, r in zip(names, results, strict=True)]
-    out_dir.mkdir(parents=True, exist_ok=True)
     report = {"overrides": asdict(overrides), "outcomes": [asdict(o) for o in outcomes]}
+    out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "check.json").write_text(json.dumps(report, indent=2))
     return outcomes

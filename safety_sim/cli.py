@@ -1,23 +1,25 @@
-"""``python -m safety_sim run|list|check|compare|sweep|acceptance|bench``.
+"""``python -m safety_sim run|list|coverage|check|compare|sweep|acceptance|bench``.
 
 ``check``, ``compare``, ``sweep`` and ``acceptance`` run scenarios in worker processes
 (``--jobs``, default min(2, CPUs)); ``--sensing ground_truth`` swaps a camera scenario's depth
-camera for the cheap ground-truth separation source, for quick runs.
+camera for the cheap ground-truth separation source, for quick runs. A bad argument, scenario or
+override is one line on stderr and exit code 2.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from safety_sim.errors import SafetySimError
 
 if TYPE_CHECKING:
+    from safety_sim.overrides import Overrides
     from safety_sim.records import RunObserver
 
 RUNS_DIR = Path("runs")
@@ -27,120 +29,103 @@ RECORD_DEPTH_EVERY = 10
 RECORD_HUMAN_STRIDE = 4  # every 4th human point: still ~3-5 k points, a quarter of the bytes
 
 
+def _usage_error(message: str) -> int:
+    """Report ``message`` as the one line ``safety_sim: error: ...``; returns exit code 2."""
+    sys.stderr.write(f"safety_sim: error: {message}\n")
+    return 2
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse that reports bad arguments as one line with exit code 2 (its default code)."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        sys.stderr.write(f"safety_sim: error: {message}\n")
-        raise SystemExit(2)
+        raise SystemExit(_usage_error(message))
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
+def _number(convert: Callable[[str], Any], what: str, ok: Callable[[Any], bool]) -> Any:
+    """An argparse type: ``convert(text)`` when it parses and passes ``ok``, else the error
+    ``expected <what>, got '<text>'``."""
 
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return value
-
-
-def _int(text: str) -> int:
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-
-
-def _degrees(low: float, high: float, low_open: bool) -> Any:
-    """An argparse type: an angle [deg] in (low, high] (``low_open``) or [low, high]."""
-
-    def parse(text: str) -> float:
-        what = f"expected degrees in {'(' if low_open else '['}{low:g}, {high:g}], got {text!r}"
+    def parse(text: str) -> Any:
         try:
-            value = float(text)
+            value = convert(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(what) from None
-        if not (low < value if low_open else low <= value) or not value <= high:
-            raise argparse.ArgumentTypeError(what)
+            value = None
+        if value is None or not ok(value):
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
         return value
 
     return parse
 
 
-def _add_batch_options(p: argparse.ArgumentParser) -> None:
-    """--jobs, --duration, --sensing: shared by check, compare, sweep and acceptance."""
-    from safety_sim.parallel import default_jobs
-    from safety_sim.scenario import SENSING_SOURCES
+_positive_float = _number(float, "a positive number", lambda v: v > 0)
+_positive_int = _number(int, "a positive integer", lambda v: v >= 1)
+_int = _number(int, "an integer", lambda v: True)
 
-    p.add_argument(
-        "--jobs",
-        type=_positive_int,
-        default=default_jobs(),
-        help="worker processes (default min(2, CPUs))",
-    )
-    p.add_argument("--duration", type=_positive_float, help="override duration_s [s]")
-    p.add_argument(
-        "--sensing", choices=SENSING_SOURCES, help="override sensing.source (ground_truth: fast)"
-    )
+
+def _degrees(low: float, high: float, low_open: bool) -> Any:
+    """An argparse type: an angle [deg] in (low, high] (``low_open``) or [low, high]."""
+    what = f"degrees in {'(' if low_open else '['}{low:g}, {high:g}]"
+    return _number(float, what, lambda v: (low < v if low_open else low <= v) and v <= high)
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from safety_sim.parallel import BACKENDS, default_jobs
+    from safety_sim.scenario import SENSING_SOURCES
+
     p = _Parser(prog="python -m safety_sim", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    run = sub.add_parser("run", help="run one scenario")
-    run.add_argument("scenario", help="a path to a .toml file or a name from scenarios/")
-    run.add_argument("--out", type=Path, help="output directory (default runs/<name>-<time>)")
-    run.add_argument("--duration", type=_positive_float, help="override duration_s [s]")
-    run.add_argument("--mode", help="override controller.mode")
+
+    def command(name: str, about: str, *uses: str, out: str = "") -> argparse.ArgumentParser:
+        """Sub-command ``name`` with the arguments several commands share, by name (``uses``):
+        ``scenario`` (one), ``scenarios`` (any number, and --tag), ``duration``, ``mode``,
+        ``batch`` (--duration, --jobs, --sensing); and --out defaulting to runs/``out``."""
+        cmd = sub.add_parser(name, help=about)
+        if "scenario" in uses:
+            cmd.add_argument("scenario", help="a path to a .toml file or a name from scenarios/")
+        if "scenarios" in uses:
+            cmd.add_argument("scenarios", nargs="*", metavar="SCENARIO", help="names or .toml")
+            cmd.add_argument("--tag", help="only the scenarios with this tag (e.g. ci, cell)")
+        if "duration" in uses or "batch" in uses:
+            cmd.add_argument("--duration", type=_positive_float, help="override duration_s [s]")
+        if "mode" in uses:
+            cmd.add_argument("--mode", help="override controller.mode (none: no safety policy)")
+        if "batch" in uses:
+            jobs = "worker processes (default min(2, CPUs))"
+            cmd.add_argument("--jobs", type=_positive_int, default=default_jobs(), help=jobs)
+            sensing = "override sensing.source (ground_truth: fast)"
+            cmd.add_argument("--sensing", choices=SENSING_SOURCES, help=sensing)
+        if out:
+            cmd.add_argument("--out", type=Path, help=f"output directory (default runs/{out})")
+        return cmd
+
+    run = command("run", "run one scenario", "scenario", "duration", "mode", out="<name>-<time>")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--rrd", type=Path, help="rerun recording (default DIR/recording.rrd)")
     run.add_argument("--no-record", action="store_true", help="write no rerun recording")
     run.add_argument("--spawn", action="store_true", help="also stream to a live rerun viewer")
-    sub.add_parser("list", help="list the scenarios")
-    cov = sub.add_parser(
-        "coverage", help="what the sensors see of the empty cell: a top-view PNG and a verdict"
-    )
-    cov.add_argument("scenario", help="a path to a .toml file or a name from scenarios/")
+    command("list", "list the scenarios")
+    cov = command("coverage", "what the sensors see of the empty cell: PNG, verdict", "scenario")
     cov.add_argument("--out", type=Path, help="the PNG (default runs/<name>-coverage.png)")
-
-    check = sub.add_parser("check", help="run scenarios in parallel and check their expectations")
-    check.add_argument("scenarios", nargs="*", metavar="SCENARIO", help="names or .toml (all)")
-    check.add_argument("--tag", help="only the scenarios with this tag (e.g. ci)")
-    check.add_argument("--out", type=Path, help="output directory (default runs/check-<time>)")
-    _add_batch_options(check)
-
-    compare = sub.add_parser("compare", help="one scenario under several safety modes")
-    compare.add_argument("scenario", help="a path to a .toml file or a name from scenarios/")
+    about = "run scenarios in parallel and check their expectations"
+    command("check", about, "scenarios", "batch", out="check-<time>")
+    about = "one scenario under several safety modes"
+    compare = command("compare", about, "scenario", "batch", out="compare-<name>-<time>")
     compare.add_argument(
         "--modes",
         default="braking_qp,zones,iso_ssm,none",
         help="comma-separated controller modes (default: all four)",
     )
-    compare.add_argument("--out", type=Path, help="output directory (default runs/compare-...)")
-    _add_batch_options(compare)
-
-    sweep = sub.add_parser("sweep", help="N seeded random variants of the human; unsafe counts")
-    sweep.add_argument("scenario", help="a path to a .toml file or a name from scenarios/")
+    about = "N seeded random variants of the human; unsafe counts"
+    sweep = command("sweep", about, "scenario", "mode", "batch", out="sweep-<name>-<time>")
     sweep.add_argument("--n", type=_positive_int, required=True, help="number of variants")
     sweep.add_argument("--seed", type=_int, required=True, help="seed of the variants")
     sweep.add_argument(
         "--backend",
-        choices=("local", "ray"),
+        choices=BACKENDS,
         default="local",
         help="local: process pool; ray: $RAY_ADDRESS or a running cluster, else a local Ray",
     )
-    sweep.add_argument("--mode", help="override controller.mode")
     sweep.add_argument(
         "--heading-range-deg",
         type=_degrees(0.0, 360.0, low_open=False),
@@ -148,14 +133,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="width of the uniform range of the start and turn headings around the scenario's "
         "(default 40: ±20°; 360: any)",
     )
-    sweep.add_argument("--out", type=Path, help="output directory (default runs/sweep-...)")
-    _add_batch_options(sweep)
-
-    acc = sub.add_parser(
-        "acceptance", help="approaches at v_h from every direction against cells; unsafe counts"
-    )
-    acc.add_argument("scenarios", nargs="*", metavar="SCENARIO", help="cells: names or .toml")
-    acc.add_argument("--tag", help="the scenarios with this tag (e.g. cell)")
+    about = "approaches at v_h from every direction against cells; unsafe counts"
+    acc = command("acceptance", about, "scenarios", "mode", "batch", out="acceptance-<time>")
     acc.add_argument(
         "--kinds", help="comma-separated approach kinds (default radial,diagonal,reenter,second)"
     )
@@ -169,14 +148,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--delays", type=_positive_int, default=1, help="entry times per approach (top-speed "
         "windows of the task: the shuttle's forward and backward segments alternate)",
     )  # fmt: skip
-    acc.add_argument("--mode", help="override controller.mode (none: the negative twin)")
     acc.add_argument(
         "--occupancy",
+        choices=("on", "off"),
         help="on (default) or off: off counts only the human points the cameras see (the "
         "negative twin of the unseen-space rule)",
     )
-    acc.add_argument("--out", type=Path, help="output directory (default runs/acceptance-...)")
-    _add_batch_options(acc)
 
     bench = sub.add_parser("bench", help="controller and closed-loop speed, side by side")
     bench.add_argument("--duration", type=_positive_float, default=6.0, help="loop runs [s]")
@@ -187,33 +164,16 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _format_table(rows: list[tuple[str, str]]) -> str:
-    width = max(len(k) for k, _ in rows)
-    return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)
-
-
-def _fmt(value: Any) -> str:
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    return str(value)
-
-
 def summary_table(summary: dict[str, Any]) -> str:
-    head = []
+    """The figures of one run's summary, one ``name  value`` line each."""
+    from safety_sim.check import columns, fmt
+
+    rows = []
     if summary.get("interrupted"):
-        head.append(
-            (
-                "INTERRUPTED",
-                f"at t = {_fmt(summary.get('sim_time_s'))} s (expectations "
-                "below are scored on the truncated run)",
-            )
-        )
+        why = "expectations below are scored on the truncated run"
+        rows.append(("INTERRUPTED", f"at t = {fmt(summary.get('sim_time_s'))} s ({why})"))
     if summary.get("error"):
-        head.append(("ERROR", str(summary["error"])))
-    return _format_table(head + _summary_rows(summary))
-
-
-def _summary_rows(summary: dict[str, Any]) -> list[tuple[str, str]]:
+        rows.append(("ERROR", str(summary["error"])))
     keys = [
         "scenario",
         "controller_mode",
@@ -231,16 +191,15 @@ def _summary_rows(summary: dict[str, Any]) -> list[tuple[str, str]]:
         "qp_fallbacks",
         "rate_limited_commands",
     ]
-    rows = [(k, _fmt(summary.get(k))) for k in keys]
+    rows += [(k, fmt(summary.get(k))) for k in keys]
     upd = summary.get("controller_update_us", {})
     rows.append(
-        ("controller_update_us", f"median {_fmt(upd.get('median'))}, p99 {_fmt(upd.get('p99'))}")
+        ("controller_update_us", f"median {fmt(upd.get('median'))}, p99 {fmt(upd.get('p99'))}")
     )
     for r in summary.get("expectations", []):
-        rows.append(
-            (f"expect {r['key']}", ("PASS" if r["passed"] else "FAIL") + f" ({_fmt(r['actual'])})")
-        )
-    return rows
+        passed = "PASS" if r["passed"] else "FAIL"
+        rows.append((f"expect {r['key']}", f"{passed} ({fmt(r['actual'])})"))
+    return "\n".join(columns(rows, indent="  "))
 
 
 def _note_first_compile() -> None:
@@ -255,22 +214,30 @@ def _note_first_compile() -> None:
         )
 
 
-def cmd_run(args: argparse.Namespace) -> int:
-    from safety_sim.runner import run_scenario
-    from safety_sim.scenario import CONTROLLER_MODES, load_scenario
+def _overrides(args: argparse.Namespace) -> Overrides:
+    """The overrides the command's options ask for (none for an option it does not have)."""
+    from safety_sim.overrides import Overrides
 
-    scenario = load_scenario(args.scenario)
-    if args.duration:
-        scenario = dataclasses.replace(scenario, duration_s=args.duration)
-    if args.mode:
-        if args.mode not in CONTROLLER_MODES:
-            raise SystemExit(
-                _usage_error(f"--mode {args.mode!r}: allowed {', '.join(CONTROLLER_MODES)}")
-            )
-        scenario = dataclasses.replace(
-            scenario, controller=dataclasses.replace(scenario.controller, mode=args.mode)
-        )
-    out = args.out or RUNS_DIR / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    occupancy = getattr(args, "occupancy", None)
+    return Overrides(
+        duration_s=args.duration,
+        sensing_source=getattr(args, "sensing", None),
+        mode=getattr(args, "mode", None),
+        occupancy=None if occupancy is None else occupancy == "on",
+    )
+
+
+def _out_dir(args: argparse.Namespace, stem: str) -> Path:
+    """``--out``, or ``runs/<stem>-<local time>``."""
+    return args.out or RUNS_DIR / f"{stem}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from safety_sim.runner import ClosedLoop, run_scenario
+    from safety_sim.scenario import load_scenario
+
+    scenario = _overrides(args).apply(load_scenario(args.scenario))
+    out = _out_dir(args, scenario.name)
     if not args.quiet:
         _note_first_compile()
     observers: list[RunObserver] = []
@@ -286,30 +253,19 @@ def cmd_run(args: argparse.Namespace) -> int:
                 human_stride=RECORD_HUMAN_STRIDE,
             )
         )
-    from safety_sim.runner import ClosedLoop
-
     loop = ClosedLoop(scenario)
     if hasattr(loop.source, "free_space"):
         from safety_sim.coverage import empty_cell_coverage
 
         print(empty_cell_coverage(loop).line(scenario.name), flush=True)
     summary = run_scenario(
-        scenario,
-        out_dir=out,
-        progress=not args.quiet,
-        observers=observers,
-        loop=loop,
+        scenario, out_dir=out, progress=not args.quiet, observers=observers, loop=loop
     )
     print(summary_table(summary))
     print(f"  summary: {out / 'summary.json'}")
     if rrd is not None:
         print(f"  recording: {rrd}  (open with: rerun {rrd})")
     return 0 if not summary.get("interrupted") else 130
-
-
-def _usage_error(message: str) -> int:
-    sys.stderr.write(f"safety_sim: error: {message}\n")
-    return 2
 
 
 def cmd_list(args: argparse.Namespace) -> int:
@@ -321,18 +277,11 @@ def cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
-def _stamp() -> str:
-    return time.strftime("%Y%m%d-%H%M%S")
-
-
 def cmd_check(args: argparse.Namespace) -> int:
     from safety_sim.check import format_table, run_check, select_scenarios
-    from safety_sim.overrides import Overrides
 
-    overrides = Overrides(duration_s=args.duration, sensing_source=args.sensing)
-    scenarios = select_scenarios(args.scenarios, args.tag)
-    out = args.out or RUNS_DIR / f"check-{_stamp()}"
-    outcomes = run_check(scenarios, overrides, args.jobs, out)
+    overrides, out = _overrides(args), _out_dir(args, "check")
+    outcomes = run_check(select_scenarios(args.scenarios, args.tag), overrides, args.jobs, out)
     print(format_table(outcomes))
     print(f"  summaries: {out}/<scenario>/summary.json")
     return 0 if all(o.passed for o in outcomes) else 1
@@ -340,14 +289,12 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     from safety_sim.compare import format_table, parse_modes, run_compare
-    from safety_sim.overrides import Overrides
     from safety_sim.scenario import load_scenario
 
-    modes = parse_modes(args.modes)
-    overrides = Overrides(duration_s=args.duration, sensing_source=args.sensing)
-    name = load_scenario(args.scenario).name
-    out = args.out or RUNS_DIR / f"compare-{name}-{_stamp()}"
-    rows = run_compare(args.scenario, modes, overrides, args.jobs, out)
+    modes, overrides = parse_modes(args.modes), _overrides(args)
+    scenario = load_scenario(args.scenario)
+    out = _out_dir(args, f"compare-{scenario.name}")
+    rows = run_compare(scenario, modes, overrides, args.jobs, out)
     print(format_table(rows))
     print("  task time = sim_time_s / path_progress_m (simulated seconds per metre of task path)")
     print("  path progress = reference path advanced; every mode pauses its reference (time")
@@ -357,14 +304,13 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from safety_sim.overrides import Overrides
     from safety_sim.scenario import load_scenario
     from safety_sim.sweep import format_report, run_sweep
     from safety_sim.variants import VariantRanges
 
-    overrides = Overrides(duration_s=args.duration, sensing_source=args.sensing, mode=args.mode)
+    overrides = _overrides(args)
     scenario = load_scenario(args.scenario)
-    out = args.out or RUNS_DIR / f"sweep-{scenario.name}-{_stamp()}"
+    out = _out_dir(args, f"sweep-{scenario.name}")
     ranges = VariantRanges(heading_jitter_deg=args.heading_range_deg / 2)
     rep = run_sweep(scenario, args.n, args.seed, overrides, args.jobs, args.backend, out, ranges)
     print(f"sweep {scenario.name}: seed {args.seed}, {overrides.describe()}")
@@ -382,7 +328,6 @@ def cmd_acceptance(args: argparse.Namespace) -> int:
         run_acceptance,
     )
     from safety_sim.check import select_scenarios
-    from safety_sim.overrides import Overrides
 
     if not args.scenarios and args.tag is None:
         return _usage_error("acceptance: name a SCENARIO (a cell) or give --tag")
@@ -391,15 +336,10 @@ def cmd_acceptance(args: argparse.Namespace) -> int:
         every_deg=args.every_deg,
         delays=args.delays,
     )
-    if args.occupancy not in (None, "on", "off"):
-        return _usage_error(f"--occupancy {args.occupancy!r}: allowed on, off")
-    occupancy = None if args.occupancy is None else args.occupancy == "on"
-    overrides = Overrides(
-        duration_s=args.duration, sensing_source=args.sensing, mode=args.mode, occupancy=occupancy
+    overrides, out = _overrides(args), _out_dir(args, "acceptance")
+    doc = run_acceptance(
+        select_scenarios(args.scenarios, args.tag), settings, overrides, args.jobs, out
     )
-    cells = select_scenarios(args.scenarios, args.tag)
-    out = args.out or RUNS_DIR / f"acceptance-{_stamp()}"
-    doc = run_acceptance(cells, settings, overrides, args.jobs, out)
     kinds = ",".join(settings.kinds)
     print(f"acceptance: kinds {kinds}, every {settings.every_deg:g}°, {overrides.describe()}")
     for name, rep in doc["cells"].items():
@@ -441,18 +381,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    handlers = {
-        "run": cmd_run,
-        "list": cmd_list,
-        "check": cmd_check,
-        "compare": cmd_compare,
-        "sweep": cmd_sweep,
-        "acceptance": cmd_acceptance,
-        "coverage": cmd_coverage,
-        "bench": cmd_bench,
-    }
+    handler: Callable[[argparse.Namespace], int] = globals()[f"cmd_{args.command}"]
     try:
-        return handlers[args.command](args)
+        return handler(args)
     except SafetySimError as err:
         return _usage_error(str(err))
     except KeyboardInterrupt:

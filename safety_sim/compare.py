@@ -17,6 +17,7 @@ Figures per mode (from each run's summary):
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from collections.abc import Sequence
@@ -24,22 +25,12 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from safety_sim.check import RunTask, columns, fmt, run_task
 from safety_sim.errors import ScenarioError
 from safety_sim.metrics import STOPPED_RAD_S
 from safety_sim.overrides import Overrides
 from safety_sim.parallel import TaskFailure, progress_lines, run_local
-from safety_sim.scenario import CONTROLLER_MODES, load_scenario
-
-DEFAULT_MODES = ("braking_qp", "zones", "iso_ssm", "none")
-
-
-@dataclass(frozen=True)
-class CompareTask:
-    """One mode to run; the worker loads ``scenario_path`` and applies ``overrides``."""
-
-    scenario_path: str
-    overrides: Overrides
-    out_dir: Path
+from safety_sim.scenario import CONTROLLER_MODES, Scenario
 
 
 @dataclass(frozen=True)
@@ -81,63 +72,31 @@ def parse_modes(text: str) -> tuple[str, ...]:
     return modes
 
 
-def run_compare_task(task: CompareTask) -> dict[str, Any]:
-    """Worker: load, override (mode included), run; returns the summary."""
-    from safety_sim.runner import run_scenario
-
-    scenario = task.overrides.apply(load_scenario(task.scenario_path))
-    return run_scenario(scenario, out_dir=task.out_dir)
-
-
 def figures(mode: str, result: dict[str, Any] | TaskFailure) -> ModeFigures:
     """The compared figures from one run's summary (all ``None`` for a failed run)."""
     if isinstance(result, TaskFailure):
         return ModeFigures(mode, error=result.message)
-    progress = result.get("path_progress_m")
-    sim_time = result.get("sim_time_s")
-    task_time = sim_time / progress if progress and sim_time is not None else None
+    progress, sim_time = result.get("path_progress_m"), result.get("sim_time_s")
+    entry = result.get("robot_max_joint_speed_at_workspace_entry_rad_s")
+    contact = result.get("robot_max_joint_speed_at_contact_rad_s")
+    same = {f.name: result[f.name] for f in dataclasses.fields(ModeFigures) if f.name in result}
     return ModeFigures(
-        mode=mode,
-        path_progress_m=progress,
-        task_time_s_per_m=task_time,
-        tracking_error_rms_m=result.get("tracking_error_rms_m"),
-        min_separation_m=result.get("min_separation_m"),
-        speed_at_entry_rad_s=result.get("robot_max_joint_speed_at_workspace_entry_rad_s")
-        if result.get("workspace_entry")
-        else None,
-        speed_at_contact_rad_s=result.get("robot_max_joint_speed_at_contact_rad_s")
-        if result.get("contact")
-        else None,
-        stopped_before_workspace_entry=result.get("stopped_before_workspace_entry"),
-        contact_while_moving=result.get("contact_while_moving"),
-        error=result.get("error"),
+        **{**same, "mode": mode},
+        speed_at_entry_rad_s=entry if result.get("workspace_entry") else None,
+        speed_at_contact_rad_s=contact if result.get("contact") else None,
+        task_time_s_per_m=sim_time / progress if progress and sim_time is not None else None,
     )
-
-
-def _cell(value: Any) -> str:
-    if value is None:
-        return "n/a"
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    return str(value)
 
 
 def format_table(rows: Sequence[ModeFigures]) -> str:
     """One line per mode; ``safe`` is "yes" when the robot was still at entry and at contact."""
-    header = ("mode", *(c for c, _ in COLUMNS), "safe")
-    lines: list[tuple[str, ...]] = []
+    lines: list[tuple[str, ...]] = [("mode", *(c for c, _ in COLUMNS), "safe")]
     for r in rows:
-        if r.error:
-            lines.append((r.mode, *(["n/a"] * len(COLUMNS)), f"CRASH: {r.error}"))
-            continue
         safe = bool(r.stopped_before_workspace_entry) and not r.contact_while_moving
-        cells = tuple(_cell(getattr(r, attr)) for _, attr in COLUMNS)
-        lines.append((r.mode, *cells, "yes" if safe else "NO"))
-    widths = [max(len(x[i]) for x in [header, *lines]) for i in range(len(header))]
-    return "\n".join(
-        "  ".join(f"{c:<{w}}" for c, w in zip(x, widths, strict=True)).rstrip()
-        for x in [header, *lines]
-    )
+        cells = tuple(fmt(None if r.error else getattr(r, attr)) for _, attr in COLUMNS)
+        verdict = f"CRASH: {r.error}" if r.error else "yes" if safe else "NO"
+        lines.append((r.mode, *cells, verdict))
+    return "\n".join(columns(lines))
 
 
 def plot(rows: Sequence[ModeFigures], title: str, path: Path) -> None:
@@ -155,7 +114,7 @@ def plot(rows: Sequence[ModeFigures], title: str, path: Path) -> None:
         bars = ax.bar(modes, heights, color=["C0", "C1", "C2", "C3", "C4"][: len(modes)])
         for bar, v in zip(bars, values, strict=True):
             ax.annotate(
-                _cell(v),
+                fmt(v),
                 (bar.get_x() + bar.get_width() / 2, bar.get_height()),
                 ha="center",
                 va="bottom",
@@ -175,24 +134,12 @@ def plot(rows: Sequence[ModeFigures], title: str, path: Path) -> None:
 
 
 def run_compare(
-    scenario_name: str,
-    modes: Sequence[str],
-    overrides: Overrides,
-    jobs: int,
-    out_dir: Path,
+    scenario: Scenario, modes: Sequence[str], overrides: Overrides, jobs: int, out_dir: Path
 ) -> list[ModeFigures]:
-    """Run every mode in ``jobs`` processes; writes ``out_dir/<mode>/summary.json``,
-    ``out_dir/compare.json`` and ``out_dir/compare.png``."""
-    scenario = load_scenario(scenario_name)
+    """Run ``scenario`` under every mode in ``jobs`` processes; writes
+    ``out_dir/<mode>/summary.json``, ``out_dir/compare.json`` and ``out_dir/compare.png``."""
     path = str(Path(scenario.source_path).resolve())
-    tasks = [
-        CompareTask(
-            path,
-            Overrides(overrides.duration_s, overrides.sensing_source, mode),
-            out_dir / mode,
-        )
-        for mode in modes
-    ]
+    tasks = [RunTask(m, path, dataclasses.replace(overrides, mode=m), out_dir / m) for m in modes]
     sys.stderr.write(
         f"compare {scenario.name}: {', '.join(modes)}; {min(jobs, len(tasks))} jobs, "
         f"{overrides.describe()}, output {out_dir}\n"
@@ -201,15 +148,15 @@ def run_compare(
     def line(i: int, result: dict[str, Any] | TaskFailure) -> str:
         return f"{modes[i]} {result.message if isinstance(result, TaskFailure) else 'done'}"
 
-    results = run_local(run_compare_task, tasks, jobs, progress_lines(len(tasks), line))
+    results = run_local(run_task, tasks, jobs, progress_lines(len(tasks), line))
     rows = [figures(m, r) for m, r in zip(modes, results, strict=True)]
-    out_dir.mkdir(parents=True, exist_ok=True)
     report = {
         "scenario": scenario.name,
         "overrides": asdict(overrides),
         "task_time_definition": "sim_time_s / path_progress_m [s per metre of task path]",
         "modes": [asdict(r) for r in rows],
     }
+    out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "compare.json").write_text(json.dumps(report, indent=2))
     duration = overrides.duration_s or scenario.duration_s
     plot(rows, f"{scenario.name}: {duration:g} s, same human script", out_dir / "compare.png")

@@ -6,6 +6,7 @@ bound a numeric one (``min_path_progress_m = 1.5`` means path_progress_m ≥ 1.5
 
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass
 from typing import Any
 
@@ -33,12 +34,16 @@ NUMERIC_FIELDS = (
     "sensed_error_max_m",
     "stale_events",
 )
+# The bounds on a numeric field by key prefix: the test (actual, expected) and its symbol.
+BOUNDS = {"min": (operator.ge, ">="), "max": (operator.le, "<=")}
 
 
-def _split(key: str) -> tuple[str, str]:
-    for prefix in ("min_", "max_"):
-        if key.startswith(prefix) and key[len(prefix) :] in NUMERIC_FIELDS:
-            return prefix[:3], key[len(prefix) :]
+def split_key(key: str) -> tuple[str, str]:
+    """``("min" | "max", field)`` of a bound's key, ``("eq", key)`` of a boolean's; raises
+    ScenarioError for any other key."""
+    prefix, _, name = key.partition("_")
+    if prefix in BOUNDS and name in NUMERIC_FIELDS:
+        return prefix, name
     if key in BOOL_FIELDS:
         return "eq", key
     allowed = list(BOOL_FIELDS) + [f"min_/max_{f}" for f in NUMERIC_FIELDS]
@@ -47,7 +52,7 @@ def _split(key: str) -> tuple[str, str]:
 
 def validate_expectations(expect: dict[str, Any]) -> None:
     for key, value in expect.items():
-        op, _ = _split(key)
+        op, _ = split_key(key)
         if op == "eq" and not isinstance(value, bool):
             raise ScenarioError(f"expect.{key}: expected true or false, got {value!r}")
         if op != "eq" and (isinstance(value, bool) or not isinstance(value, int | float)):
@@ -61,22 +66,18 @@ class ExpectationResult:
     actual: Any
     passed: bool
 
-    def describe(self) -> str:
-        return f"{self.key}: {self.actual!r} (expected {self.expected!r})"
-
 
 def check_expectations(expect: dict[str, Any], summary: dict[str, Any]) -> list[ExpectationResult]:
+    """One result per expectation; a figure missing from the summary (None) fails."""
     results = []
     for key, expected in expect.items():
-        op, name = _split(key)
+        op, name = split_key(key)
         actual = summary.get(name)
         if actual is None:
             passed = False
         elif op == "eq":
             passed = bool(actual) == expected
-        elif op == "min":
-            passed = actual >= expected
         else:
-            passed = actual <= expected
+            passed = BOUNDS[op][0](actual, expected)
         results.append(ExpectationResult(key, expected, actual, passed))
     return results

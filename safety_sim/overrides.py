@@ -1,7 +1,7 @@
-"""Command-line overrides of a scenario (duration, sensing source, controller mode).
+"""Command-line overrides of a scenario (duration, sensing source, controller mode, occupancy).
 
-The batch commands (``check``, ``compare``, ``sweep``) pass an :class:`Overrides` to their worker
-processes, which load the scenario themselves and apply it there.
+Every command that runs scenarios builds one from its options; the batch commands pass it to
+their worker processes, which load the scenario themselves and apply it there.
 """
 
 from __future__ import annotations

@@ -38,6 +38,8 @@ def test_list_prints_one_line_per_scenario(capsys):
         (["acceptance", "paper_fig5_approach", "--delays", "0"], "--delays"),
         (["acceptance", "paper_fig5_approach", "--mode", "fast"], "--mode"),
         (["acceptance", "--tag", "no_such_tag"], "--tag 'no_such_tag'"),
+        (["acceptance", "paper_fig5_approach", "--occupancy", "maybe"], "--occupancy"),
+        (["compare", "walk_into_robot", "--jobs", "0"], "--jobs"),
     ],
 )
 def test_bad_arguments_exit_2_with_one_line(args, needle):
