@@ -285,6 +285,7 @@ def format_report(r: dict[str, Any]) -> str:
         lines.append(f"  {k:<34}{_mmm(v['real_time_factor']):>22}{b[0]:>22}{b[1]:>22}")
     ratio = py["real_time_factor"]["median"] / cam["real_time_factor"]["median"]
     lines.append(f"  python / compiled policy, medians: {ratio:.2f} ({py['plugins']['policy']})")
+    ks = loops["kinect_scanner_record"]
     lines.append("controller update timed inside the kernel [us], each run's median and p99")
     for k, v in loops.items():
         med, p99 = _mmm(v["controller_update_median_us"]), _mmm(v["controller_update_p99_us"])
@@ -306,7 +307,9 @@ def format_report(r: dict[str, Any]) -> str:
         if "over_baseline" in loops[k]:
             x = loops[k]["over_baseline"]["median"]
             checks.append((f"{k} / baseline", x, ">= 0.90", x >= 0.9))
-    lines.append("targets (issue 15), medians")
+    ks_rtf = ks["real_time_factor"]["median"]
+    checks.append(("kinect_scanner_record [x real time]", ks_rtf, ">= 8", ks_rtf >= 8.0))
+    lines.append("targets (issues 15 and 11), medians")
     for label, value, target, ok in checks:
         lines.append(f"  {label:<44}{value:8.2f}  target {target:<7} {'met' if ok else 'NOT met'}")
     return "\n".join(lines)

@@ -11,19 +11,15 @@ from __future__ import annotations
 
 import functools
 import json
-import math
-import os
 import signal
 import sys
 import threading
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from dataclasses import replace as dc_replace
 from pathlib import Path
 from typing import Any, TextIO
 
-import mujoco
 import numpy as np
 
 from safety_sim.braking import PANDA_LIMITS, joint_stopping_times
@@ -53,7 +49,7 @@ from safety_sim.workspace import WorkspaceCircle, fit_workspace_circle
 
 OBSERVER_BATCH = 100  # steps per on_steps batch (100 ms)
 # Where a run's wall time goes (summary["profile_s"]); "sensing" includes the separation.
-PROFILE_SECTIONS = (*TIMER_SECTIONS, "sensing", "recording", "step_calls", "overlap_wait")
+PROFILE_SECTIONS = (*TIMER_SECTIONS, "sensing", "recording", "step_calls")
 
 
 @functools.lru_cache(maxsize=8)
@@ -218,7 +214,6 @@ def run_scenario(
     progress: bool = False,
     loop: ClosedLoop | None = None,
     warm: bool = True,
-    overlap_capture: bool = True,
     single_steps: bool = False,
 ) -> dict[str, Any]:
     """Run one scenario; returns the summary (also written to ``out_dir/summary.json``).
@@ -226,9 +221,7 @@ def run_scenario(
     The run alternates the compiled step (from one sensor frame to the next) with the frame's
     capture in Python. ``warm`` first loads the compiled code outside the timed loop
     (:func:`warm_up`; ``warm_up_s`` in the summary, part of ``wall_time_s``, not of
-    ``loop_wall_time_s``, from which the real-time factor is computed). ``overlap_capture`` (on
-    two cores or more) captures each frame on a snapshot while the step runs on (:class:`Overlap`;
-    the same run, bit for bit; ``overlap_capture`` in the summary). ``single_steps`` calls the
+    ``loop_wall_time_s``, from which the real-time factor is computed). ``single_steps`` calls the
     step once per control period (the same kernel: a driver for debugging, e.g. an observer
     that inspects every step; slow). Ctrl-C ends the run early
     with ``"interrupted": true``; an exception is recorded as ``"error"`` and re-raised after the
@@ -269,8 +262,6 @@ def run_scenario(
                 loop.task, loop.controller)  # fmt: skip
     bar = Progress(scenario.duration_s, enabled=progress)
     period = max(1, int(round(1.0 / (scenario.sensing.rate_hz * dt))))
-    use_overlap = overlap_capture and not single_steps and _cores() > 1
-    overlap = Overlap(loop, dt, period) if use_overlap else None
     prof = dict.fromkeys(PROFILE_SECTIONS, 0.0)
     clock, flushed, interrupted, error = time.perf_counter, 0, False, None
     # Ctrl-C sets a flag read between chunks, so an interrupt never lands inside an observer.
@@ -297,16 +288,8 @@ def run_scenario(
             c1 = clock()
             prof["step_calls"] += c1 - c0
             if end_a:  # the capture at step i1 (after its physics), pushed, then recorded
-                state = data if overlap is None else overlap.start(step, i1, n_steps)
-                reading = loop.source.capture(state, loop.rng)
-                record = frame_record(i1 * dt, state, loop.source, reading)
-                if overlap is not None:  # the step ran on meanwhile, up to the reading's use
-                    c_wait = clock()
-                    try:
-                        i1, end_a = overlap.join(reading), False
-                    finally:
-                        prof["overlap_wait"] += clock() - c_wait
-                        take()
+                reading = loop.source.capture(data, loop.rng)
+                record = frame_record(i1 * dt, data, loop.source, reading)
                 if not reading.dropped:
                     loop.timing.push(reading)
                 c2 = clock()
@@ -329,8 +312,6 @@ def run_scenario(
         error = f"{type(err).__name__}: {err}"
         emit(Event(log.n * dt, EventKind.ERROR.label, error))
     finally:
-        if overlap is not None:
-            overlap.close()
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
         for k, name in enumerate(TIMER_SECTIONS):  # the kernel's own sections
@@ -344,7 +325,7 @@ def run_scenario(
                 ob.on_steps(log.view(flushed, log.n))
         bar.update(log.n * dt, final=True)
         run = {"profile_s": {k: round(v, 4) for k, v in prof.items()}, "warm_up_s": warm_up_s,
-               "overlap_capture": overlap is not None, "interrupted": interrupted}  # fmt: skip
+               "interrupted": interrupted}  # fmt: skip
         run |= {"error": error} if error else {}
         summary = summarise(loop, step, log, events, clock() - wall_loop0, clock() - wall0, run)
         if out_dir is not None:
@@ -355,53 +336,6 @@ def run_scenario(
     if error:
         raise RuntimeError(error)
     return summary
-
-
-def _cores() -> int:
-    """CPU cores this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
-
-class Overlap:
-    """A frame's capture beside the step: at a frame step the state is copied (``mj_copyData``)
-    and the capture reads the copy while a worker thread runs the step on (the kernel releases
-    the GIL) for as long as no reading can be used: ``lead`` = ⌊min latency / Δt⌋ − 1 steps,
-    the latency being the source's smallest (``min_latency_s``, else ``latency_s``). The
-    reading is pushed before the step that could first use it, so the run is exactly the
-    inline one."""
-
-    def __init__(self, loop: ClosedLoop, dt_s: float, period: int) -> None:
-        self.period = period  # steps between frames: the worker stops at the next frame step
-        src = loop.source
-        latency = getattr(src, "min_latency_s", getattr(src, "latency_s", 0.0))
-        self.lead = max(1, math.floor(latency / dt_s + 1e-9) - 1)
-        self.dt_s, self.model = dt_s, loop.scene.model
-        self.snapshot = mujoco.MjData(self.model)
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="safety_sim-step")
-        self._future: Future[int] | None = None
-        self._end = 0
-
-    def start(self, step: Step, i1: int, n_steps: int) -> Any:
-        """Copy the state at frame step ``i1`` (after its part A), start the step on from there
-        in the worker, and return the copy to capture from."""
-        mujoco.mj_copyData(self.snapshot, self.model, step.data)
-        self._end = min(i1 + self.lead, i1 + self.period, n_steps)
-        self._future = self._pool.submit(step.run, i1, self._end, True, False)
-        return self.snapshot
-
-    def join(self, reading: Any) -> int:
-        """Wait for the worker; returns the step the loop goes on from."""
-        assert self._future is not None
-        self._future.result()
-        if not reading.dropped and reading.t_usable_s <= (self._end - 1) * self.dt_s + 1e-12:
-            raise RuntimeError("a reading was usable before the step it ran on was pushed")
-        return self._end
-
-    def close(self) -> None:
-        self._pool.shutdown(wait=True)
 
 
 def _event(t_s: float, kind: EventKind, a: float, b: float) -> Event:

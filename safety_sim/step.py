@@ -24,8 +24,9 @@ Plug-ins are C function pointers (:mod:`safety_sim.plugins`): compiled ones run 
 plain-Python ones through a ctypes callback, in the same kernel. Captures stay in Python at the
 frame rate: :meth:`Step.run` stops after a frame step's physics and ground truth (part A), the
 runner captures and pushes the reading, and the next call resumes with that step's control
-(part B). The kernel releases the GIL, so the runner can capture a frame on a snapshot of the
-state while the step goes on (up to the reading's earliest use).
+(part B). A capture on a snapshot beside the step (on a second thread, the kernel releasing
+the GIL) was tried and lost: 0.95× with camera + scanner + recording, the capture's Python and
+the worker's contending for the GIL (docs/performance.md).
 """
 
 from __future__ import annotations
@@ -254,7 +255,7 @@ def _part_a(i, k, blocks, same, sim, gt, contact, cstate, S, near_m, exact_every
     T[T_GROUND_TRUTH] += c3 - c2
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def run_steps(  # type: ignore[no-untyped-def]
     i0, i1, start_b, end_a, blocks, same, sim, gt, contact, cstate, timing, policy, lead,
     pin, brake, bio, ctrl, ref, ref_io, quat_des, last_cmd, robot, robot_out, S, rows, events,

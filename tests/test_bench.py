@@ -37,7 +37,7 @@ def test_bench_prints_and_writes_every_figure(tmp_path, capsys):
     assert r["machine"]["cores"] and len(r["machine"]["load_average_before"]) == 3
     text = capsys.readouterr().out
     for phrase in ("load average", "this / baseline", "python / compiled policy", "mink / kernel",
-                   "where the time goes", "one fused sensor frame", "targets (issue 15)",
+                   "where the time goes", "one fused sensor frame", "targets (issues 15 and 11)",
                    "controller update, kernel-timed", "python policy plug-in"):  # fmt: skip
         assert phrase in text, phrase
     assert "/ baseline  " not in text  # no baseline target without --baseline

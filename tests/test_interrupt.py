@@ -144,8 +144,7 @@ def test_a_crash_mid_loop_leaves_an_error_summary_and_a_readable_recording(
     raiser = _RaiseOnFrame(after=6)  # frames every 33 steps at 30 Hz: the 7th is at t = 0.198 s
     with pytest.raises(RuntimeError, match="ValueError: observer failure at t=") as raised:
         # a frame reaches the observers at its capture step, before that step's control runs
-        # (inline capture: with the overlapped one the step has run on 29 steps by then)
-        run_scenario(s, out_dir=out, observers=[RerunRecorder(rrd), raiser], overlap_capture=False)
+        run_scenario(s, out_dir=out, observers=[RerunRecorder(rrd), raiser])
     t_fail = raiser.raised_at_s
     assert t_fail is not None and 0.1 < t_fail < 0.3
 

@@ -160,8 +160,6 @@ class SensorSuite:
         cams = [s for s in config.sensors if isinstance(s, CameraSpec)]
         self.camera_spec: CameraSpec | None = cams[0] if cams else None  # the recorder's view
         self.latency_s = max(s.spec.latency_s for s in self.sensors)
-        # no reading is usable sooner after its capture than this [s] (jitter only adds)
-        self.min_latency_s = min(s.spec.latency_s for s in self.sensors)
         self._next_due = [0.0] * len(self.sensors)
         self._latest: list[tuple[float, SensorView] | None] = [None] * len(self.sensors)
         self._human_points: list[tuple[FloatArray, IntArray] | None] = [None] * len(self.sensors)
@@ -206,7 +204,8 @@ class SensorSuite:
         xyz = np.concatenate([p[0] for p in pts])
         owner = np.concatenate([p[1] for p in pts])
         xy = np.ascontiguousarray(xyz[:, :2])
-        groups = split_by_owner(xy, owner) if len(np.unique(owner)) > 1 else [xy]
+        several = bool((owner != owner[0]).any())  # (np.unique's sort cost 0.15 ms a frame)
+        groups = split_by_owner(xy, owner) if several else [xy]
         d, ellipse, nearest = grouped_separation(groups, self.circle)
         return d, ellipse, nearest, xyz
 
