@@ -316,7 +316,10 @@ def format_report(r: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m safety_sim bench", description=__doc__)
+    p = argparse.ArgumentParser(
+        prog="python -m safety_sim bench", description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )  # fmt: skip
     p.add_argument("--duration", type=float, default=6.0, help="simulated seconds per loop run")
     p.add_argument("--repeats", type=int, default=3, help="repeats of every figure")
     p.add_argument("--stride", type=int, default=5, help="mink: every n-th recorded state")

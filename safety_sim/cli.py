@@ -155,12 +155,8 @@ def build_parser() -> argparse.ArgumentParser:
         "negative twin of the unseen-space rule)",
     )
 
-    bench = sub.add_parser("bench", help="controller and closed-loop speed, side by side")
-    bench.add_argument("--duration", type=_positive_float, default=6.0, help="loop runs [s]")
-    bench.add_argument("--repeats", type=_positive_int, default=3, help="repeats per figure")
-    bench.add_argument("--stride", type=_positive_int, default=5, help="mink: every n-th state")
-    bench.add_argument("--baseline", type=Path, metavar="DIR", help="loops with DIR's code too")
-    bench.add_argument("--out", type=Path, help="JSON output (default runs/bench-<time>.json)")
+    # its options are safety_sim.bench's own parser's (main hands it the arguments)
+    sub.add_parser("bench", help="controller and closed-loop speed, side by side", add_help=False)
     return p
 
 
@@ -367,19 +363,12 @@ def cmd_coverage(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_bench(args: argparse.Namespace) -> int:
-    from safety_sim import bench
-
-    argv = ["--duration", str(args.duration), "--repeats", str(args.repeats)]
-    argv += ["--stride", str(args.stride)]
-    if args.baseline:
-        argv += ["--baseline", str(args.baseline)]
-    if args.out:
-        argv += ["--out", str(args.out)]
-    return bench.main(argv)
-
-
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["bench"]:
+        from safety_sim import bench
+
+        return bench.main(argv[1:])
     args = build_parser().parse_args(argv)
     handler: Callable[[argparse.Namespace], int] = globals()[f"cmd_{args.command}"]
     try:

@@ -26,33 +26,14 @@ from numba import njit
 from numpy.typing import NDArray
 
 from safety_sim.errors import SafetySimError
+from safety_sim.script import ARMS, PHASE_KINDS, HumanScript, Phase
+
+__all__ = ["ARMS", "PHASE_KINDS", "HumanScript", "Phase"]  # the script (configuration), re-exported
 
 FloatArray = NDArray[np.float64]
 
-PHASE_KINDS = ("walk", "pause", "turn", "reach", "retract")
-ARMS = ("left", "right")
 SHOULDER_OFFSET_M = {"left": np.array([0.0, 0.21, 1.42]), "right": np.array([0.0, -0.21, 1.42])}
 UPPER_ARM_LENGTH_M = 0.30
-
-
-@dataclass(frozen=True)
-class Phase:
-    """One step of the script. Fields not used by a kind keep their defaults."""
-
-    kind: str
-    to_m: tuple[float, float] | None = None  # walk target (x, y) [m]
-    speed_m_s: float = 1.0  # walk speed [m/s]
-    duration_s: float = 1.0  # pause / turn / reach / retract duration [s]
-    heading_deg: float = 0.0  # turn target heading [deg], 0 = facing +x
-    arm: str = "right"  # reach / retract
-    target_m: tuple[float, float, float] | None = None  # reach target [m]
-
-
-@dataclass(frozen=True)
-class HumanScript:
-    start_xy_m: tuple[float, float]
-    heading_deg: float
-    phases: tuple[Phase, ...]
 
 
 @dataclass(frozen=True)

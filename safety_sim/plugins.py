@@ -34,12 +34,20 @@ from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
 import numpy as np
-from numba import types
 
 C_DOUBLE_P = _P = ctypes.POINTER(ctypes.c_double)
 # int f(const double* params, double* state, const double* inputs, double* out)
-C_SIGNATURE = types.intc(*(types.CPointer(types.float64),) * 4)
 C_TYPE = ctypes.CFUNCTYPE(ctypes.c_int, _P, _P, _P, _P)
+
+
+def __getattr__(name: str) -> Any:
+    """``C_SIGNATURE``, numba's type of :data:`C_TYPE`, made on first use: the configuration
+    layer imports this module for the registries and should not import numba."""
+    if name == "C_SIGNATURE":
+        from numba import types
+
+        return types.intc(*(types.CPointer(types.float64),) * 4)
+    raise AttributeError(name)
 
 
 @dataclass

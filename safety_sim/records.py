@@ -66,11 +66,8 @@ class EventKind(IntEnum):
 
 
 class StepLog:
-    """Columns for ``capacity`` steps; ``n`` rows are filled.
-
-    Rows are kept as they come (a dict per step costs far less than writing 25 array slots) and
-    copied into the preallocated columns in batches, when a view asks for them.
-    """
+    """Columns for ``capacity`` steps; ``n`` rows are filled, a chunk of the step's rows at a
+    time (:meth:`extend`); the derived columns are filled when a view asks for them."""
 
     def __init__(
         self, capacity: int, derive: Callable[[dict[str, FloatArray]], None] | None = None
@@ -82,37 +79,19 @@ class StepLog:
             k: np.zeros((capacity, w)) if w > 1 else np.zeros(capacity)
             for k, w in STEP_FIELDS.items()
         }
-        self._pending: list[dict[str, Any]] = []
-        self._written = 0  # rows copied into the columns
         self._derived = 0  # rows whose derived columns are filled
 
-    def append(self, row: dict[str, Any]) -> None:
-        self._pending.append(row)
-        self.n += 1
-
     def _materialise(self) -> None:
-        if self._pending:
-            start, stop = self._written, self._written + len(self._pending)
-            given = self._pending[0].keys()
-            for k in given:
-                self.columns[k][start:stop] = [row[k] for row in self._pending]
-            self._pending.clear()
-            self._written = stop
-        if self.derive is not None and self._derived < self._written:
-            lo, hi = self._derived, self._written
+        if self.derive is not None and self._derived < self.n:
+            lo, hi = self._derived, self.n
             self.derive({k: v[lo:hi] for k, v in self.columns.items()})
-        self._derived = self._written
+        self._derived = self.n
 
     def extend(self, columns: dict[str, FloatArray], n_rows: int) -> None:
-        """Append ``n_rows`` rows given as columns (a compiled loop's chunk), after the rows
-        appended one by one so far; derived columns are filled when a view asks for them, as
-        for those."""
-        if self._pending:
-            self._materialise()
-        start, stop = self._written, self._written + n_rows
+        """Append ``n_rows`` rows given as columns (a chunk of the step's rows)."""
+        start, stop = self.n, self.n + n_rows
         for k, v in columns.items():
             self.columns[k][start:stop] = v
-        self._written = stop
         self.n = stop
 
     def view(self, start: int = 0, stop: int | None = None) -> dict[str, FloatArray]:

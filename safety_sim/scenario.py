@@ -16,12 +16,13 @@ from typing import Any
 
 from safety_sim.cell import WallSpec, blocking_boxes, check_path
 from safety_sim.errors import ScenarioError
-from safety_sim.human import ARMS, PHASE_KINDS, HumanScript, Phase
 from safety_sim.plugins import BRAKING_MODELS, POLICIES, REFERENCES
+from safety_sim.script import ARMS, PHASE_KINDS, HumanScript, Phase
 from safety_sim.sensing.specs import CameraSpec, Faults, SensorSpec
-from safety_sim.timing import TIMING_RULES, V_HUMAN_M_S
 
 SENSOR_KINDS = {spec.kind: spec for spec in typing.get_args(SensorSpec)}
+TIMING_RULES = ("held", "conservative", "paper")  # the frame timing rules (safety_sim.timing)
+V_HUMAN_M_S = 1.6  # ISO/TS 15066 walking speed used by the paper
 MAX_REACH_Z_M = 1.8  # the hand stays inside the slab the sensors see (up to 1.95 m)
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"

@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-TIMING_RULES = ("held", "conservative", "paper")
-V_HUMAN_M_S = 1.6  # ISO/TS 15066 walking speed used by the paper
+from safety_sim.scenario import TIMING_RULES
+
 # Parameters: v_h [m/s], Δt [s], t_acq [s], frame period [s], stale timeout [s], rule (index).
 M_VH, M_DT, M_TACQ, M_PERIOD, M_STALE, M_RULE = range(6)
 # Columns of the readings: t_usable, t_capture [s], d_s [m].
