@@ -120,12 +120,9 @@ def _load_panda(variant: str) -> mjcf.RootElement:
         if act.joint is not None:
             forceranges.append((act.joint, act.forcerange))
         act.remove()
-    for tendon in panda.find_all("tendon"):
-        tendon.remove()
-    for eq in panda.find_all("equality"):
-        eq.remove()
-    for key in panda.find_all("key"):
-        key.remove()
+    for kind in ("tendon", "equality", "key"):
+        for element in panda.find_all(kind):
+            element.remove()
     # The hand's fingers are welded shut: the testbed studies the arm, and unactuated finger joints
     # would only flop.
     for joint in list(panda.find_all("joint")):
@@ -247,8 +244,8 @@ def build_scene(config: SceneConfig | None = None) -> Scene:
     robot_bodies = np.array(
         [b for b in range(model.nbody) if model.body(b).name.startswith(ROBOT_PREFIX)]
     )
-    robot_geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] in set(robot_bodies)]
-    human_geoms = [g for g in range(model.ngeom) if model.geom_group[g] == GROUP_HUMAN]
+    robot_geoms = np.flatnonzero(np.isin(model.geom_bodyid, robot_bodies))
+    human_geoms = np.flatnonzero(model.geom_group == GROUP_HUMAN)
     mocap = {
         model.body(b).name: int(model.body_mocapid[b])
         for b in range(model.nbody)
@@ -258,14 +255,10 @@ def build_scene(config: SceneConfig | None = None) -> Scene:
         robot_qpos_adr=np.array([j.qposadr[0] for j in joints]),
         robot_dof_adr=np.array([j.dofadr[0] for j in joints]),
         robot_actuators=np.array([a.id for a in acts]),
-        robot_collision_geoms=np.array(
-            [g for g in robot_geoms if model.geom_group[g] == GROUP_ROBOT_COLLISION]
-        ),
-        robot_visual_geoms=np.array(
-            [g for g in robot_geoms if model.geom_group[g] == GROUP_ROBOT_VISUAL]
-        ),
+        robot_collision_geoms=robot_geoms[model.geom_group[robot_geoms] == GROUP_ROBOT_COLLISION],
+        robot_visual_geoms=robot_geoms[model.geom_group[robot_geoms] == GROUP_ROBOT_VISUAL],
         robot_bodies=robot_bodies,
-        human_geoms=np.array(human_geoms),
+        human_geoms=human_geoms,
         human_geom_owner=np.array([_owner(model.geom(g).name) for g in human_geoms]),
         human_mocap=mocap,
         ee_site=model.site(EE_SITE).id,

@@ -152,9 +152,9 @@ def test_outlines_are_closed_whatever_their_sizes() -> None:
     closed = np.vstack([square, square[:1]])
     tri = np.array([[0.0, 0.0], [2.0, 0.0], [0.0, 2.0]])
     cases = [
-        [square, None, square * 2],  # one size, all open: stacked at once
-        [closed, closed],  # one size, already closed
-        [square, closed[:4], closed],  # one size (4 and 5 points): mixed
+        [square, None, square * 2],  # all open, a frame without one
+        [closed, closed],  # already closed
+        [square, closed[:4], closed],  # open and closed mixed
         [square, tri],  # several sizes
         [None],
     ]

@@ -4,13 +4,14 @@ rerun's archetype helpers (``rr.Scalars.columns``, ``rr.Transform3D.columns``,
 ``rr.LineStrips3D.columns``, ...) validate and convert their input field by field, and line strips
 one strip at a time: 0.1-0.5 ms per call on this machine, as much again as sending the chunk.
 These functions build the same arrow layout in a few vectorised numpy operations and wrap it in
-the public ``rr.ComponentColumn`` (whose second argument only needs ``as_arrow_array()``). The
+the public ``rr.ComponentColumn`` (via ``rr.AnyBatchValue``, which takes an arrow array as is). The
 arrow types are taken from rerun's own converters once, so a rerun upgrade that changes them
 changes them here too; ``tests/test_recording_columns.py`` compares both paths element by element.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import numpy as np
@@ -37,19 +38,16 @@ _STRIPS = rr.LineStrips3D.descriptor_strips()
 _DEPTH_BUFFER = rr.DepthImage.descriptor_buffer()
 _DEPTH_FORMAT = rr.DepthImage.descriptor_format()
 _DEPTH_METER = rr.DepthImage.descriptor_meter()
-_formats: dict[tuple[int, int], pa.Array] = {}
 
 
-class _Arrow:
-    """An arrow array as a ``rerun.ComponentBatchLike``."""
-
-    __slots__ = ("array",)
-
-    def __init__(self, array: pa.Array) -> None:
-        self.array = array
-
-    def as_arrow_array(self) -> pa.Array:
-        return self.array
+def _column(
+    descriptor: rr.ComponentDescriptor, array: pa.Array, offsets: IntArray | None = None
+) -> rr.ComponentColumn:
+    """Column of ``array`` as it is (``rr.AnyBatchValue`` passes an arrow array through): row
+    ``i`` is ``array[offsets[i]:offsets[i + 1]]``, one element per row without ``offsets``."""
+    if offsets is None:
+        offsets = np.arange(len(array) + 1, dtype=np.int32)
+    return rr.ComponentColumn(descriptor, rr.AnyBatchValue(descriptor, array), offsets=offsets)
 
 
 def offsets(lengths: Sequence[int] | NDArray[np.integer]) -> IntArray:
@@ -74,33 +72,27 @@ def scalars(values: FloatArray) -> rr.ComponentColumn:
     """``Scalars`` column: shape (n,) gives one scalar per row, (n, k) gives k (k lines)."""
     v = np.ascontiguousarray(values, dtype=np.float64)
     width = 1 if v.ndim == 1 else v.shape[1]
-    return rr.ComponentColumn(
-        _SCALARS,
-        _Arrow(pa.array(v.reshape(-1))),
-        offsets=np.arange(0, v.size + 1, width, dtype=np.int32),
+    return _column(
+        _SCALARS, pa.array(v.reshape(-1)), np.arange(0, v.size + 1, width, dtype=np.int32)
     )
-
-
-def _rows(n: int) -> IntArray:
-    """Offsets of ``n`` one-element rows."""
-    return np.arange(n + 1, dtype=np.int32)
 
 
 def points(positions_m: NDArray[np.floating], row_offsets: IntArray) -> rr.ComponentColumn:
     """``Points3D`` positions: all rows' points (N, 3) stacked, row ``i`` is ``[o[i]:o[i+1]]``."""
-    return rr.ComponentColumn(_POSITIONS, _Arrow(_fixed(positions_m, _VEC3)), offsets=row_offsets)
+    return _column(_POSITIONS, _fixed(positions_m, _VEC3), row_offsets)
 
 
 def strips(
-    points_m: FloatArray, strip_offsets: IntArray, row_offsets: IntArray
+    points_m: FloatArray, strip_offsets: IntArray, row_offsets: IntArray | None = None
 ) -> rr.ComponentColumn:
     """``LineStrips3D`` strips: all strips' points (N, 3) stacked.
 
     Strip ``s`` is ``points_m[strip_offsets[s]:strip_offsets[s + 1]]``; row ``i`` holds strips
-    ``row_offsets[i]:row_offsets[i + 1]`` (an empty row clears the previous strips).
+    ``row_offsets[i]:row_offsets[i + 1]`` (an empty row clears the previous strips; default:
+    one strip per row).
     """
     inner = pa.ListArray.from_arrays(pa.array(strip_offsets), _fixed(points_m, _VEC3), type=_STRIP)
-    return rr.ComponentColumn(_STRIPS, _Arrow(inner), offsets=row_offsets)
+    return _column(_STRIPS, inner, row_offsets)
 
 
 def body_transforms(
@@ -112,25 +104,18 @@ def body_transforms(
     n_bodies, n = translation_m.shape[:2]
     p = _fixed(translation_m, _VEC3)
     q = _fixed(quat_xyzw, _QUAT)
-    rows = _rows(n)
     return [
-        [
-            rr.ComponentColumn(_TRANSLATION, _Arrow(p.slice(k * n, n)), offsets=rows),
-            rr.ComponentColumn(_QUATERNION, _Arrow(q.slice(k * n, n)), offsets=rows),
-        ]
+        [_column(_TRANSLATION, p.slice(k * n, n)), _column(_QUATERNION, q.slice(k * n, n))]
         for k in range(n_bodies)
     ]
 
 
+@functools.cache
 def _depth_format(width: int, height: int) -> pa.Array:
     """rerun's ``ImageFormat`` of a (height, width) uint16 depth image, as one arrow struct."""
-    key = (width, height)
-    if key not in _formats:
-        sample = rr.DepthImage(np.zeros((height, width), dtype=np.uint16))
-        fmt = sample.format
-        assert fmt is not None  # a DepthImage always has one
-        _formats[key] = fmt.as_arrow_array()
-    return _formats[key]
+    fmt = rr.DepthImage(np.zeros((height, width), dtype=np.uint16)).format
+    assert fmt is not None  # a DepthImage always has one
+    return fmt.as_arrow_array()
 
 
 def depth_images(
@@ -145,15 +130,8 @@ def depth_images(
         pa.array(flat),
         type=_BLOB,
     )
-    rows = _rows(k)
     return [
-        rr.ComponentColumn(_DEPTH_BUFFER, _Arrow(blobs), offsets=rows),
-        rr.ComponentColumn(
-            _DEPTH_FORMAT,
-            _Arrow(pa.concat_arrays([_depth_format(width, height)] * k)),
-            offsets=rows,
-        ),
-        rr.ComponentColumn(
-            _DEPTH_METER, _Arrow(pa.array(np.full(k, meter, dtype=np.float32))), offsets=rows
-        ),
+        _column(_DEPTH_BUFFER, blobs),
+        _column(_DEPTH_FORMAT, pa.concat_arrays([_depth_format(width, height)] * k)),
+        _column(_DEPTH_METER, pa.array(np.full(k, meter, dtype=np.float32))),
     ]

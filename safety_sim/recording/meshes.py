@@ -19,8 +19,7 @@ import trimesh
 from numpy.typing import NDArray
 
 from safety_sim.recording.poses import FloatArray
-
-GROUP_ROBOT_VISUAL = 2  # safety_sim.scene's geom group of the robot's visual meshes
+from safety_sim.scene import GROUP_ROBOT_VISUAL
 
 _CACHE_MAX = 256
 _mesh_cache: dict[bytes, tuple[NDArray[np.float32], NDArray[np.uint32], NDArray[np.float32]]] = {}

@@ -43,7 +43,7 @@ from numpy.typing import NDArray
 from safety_sim.recording import columns, paths
 from safety_sim.recording.blueprint import default_blueprint
 from safety_sim.recording.columns import time_column
-from safety_sim.recording.depth import DEPTH_METER, DepthBlock, DepthBlocks
+from safety_sim.recording.depth import DEPTH_METER, DepthBlocks
 from safety_sim.recording.points import PointRows
 from safety_sim.recording.poses import FloatArray, xyzw
 from safety_sim.recording.series import SCALAR_SERIES, SeriesSpec
@@ -53,19 +53,20 @@ from safety_sim.records import Event, FrameRecord, RunInfo
 FILE_FLUSH_INTERVAL_S = 2.0  # replaying a run: 1 → 2 s took 16 → 13 µs per step, 5 s 10.5
 SPAWN_FLUSH_INTERVAL_S = 0.2
 _POINTS_CAPACITY = 1 << 16  # human points buffered per flush at first (grows as needed)
-_WARN_EVENTS = {"qp_fallback", "stale_sensor", "workspace_entry", "interrupted"}
-_ERROR_EVENTS = {"contact", "error"}
+# rerun's standard log levels (``rr.TextLogLevel``), which the viewer colours; others are INFO
+_EVENT_LEVELS = {
+    **dict.fromkeys(("qp_fallback", "stale_sensor", "workspace_entry", "interrupted"), "WARN"),
+    **dict.fromkeys(("contact", "error"), "ERROR"),
+}
 _SERIES_KEYS = sorted({c for s in SCALAR_SERIES for c in s.columns})
 _STEP_KEYS = ("t_s", "ee_pos_m", "ee_des_m", *_SERIES_KEYS)
-
-
-def _event_level(kind: str) -> str:
-    """rerun's standard log levels (``rr.TextLogLevel``), which the viewer colours."""
-    if kind in _ERROR_EVENTS:
-        return "ERROR"
-    if kind in _WARN_EVENTS:
-        return "WARN"
-    return "INFO"
+_POINT_ENTITIES = (
+    paths.HUMAN_POINTS,
+    paths.CLOUD_POINTS,
+    paths.OCCUPIED,
+    paths.SCAN,
+    paths.NEAREST_POINT,
+)
 
 
 class RerunRecorder:
@@ -219,15 +220,17 @@ class RerunRecorder:
             return
         steps, self._steps = self._steps, []
         frames = self._frames  # the next buffer is as large as this one had to grow
-        self._frames = _Frames(frames.human.capacity)
+        self._frames = _Frames(frames.point_rows[paths.HUMAN_POINTS].capacity)
         depth = self._depth.take()
         events, self._events = self._events, []
         if steps:
             self._send_steps(steps)
         if frames.t_s:
             self._send_frames(frames)
-        for block in depth:
-            self._send_depth(block)
+        for block in depth:  # a block's images, one row each, in one send_columns
+            images = block.images[: len(block.times_s)]
+            cols = columns.depth_images(images, block.width, block.height, DEPTH_METER)
+            self._send(paths.CAMERA, time_column(block.times_s), cols)
         if events:
             self._send_events(events)
 
@@ -289,27 +292,14 @@ class RerunRecorder:
         for key, path in (("ee_des_m", paths.EE_DESIRED), ("ee_pos_m", paths.EE_ACTUAL)):
             if key not in cols:
                 continue
-            pieces, lengths = [], []
-            prev = self._ee_last.get(key)
+            pieces, prev = [], self._ee_last.get(key)
             for b in batches:
-                if prev is not None:
-                    pieces.append(prev[None, :])
-                pieces.append(b[key])
-                lengths.append(len(b[key]) + (prev is not None))
+                pieces.append(b[key] if prev is None else np.vstack([prev, b[key]]))
                 prev = b[key][-1]
-            if prev is not None:
-                self._ee_last[key] = prev
-            self._send(
-                path,
-                batch_ends,
-                [
-                    columns.strips(
-                        np.concatenate(pieces),
-                        columns.offsets(lengths),
-                        np.arange(len(batches) + 1, dtype=np.int32),
-                    )
-                ],
-            )
+            self._ee_last[key] = batches[-1][key][-1]
+            lengths = columns.offsets([len(p) for p in pieces])
+            strips = columns.strips(np.concatenate(pieces), lengths)  # one piece per row
+            self._send(path, batch_ends, [strips])
 
     def _send_frames(self, frames: _Frames) -> None:
         layout = self.layout
@@ -317,8 +307,9 @@ class RerunRecorder:
         n_bodies = 0 if layout is None else len(layout.posed_bodies)
         posed = [k for k, p in enumerate(frames.body_pos_m) if len(p) == n_bodies > 0]
         if layout is not None and posed:  # frames after on_start
-            all_posed = len(posed) == len(frames.t_s)
-            ptc = tc if all_posed else time_column([frames.t_s[k] for k in posed])
+            ptc = (
+                tc if len(posed) == len(frames.t_s) else time_column([frames.t_s[k] for k in posed])
+            )
             # (n_bodies, n_frames, 3 | 4): one conversion for all bodies, sliced per body
             pos = np.stack([frames.body_pos_m[k] for k in posed], axis=1)
             quat = np.stack([frames.body_quat_wxyz[k] for k in posed], axis=1)
@@ -330,37 +321,14 @@ class RerunRecorder:
                 layout.posed_bodies, columns.body_transforms(pos, xyzw(quat)), strict=True
             ):
                 self._send(body.path, ptc, cols)
-        self._send_points(paths.HUMAN_POINTS, tc, frames.human)
-        self._send_points(paths.CLOUD_POINTS, tc, frames.cloud)
-        self._send_points(paths.OCCUPIED, tc, frames.occupied)
-        self._send_points(paths.SCAN, tc, frames.scan)
+        for path, rows in frames.point_rows.items():
+            self._send_points(path, tc, rows)
         ellipses = frames.ellipse_xy_m
         if self._needs_send(paths.ELLIPSE, any(e is not None for e in ellipses)):
             outlines, lengths = _closed_outlines(ellipses)
-            self._send(
-                paths.ELLIPSE,
-                tc,
-                [
-                    columns.strips(
-                        outlines,
-                        columns.offsets(lengths),
-                        columns.offsets([e is not None for e in ellipses]),
-                    )
-                ],
-            )
-        nearest = frames.nearest_xy_m
-        if self._needs_send(paths.NEAREST_POINT, any(p is not None for p in nearest)):
-            present = [p for p in nearest if p is not None]
-            xy = np.array(present, dtype=float).reshape(-1, 2) if present else np.zeros((0, 2))
-            self._send(
-                paths.NEAREST_POINT,
-                tc,
-                [
-                    columns.points(
-                        _on_floor([xy]), columns.offsets([p is not None for p in nearest])
-                    )
-                ],
-            )
+            per_frame = columns.offsets([e is not None for e in ellipses])
+            strips = columns.strips(outlines, columns.offsets(lengths), per_frame)
+            self._send(paths.ELLIPSE, tc, [strips])
 
     def _needs_send(self, path: str, present: bool) -> bool:
         """Whether ``path`` needs sending: it has data now, or had some that must be cleared."""
@@ -379,7 +347,7 @@ class RerunRecorder:
             time_column([e.t_s for e in events]),
             rr.TextLog.columns(
                 text=[f"{e.kind}: {e.detail}" if e.detail else e.kind for e in events],
-                level=[_event_level(e.kind) for e in events],
+                level=[_EVENT_LEVELS.get(e.kind, "INFO") for e in events],
             ),
         )
         by_kind: dict[str, list[float]] = {}
@@ -405,34 +373,24 @@ class RerunRecorder:
         self._depth_shape = shape
         self._depth.add(t_s, depth_m)
 
-    def _send_depth(self, block: DepthBlock) -> None:
-        """A block's depth images, one row each, in one ``send_columns``."""
-        k = len(block.times_s)
-        self._send(
-            paths.CAMERA,
-            time_column(block.times_s),
-            columns.depth_images(block.images[:k], block.width, block.height, DEPTH_METER),
-        )
-
 
 class _Frames:
     """What the recorder keeps of the ``FrameRecord``s until the next flush (see ``on_frame``).
 
-    Every field has one entry per frame: the layout's posed bodies in its order, every
-    ``human_stride``-th human point and ``cloud_stride``-th cloud point, the outline and the
-    nearest point (``None`` when the frame had none).
+    Every field has one entry per frame: the layout's posed bodies in its order, the outline
+    (``None`` when the frame had none) and a row of each point entity: every
+    ``human_stride``-th human point and ``cloud_stride``-th cloud point, the possibly occupied
+    cells and the nearest point on the floor, the scan (empty rows when the frame had none).
     """
 
     def __init__(self, human_capacity: int) -> None:
         self.t_s: list[float] = []
         self.body_pos_m: list[FloatArray] = []  # (n_posed, 3) each
         self.body_quat_wxyz: list[FloatArray] = []  # (n_posed, 4) each
-        self.human = PointRows(human_capacity)
-        self.cloud = PointRows(0)
         self.ellipse_xy_m: list[FloatArray | None] = []  # (K, 2) each
-        self.nearest_xy_m: list[FloatArray | None] = []  # (2,) each
-        self.occupied = PointRows(0)
-        self.scan = PointRows(0)
+        self.point_rows = {  # only the human's buffer starts large
+            p: PointRows(human_capacity if p == paths.HUMAN_POINTS else 0) for p in _POINT_ENTITIES
+        }
 
     def add(
         self, frame: FrameRecord, body_ids: NDArray[np.intp], human_stride: int, cloud_stride: int
@@ -440,41 +398,25 @@ class _Frames:
         self.t_s.append(frame.t_s)
         self.body_pos_m.append(frame.body_pos_m[body_ids])
         self.body_quat_wxyz.append(frame.body_quat_wxyz[body_ids])
-        self.human.add(frame.human_points_m, human_stride)
-        self.cloud.add(frame.cloud_points_m, cloud_stride)
         self.ellipse_xy_m.append(frame.ellipse_xy_m)
-        self.nearest_xy_m.append(frame.nearest_xy_m)
-        occ = frame.occupied_xy_m
-        self.occupied.add(None if occ is None else _on_floor([occ]), 1)
-        self.scan.add(frame.scan_points_m, 1)
+        occupied, nearest = frame.occupied_xy_m, frame.nearest_xy_m
+        rows = self.point_rows
+        rows[paths.HUMAN_POINTS].add(frame.human_points_m, human_stride)
+        rows[paths.CLOUD_POINTS].add(frame.cloud_points_m, cloud_stride)
+        rows[paths.OCCUPIED].add(None if occupied is None else _on_floor([occupied]), 1)
+        rows[paths.SCAN].add(frame.scan_points_m, 1)
+        rows[paths.NEAREST_POINT].add(None if nearest is None else _on_floor([nearest]), 1)
 
 
 def _closed_outlines(outlines_xy_m: Sequence[FloatArray | None]) -> tuple[FloatArray, list[int]]:
     """The frames' 2D outlines (K, 2), each closed (its first point repeated at the end if it
     is not already), lifted to the floor and stacked: (points (N, 3), points per outline)."""
     present = [np.asarray(o, dtype=float).reshape(-1, 2) for o in outlines_xy_m if o is not None]
-    if not present:
-        return np.zeros((0, 3)), []
-    sizes = {len(o) for o in present}
-    if len(sizes) == 1 and (k := sizes.pop()) > 1:  # the usual case: one size, stacked at once
-        xy = np.stack(present)  # (m, K, 2)
-        open_ = (xy[:, 0] != xy[:, -1]).any(axis=1)
-        if open_.all():
-            out = np.empty((len(xy), k + 1, 3))
-            out[:, :k, :2] = xy
-            out[:, k, :2] = xy[:, 0]
-            out[:, :, 2] = FLOOR_Z_M
-            return out.reshape(-1, 3), [k + 1] * len(xy)
-        if not open_.any():
-            return _on_floor([xy.reshape(-1, 2)]), [k] * len(xy)
     closed = [np.vstack([o, o[:1]]) if len(o) > 1 and (o[0] != o[-1]).any() else o for o in present]
     return _on_floor(closed), [len(o) for o in closed]
 
 
 def _on_floor(xy_m: list[FloatArray]) -> FloatArray:
     """2D points [m], stacked, lifted to the floor overlay height ``FLOOR_Z_M``: (N, 3)."""
-    xy = np.concatenate(xy_m) if xy_m else np.zeros((0, 2))
-    out = np.empty((len(xy), 3))
-    out[:, :2] = xy
-    out[:, 2] = FLOOR_Z_M
-    return out
+    xy = np.concatenate(xy_m).reshape(-1, 2) if xy_m else np.zeros((0, 2))
+    return np.column_stack([xy, np.full(len(xy), FLOOR_Z_M)])

@@ -20,26 +20,18 @@ from safety_sim.recording.poses import FloatArray, circle_xy, compose, quat_rota
 
 DEFAULT_RESOLUTION_PX = (512, 424)  # Kinect v2, used when the run gives no intrinsics
 FLOOR_Z_M = 0.002  # floor overlays sit just above z = 0 so that they are not hidden by a floor
-OCCUPIED_RGB = (230, 70, 70)  # possibly occupied: no sensor saw it free
-SCAN_RGB = (40, 200, 40)
-HUMAN_POINT_RGB = (230, 60, 160)
-CLOUD_POINT_RGB = (150, 150, 150)
-ELLIPSE_RGB = (230, 60, 160)
-WORKSPACE_RGB = (40, 120, 220)
-NEAREST_RGB = (140, 60, 200)
-EE_DESIRED_RGB = (60, 180, 75)
-EE_ACTUAL_RGB = (255, 140, 0)
-# Styles of the per-frame entities (path, archetype, colour, radius [m]): logged static, so that
-# frames carry positions only. An occupied cell's centre is drawn as a dot the cell's size.
+# Styles of the per-frame entities (path, archetype, colour (RGB), radius [m]): logged static, so
+# that frames carry positions only. An occupied cell's centre is drawn as a dot the cell's size;
+# possibly occupied (red) means no sensor saw it free.
 _STYLES = (
-    (paths.HUMAN_POINTS, rr.Points3D, HUMAN_POINT_RGB, 0.02),
-    (paths.CLOUD_POINTS, rr.Points3D, CLOUD_POINT_RGB, 0.005),
-    (paths.ELLIPSE, rr.LineStrips3D, ELLIPSE_RGB, 0.008),
-    (paths.NEAREST_POINT, rr.Points3D, NEAREST_RGB, 0.04),
-    (paths.OCCUPIED, rr.Points3D, OCCUPIED_RGB, 0.025),
-    (paths.SCAN, rr.Points3D, SCAN_RGB, 0.015),
-    (paths.EE_DESIRED, rr.LineStrips3D, EE_DESIRED_RGB, 0.003),
-    (paths.EE_ACTUAL, rr.LineStrips3D, EE_ACTUAL_RGB, 0.003),
+    (paths.HUMAN_POINTS, rr.Points3D, (230, 60, 160), 0.02),
+    (paths.CLOUD_POINTS, rr.Points3D, (150, 150, 150), 0.005),
+    (paths.ELLIPSE, rr.LineStrips3D, (230, 60, 160), 0.008),
+    (paths.NEAREST_POINT, rr.Points3D, (140, 60, 200), 0.04),
+    (paths.OCCUPIED, rr.Points3D, (230, 70, 70), 0.025),
+    (paths.SCAN, rr.Points3D, (40, 200, 40), 0.015),
+    (paths.EE_DESIRED, rr.LineStrips3D, (60, 180, 75), 0.003),
+    (paths.EE_ACTUAL, rr.LineStrips3D, (255, 140, 0), 0.003),
 )
 
 
@@ -74,14 +66,13 @@ class CameraModel:
     moving: bool
 
     def pinhole(self, resolution_px: tuple[int, int] | None = None) -> rr.Pinhole:
+        """The pinhole at ``resolution_px`` (default: the camera's); another resolution keeps
+        the vertical field of view, with square pixels."""
         w, h = resolution_px or self.resolution_px
+        same_shape = resolution_px in (None, self.resolution_px)
+        fov_x = self.fov_x_deg if same_shape else None
         fy = 0.5 * h / np.tan(np.radians(self.fov_y_deg) / 2)
-        same_shape = resolution_px is None or resolution_px == self.resolution_px
-        fx = (
-            fy
-            if self.fov_x_deg is None or not same_shape
-            else (0.5 * w / np.tan(np.radians(self.fov_x_deg) / 2))
-        )
+        fx = fy if fov_x is None else 0.5 * w / np.tan(np.radians(fov_x) / 2)
         return rr.Pinhole(
             resolution=[w, h],
             focal_length=[fx, fy],
@@ -104,19 +95,20 @@ class SceneLayout:
     camera: CameraModel | None
 
 
+def _transform(pos_m: FloatArray, quat_wxyz: FloatArray) -> rr.Transform3D:
+    return rr.Transform3D(translation=pos_m, quaternion=rr.Quaternion(xyzw=xyzw(quat_wxyz)))
+
+
 def _log_robot(stream: rr.RecordingStream, model: mujoco.MjModel, ix: Any) -> list[PosedBody]:
     """Static meshes; returns the posed bodies."""
-    geoms = getattr(ix, "robot_visual_geoms", None) if ix is not None else None
+    geoms = getattr(ix, "robot_visual_geoms", None)
     bodies: dict[int, str] = {}
     for m in robot_visual_meshes(model, geoms):
         body_path = f"{paths.ROBOT}/{m.body_name}"
         bodies[m.body_id] = body_path
         stream.log(
             f"{body_path}/{m.name}",
-            rr.Transform3D(
-                translation=m.pos_in_body_m,
-                quaternion=rr.Quaternion(xyzw=xyzw(m.quat_in_body_wxyz)),
-            ),
+            _transform(m.pos_in_body_m, m.quat_in_body_wxyz),
             rr.Mesh3D(
                 vertex_positions=m.vertices_m,
                 triangle_indices=m.faces,
@@ -165,14 +157,8 @@ def human_body_capsules(model: mujoco.MjModel, geoms: Any) -> list[BodyCapsules]
             per_body.setdefault(int(model.geom_bodyid[g]), []).append(g)
     out = []
     for body, gs in per_body.items():
-        half = np.array(
-            [
-                model.geom_size[g, 1]
-                if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE
-                else 0.0
-                for g in gs
-            ]
-        )
+        capsule = model.geom_type[gs] == mujoco.mjtGeom.mjGEOM_CAPSULE
+        half = np.where(capsule, model.geom_size[gs, 1], 0.0)  # spheres: length 0
         quats = model.geom_quat[gs]
         to_start = quat_rotate_wxyz(quats, np.column_stack([np.zeros((len(gs), 2)), -half]))
         out.append(
@@ -190,7 +176,7 @@ def human_body_capsules(model: mujoco.MjModel, geoms: Any) -> list[BodyCapsules]
 
 
 def _log_human(stream: rr.RecordingStream, model: mujoco.MjModel, ix: Any) -> list[PosedBody]:
-    geoms = getattr(ix, "human_geoms", None) if ix is not None else None
+    geoms = getattr(ix, "human_geoms", None)
     if geoms is None:
         return []
     out = []
@@ -212,7 +198,7 @@ def _log_human(stream: rr.RecordingStream, model: mujoco.MjModel, ix: Any) -> li
 
 
 def _camera_model(model: mujoco.MjModel, ix: Any, camera_info: Any) -> CameraModel | None:
-    cam = getattr(ix, "camera", None) if ix is not None else None
+    cam = getattr(ix, "camera", None)
     if cam is None or model.ncam == 0:
         return None
     cam = int(cam)
@@ -250,7 +236,7 @@ def log_static_scene(stream: rr.RecordingStream, info: Any) -> SceneLayout:
             paths.WORKSPACE_CIRCLE,
             rr.LineStrips3D(
                 [circle_xy(ws.center_xy_m, float(ws.radius_m), FLOOR_Z_M)],
-                colors=WORKSPACE_RGB,
+                colors=(40, 120, 220),
                 radii=0.006,
                 labels="workspace circle",
             ),
@@ -266,11 +252,7 @@ def log_static_scene(stream: rr.RecordingStream, info: Any) -> SceneLayout:
             data = mujoco.MjData(model)
             mujoco.mj_kinematics(model, data)
             pos, quat = camera.world_pose(data.xpos[camera.body_id], data.xquat[camera.body_id])
-            stream.log(
-                paths.CAMERA,
-                rr.Transform3D(translation=pos, quaternion=rr.Quaternion(xyzw=xyzw(quat))),
-                static=True,
-            )
+            stream.log(paths.CAMERA, _transform(pos, quat), static=True)
     for path, kind, rgb, radius in _STYLES:
         stream.log(path, kind.from_fields(colors=rgb, radii=radius), static=True)
     return SceneLayout(tuple(posed), camera)
