@@ -41,7 +41,6 @@ import functools
 import json
 import math
 import sys
-import textwrap
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -51,12 +50,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from safety_sim.check import fmt
 from safety_sim.errors import ScenarioError
 from safety_sim.human import HumanMotion
 from safety_sim.overrides import Overrides
 from safety_sim.scenario import HumanSpec, PhaseSpec, Scenario
 from safety_sim.scenario import _validate as validate  # the loader's checks; ScenarioError
-from safety_sim.sweep import FIGURES, num, outcome, report, run_rows, split
+from safety_sim.sweep import UNSAFE, format_counts, outcome, parse_choices, report, run_rows
 from safety_sim.variants import first_entry_s, footprint_distance_m, peak_speed_m_s, round4
 
 KINDS = ("radial", "diagonal", "reenter", "second")
@@ -163,13 +163,9 @@ class ApproachSet:
 
 
 def parse_kinds(text: str) -> tuple[str, ...]:
-    """``"radial,second"`` -> ``("radial", "second")``; raises ScenarioError otherwise."""
-    kinds = tuple(k.strip() for k in text.split(",") if k.strip())
-    bad = [k for k in kinds if k not in KINDS]
-    if bad or not kinds:
-        raise ScenarioError(f"--kinds {text!r}: allowed a comma-separated subset of "
-                            f"{', '.join(KINDS)}")  # fmt: skip
-    return tuple(dict.fromkeys(kinds))
+    """``"radial,second"`` -> ``("radial", "second")`` (repeats dropped); raises ScenarioError
+    otherwise."""
+    return tuple(dict.fromkeys(parse_choices(text, "--kinds", KINDS)))
 
 
 def bearings(step_deg: float) -> tuple[float, ...]:
@@ -385,27 +381,20 @@ def generate_approaches(
                 other_humans=(timed[0],) if kind == "second" else (),
                 expect=dict(ACCEPTANCE_EXPECT),
             )
-            if max(peak_speed_m_s(h) for h in timed) > v_h * (1 + 1e-6):
-                skipped.append((kind, name, f"a script exceeds v_h = {v_h} m/s"))  # a bug
-                continue
             try:
+                if max(peak_speed_m_s(h) for h in timed) > v_h * (1 + 1e-6):
+                    raise ScenarioError(f"a script exceeds v_h = {v_h} m/s")  # a bug
                 validate(variant)
             except ScenarioError as err:
                 skipped.append((kind, name, str(err)))
-                continue
-            approaches.append(
-                Approach(cell.name, name, kind, bearing, offset, k, round(entry, 3), variant)
-            )
+            else:
+                approaches.append(
+                    Approach(cell.name, name, kind, bearing, offset, k, round(entry, 3), variant)
+                )
     return ApproachSet(cell.name, radius, tuple(approaches), tuple(skipped))
 
 
 # --- running and judging ------------------------------------------------------------------
-
-# The counts of a cell's report (and its table's columns): its name -> the sweep's report key.
-COUNTS = {"runs": "variants", "crashed": "crashed", "over_v_h": "over_v_h",
-          "entries": "workspace_entries", "contacts": "contacts", "unsafe": "unsafe",
-          "unsafe_at_entry": "unsafe_at_workspace_entry",
-          "unsafe_at_contact": "unsafe_at_contact"}  # fmt: skip
 
 
 def approach_row(
@@ -430,29 +419,18 @@ def run_approach(approach: Approach) -> dict[str, Any]:
     return approach_row(approach, run_scenario(approach.scenario))
 
 
-def _counts(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """The sweep's tally (``safety_sim.sweep.report``) under the acceptance's names."""
-    rep = report(rows, "name")
-    return {
-        **{name: rep[key] for name, key in COUNTS.items()},
-        "max_entry_speed_rad_s": rep["distributions"][FIGURES[2]]["max"],
-        "min_separation_m": rep["distributions"]["min_separation_m"]["min"],
-        "unsafe_names": rep["unsafe_indices"],
-        "crashed_names": rep["crashed_indices"],
-        "over_v_h_names": [r["name"] for r in split(rows)[0] if not r["human_respects_v_h"]],
-    }
-
-
 def cell_report(
     rows: Sequence[dict[str, Any]], skipped: Sequence[tuple[str, str, str]], kinds: Sequence[str]
 ) -> dict[str, Any]:
-    """Counts per kind and over all (``"all"``), with the skipped candidates."""
-    per = {k: _counts([r for r in rows if r["kind"] == k]) for k in kinds}
-    for k in kinds:
-        per[k]["skipped"] = sum(kind == k for kind, _, _ in skipped)
-    rep: dict[str, Any] = {"kinds": per, "all": {**_counts(rows), "skipped": len(skipped)}}
-    rep["skipped"] = [{"kind": k, "name": n, "reason": why} for k, n, why in skipped]
-    return rep
+    """The sweep's tally (``safety_sim.sweep.report``, runs by name) per kind and over all
+    (``"all"``), each with its number of skipped candidates; the skipped candidates."""
+
+    def tally(kind: str | None) -> dict[str, Any]:
+        counts = report([r for r in rows if kind in (None, r["kind"])], "name")
+        return {**counts, "skipped": sum(kind in (None, k) for k, _, _ in skipped)}
+
+    listed = [{"kind": k, "name": n, "reason": why} for k, n, why in skipped]
+    return {"kinds": {k: tally(k) for k in kinds}, "all": tally(None), "skipped": listed}
 
 
 def failed(rep: dict[str, Any]) -> bool:
@@ -462,23 +440,10 @@ def failed(rep: dict[str, Any]) -> bool:
 
 
 def format_cell(cell: str, radius_m: float, rep: dict[str, Any]) -> str:
-    """One cell's table: a line per kind and the total, then the unsafe runs by name."""
-    counts = list(COUNTS)[:-2]
-    head = ("kind", *counts, "skipped", "max |qd| at entry", "min sep [m]")
+    """One cell's table (``safety_sim.sweep.format_counts``): a line per kind and the total,
+    then the unsafe runs by name; the verdict."""
     lines = [f"cell {cell}: workspace circle r = {radius_m:.3f} m"]
-    table = []
-    for kind, c in [*rep["kinds"].items(), ("all", rep["all"])]:
-        figures = num(c["max_entry_speed_rad_s"], "-"), num(c["min_separation_m"], "-")
-        table.append((kind, *(str(c[k]) for k in counts), str(c["skipped"]), *figures))
-    widths = [max(len(r[i]) for r in [head, *table]) for i in range(len(head))]
-    for r in [head, *table]:
-        lines.append("  " + "  ".join(f"{c:>{w}}" for c, w in zip(r, widths, strict=True)))
-    for key, what in (("unsafe_names", "unsafe"), ("crashed_names", "crashed"),
-                      ("over_v_h_names", "over v_h")):  # fmt: skip
-        names = [n.removeprefix(f"{cell}-") for n in rep["all"][key]]
-        if names:
-            text = f"{what} ({len(names)}): {', '.join(names)}"
-            lines += textwrap.wrap(text, 98, initial_indent="  ", subsequent_indent="    ")
+    lines += format_counts({**rep["kinds"], "all": rep["all"]}, "kind", f"{cell}-")
     lines.append(f"  verdict: {'FAIL' if failed(rep) else 'PASS'}")
     return "\n".join(lines)
 
@@ -492,25 +457,23 @@ def run_acceptance(
 ) -> dict[str, Any]:
     """Generate every cell's approaches, run them all in ``jobs`` processes, judge them.
 
-    ``overrides``' sensing and mode apply to the cells before generation, its duration to every
-    variant after. Writes ``out_dir/acceptance.json`` (settings, per-cell reports, every run's
-    row) and returns that document; ``doc["failed"]`` is the verdict (see :func:`failed`).
+    ``overrides`` apply to the cells before generation and to every variant after (a duration
+    replaces the generated one). Writes ``out_dir/acceptance.json`` (settings, per-cell reports,
+    every run's row) and returns that document; ``doc["failed"]`` is the verdict (see
+    :func:`failed`).
     """
     wall0 = time.perf_counter()
-    keep = dataclasses.replace(overrides, duration_s=None)
-    sets = [generate_approaches(keep.apply(cell), settings) for cell in cells]
-    tasks = [a for gen in sets for a in gen.approaches]
-    if overrides.duration_s is not None:
-        for i, a in enumerate(tasks):
-            sc = dataclasses.replace(a.scenario, duration_s=overrides.duration_s)
-            tasks[i] = dataclasses.replace(a, scenario=sc)
+    sets = [generate_approaches(overrides.apply(cell), settings) for cell in cells]
+    tasks = [dataclasses.replace(a, scenario=overrides.apply(a.scenario))
+             for gen in sets for a in gen.approaches]  # fmt: skip
     skipped = sum(len(g.skipped) for g in sets)
     sys.stderr.write(f"acceptance: {len(cells)} cells, {len(tasks)} runs ({skipped} skipped), "
                      f"{jobs} jobs, {overrides.describe()}, output {out_dir}\n")  # fmt: skip
 
     def detail(row: dict[str, Any]) -> str:
         entry = "" if row["workspace_entry"] else " (no entry)"
-        return f"{entry}, max |qd| at entry {num(row[FIGURES[2]], '-')} rad/s"
+        speed = fmt(row["robot_max_joint_speed_at_workspace_entry_rad_s"])
+        return f"{entry}, max |qd| at entry {speed} rad/s"
 
     rows = run_rows(run_approach, approach_row, tasks, jobs, "local", lambda a: a.name, detail)
     reports = {}
@@ -523,8 +486,7 @@ def run_acceptance(
             "approaches": asdict(settings),
             "overrides": asdict(overrides),
             "jobs": jobs,
-            "unsafe": "workspace_entry and not stopped_before_workspace_entry, or "
-            "contact_while_moving",
+            "unsafe": UNSAFE,
             "wall_time_s": round(time.perf_counter() - wall0, 3),
         },
         "cells": reports,

@@ -61,12 +61,9 @@ COLUMNS = (
 
 def parse_modes(text: str) -> tuple[str, ...]:
     """``"braking_qp,zones"`` -> ``("braking_qp", "zones")``; raises ScenarioError if bad."""
-    modes = tuple(m.strip() for m in text.split(",") if m.strip())
-    bad = [m for m in modes if m not in CONTROLLER_MODES]
-    if bad or not modes:
-        raise ScenarioError(
-            f"--modes {text!r}: allowed a comma-separated list of {', '.join(CONTROLLER_MODES)}"
-        )
+    from safety_sim.sweep import parse_choices
+
+    modes = parse_choices(text, "--modes", CONTROLLER_MODES)
     if len(set(modes)) != len(modes):
         raise ScenarioError(f"--modes {text!r}: a mode is listed twice")
     return modes

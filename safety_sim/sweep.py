@@ -14,6 +14,7 @@ from __future__ import annotations
 import csv
 import json
 import sys
+import textwrap
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -22,6 +23,8 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from safety_sim.check import columns, fmt
+from safety_sim.errors import ScenarioError
 from safety_sim.metrics import STOPPED_RAD_S
 from safety_sim.overrides import Overrides
 from safety_sim.parallel import TaskFailure, progress_lines, run_tasks
@@ -54,6 +57,20 @@ CONDITIONAL = {
     "first_workspace_entry_s": "workspace_entry",
 }
 CSV_FIELDS = ("index", "unsafe", "unsafe_at_entry", "unsafe_at_contact", *FLAGS, *FIGURES)
+UNSAFE = "workspace_entry and not stopped_before_workspace_entry, or contact_while_moving"
+# The counts of :func:`report` a table shows (sweep and acceptance), in its order.
+COUNTS = ("runs", "crashed", "over_v_h", "over_v_h_unsafe", "judged", "entries", "contacts",
+          "unsafe", "unsafe_at_entry", "unsafe_at_contact")  # fmt: skip
+
+
+def parse_choices(text: str, option: str, allowed: Sequence[str]) -> tuple[str, ...]:
+    """``"a, b"`` -> ``("a", "b")`` (in order, repeats kept) when each is one of ``allowed``;
+    raises ScenarioError naming ``option`` otherwise."""
+    items = tuple(c.strip() for c in text.split(",") if c.strip())
+    if not items or not set(items) <= set(allowed):
+        raise ScenarioError(f"{option} {text!r}: allowed a comma-separated list of "
+                            f"{', '.join(allowed)}")  # fmt: skip
+    return items
 
 
 @dataclass(frozen=True)
@@ -156,73 +173,70 @@ def meaningful(rows: Sequence[dict[str, Any]], key: str) -> list[dict[str, Any]]
 
 
 def _stats(values: Sequence[float]) -> dict[str, Any]:
-    if not values:
-        return {"n": 0, "min": None, "median": None, "max": None}
-    a = np.asarray(values, dtype=float)
-    return {
-        "n": len(values),
-        "min": float(a.min()),
-        "median": float(np.median(a)),
-        "max": float(a.max()),
-    }
+    keys, a = ("min", "median", "max"), np.asarray(values, dtype=float)
+    if not a.size:
+        return {"n": 0, **dict.fromkeys(keys)}
+    return {"n": a.size, **dict(zip(keys, map(float, np.quantile(a, [0, 0.5, 1])), strict=True))}
 
 
 def report(rows: Sequence[dict[str, Any]], ident: str = "index") -> dict[str, Any]:
     """Counts of outcomes and min/median/max of each figure over the judged runs (see
-    :func:`split`); the unsafe and the crashed runs by their ``ident`` (in row order).
+    :func:`split`); the unsafe, the crashed and the over-v_h runs by their ``ident`` (in row
+    order). The tally of sweep.json and of each kind of a cell in acceptance.json.
 
     Conditional figures (speed at entry / at contact, entry time) are taken over the judged runs
     where the event happened (:func:`meaningful`).
     """
     done, judged = split(rows)
+    over = [r for r in done if not r["human_respects_v_h"]]
 
     def n(key: str, among: Sequence[dict[str, Any]] = judged) -> int:
         return sum(bool(r[key]) for r in among)
 
     return {
-        "variants": len(rows),
+        "runs": len(rows),
         "completed": len(done),
         "crashed": len(rows) - len(done),
-        "over_v_h": len(done) - len(judged),
-        "over_v_h_unsafe": n("unsafe", [r for r in done if not r["human_respects_v_h"]]),
+        "over_v_h": len(over),
+        "over_v_h_unsafe": n("unsafe", over),
         "judged": len(judged),
         "unsafe": n("unsafe"),
-        "unsafe_at_workspace_entry": n("unsafe_at_entry"),
+        "unsafe_at_entry": n("unsafe_at_entry"),
         "unsafe_at_contact": n("unsafe_at_contact"),
-        "workspace_entries": n("workspace_entry"),
+        "entries": n("workspace_entry"),
         "contacts": n("contact"),
-        "unsafe_indices": [r[ident] for r in judged if r["unsafe"]],
-        "crashed_indices": [r[ident] for r in rows if r not in done],
+        "unsafe_ids": [r[ident] for r in judged if r["unsafe"]],
+        "crashed_ids": [r[ident] for r in rows if r not in done],
+        "over_v_h_ids": [r[ident] for r in over],
         "distributions": {k: _stats([r[k] for r in meaningful(judged, k)]) for k in FIGURES},
     }
 
 
-def num(value: Any, none: str = "n/a") -> str:
-    """A figure in a message: 4 significant digits, ``none`` for None."""
-    return none if value is None else f"{value:.4g}"
+def format_counts(reps: dict[str, dict[str, Any]], first: str, prefix: str = "") -> list[str]:
+    """A table of :func:`report` answers, a line per ``reps`` item (``first``: the label column's
+    head): its ``COUNTS`` (and ``skipped`` if all have one), max robot speed at entry and min
+    separation; then the last one's unsafe, crashed and over-v_h runs (ids without ``prefix``)."""
+    keys = (*COUNTS, *(["skipped"] if all("skipped" in r for r in reps.values()) else []))
+    head = (first, *keys, "max |qd| at entry", "min sep [m]")
+    table = [
+        (label, *(fmt(r[k]) for k in keys), fmt(r["distributions"][FIGURES[2]]["max"]),
+         fmt(r["distributions"][FIGURES[0]]["min"]))
+        for label, r in reps.items()
+    ]  # fmt: skip
+    lines = columns([head, *table], "  ")
+    for what in ("unsafe", "crashed", "over_v_h"):
+        if ids := [str(i).removeprefix(prefix) for i in list(reps.values())[-1][f"{what}_ids"]]:
+            text = f"{what} ({len(ids)}): {', '.join(ids)}"
+            lines += textwrap.wrap(text, 98, initial_indent="  ", subsequent_indent="    ")
+    return lines
 
 
 def format_report(rep: dict[str, Any]) -> str:
-    """The counts and a figure table (min / median / max over n runs)."""
-    lines = [
-        f"  variants {rep['variants']}: completed {rep['completed']}, crashed {rep['crashed']}, "
-        f"human over v_h {rep['over_v_h']} (excluded; {rep['over_v_h_unsafe']} of them unsafe)",
-        f"  unsafe {rep['unsafe']}/{rep['judged']}: moving at workspace entry "
-        f"{rep['unsafe_at_workspace_entry']}, moving at contact {rep['unsafe_at_contact']} "
-        f"(entries {rep['workspace_entries']}, contacts {rep['contacts']})",
-    ]
-    if rep["unsafe_indices"]:
-        lines.append(f"  unsafe variants: {rep['unsafe_indices']}")
-    if rep["crashed_indices"]:
-        lines.append(f"  crashed variants: {rep['crashed_indices']}")
-    width = max(len(k) for k in FIGURES)
-    lines.append(f"  {'figure':<{width}}  {'n':>3}  {'min':>9}  {'median':>9}  {'max':>9}")
+    """The counts (:func:`format_counts`) and a figure table (min / median / max over n runs)."""
+    figures = [("figure", "n", "min", "median", "max")]
     for k, st in rep["distributions"].items():
-        lines.append(
-            f"  {k:<{width}}  {st['n']:>3}  {num(st['min']):>9}  {num(st['median']):>9}  "
-            f"{num(st['max']):>9}"
-        )
-    return "\n".join(lines)
+        figures.append((k, *(fmt(st[s]) for s in ("n", "min", "median", "max"))))
+    return "\n".join([*format_counts({"sweep": rep}, ""), *columns(figures, "  ")])
 
 
 def write_csv(rows: Sequence[dict[str, Any]], path: Path) -> None:
@@ -262,8 +276,7 @@ def plot_histograms(rows: Sequence[dict[str, Any]], title: str, path: Path) -> N
             bins = np.linspace(lo, hi if hi > lo else lo + 1e-3, 21)
             ax.hist([safe, unsafe], bins=bins, stacked=True, color=["C0", "C3"])
         ax.yaxis.set_major_locator(MaxNLocator(integer=True))
-        ax.set_xlabel(label)
-        ax.set_ylabel("runs")
+        ax.set(xlabel=label, ylabel="runs")
         ax.set_title(f"{label.split(' [')[0]} (n={len(use)}, unsafe {len(unsafe)})", fontsize=9)
     fig.suptitle(title)
     fig.tight_layout()
@@ -294,7 +307,7 @@ def run_sweep(
 
     def detail(row: dict[str, Any]) -> str:
         over = "" if row["human_respects_v_h"] else " (human over v_h)"
-        return f"{over}, min sep {num(row['min_separation_m'])} m"
+        return f"{over}, min sep {fmt(row['min_separation_m'])} m"
 
     rows = run_rows(
         run_variant, record, tasks, jobs, backend, lambda t: f"variant {t.index}", detail
@@ -311,7 +324,7 @@ def run_sweep(
         "overrides": asdict(overrides),
         "ranges": asdict(ranges),
         "v_h_m_s": scenario.controller.v_h_m_s,
-        "unsafe": "stopped_before_workspace_entry false or contact_while_moving true",
+        "unsafe": UNSAFE,
         "wall_time_s": round(time.perf_counter() - wall0, 3),
     }
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -121,30 +121,15 @@ def random_human(
     )
 
 
-def phase_windows(spec: HumanSpec) -> list[tuple[float, float]]:
-    """Start and end time [s] of each phase (a walk lasts distance / speed)."""
-    windows, t, xy = [], 0.0, np.asarray(spec.start_xy_m, dtype=float)
-    for p in spec.phases:
-        if p.kind == "walk":
-            assert p.to_m is not None
-            to = np.asarray(p.to_m, dtype=float)
-            duration = float(np.linalg.norm(to - xy)) / p.speed_m_s
-            xy = to
-        else:
-            duration = p.duration_s
-        windows.append((t, t + duration))
-        t += duration
-    return windows
-
-
 def phase_peak_speeds(spec: HumanSpec, dt_s: float = SAMPLE_DT_S) -> list[float]:
-    """Predicted peak speed [m/s] of any capsule end point during each phase."""
-    windows = phase_windows(spec)
-    if not windows:
+    """Predicted peak speed [m/s] of any capsule end point during each phase (its start and end
+    as ``HumanMotion`` times the script)."""
+    ends = HumanMotion(spec.script())._timeline.ends_s
+    if not len(ends):
         return []
-    mid, speed = _point_speeds(spec, windows[-1][1], dt_s)
+    mid, speed = _point_speeds(spec, float(ends[-1]), dt_s)
     peaks = []
-    for t0, t1 in windows:
+    for t0, t1 in zip([0.0, *ends[:-1]], ends, strict=True):
         inside = (mid >= t0) & (mid < t1)
         peaks.append(float(np.max(speed[inside])) if np.any(inside) else 0.0)
     return peaks

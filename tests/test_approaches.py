@@ -259,4 +259,4 @@ def test_every_cell_stops_for_every_approach(tmp_path):
     for name, rep in doc["cells"].items():
         a = rep["all"]
         assert a["runs"] > 0 and a["crashed"] == a["over_v_h"] == 0, name
-        assert a["unsafe"] == 0, (name, a["unsafe_names"])
+        assert a["unsafe"] == 0, (name, a["unsafe_ids"])

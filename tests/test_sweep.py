@@ -146,10 +146,10 @@ def test_report_counts_unsafe_among_runs_within_v_h():
         _row(3, error="RuntimeError: x", unsafe=None, human_respects_v_h=None),
     ]
     rep = report(rows)
-    assert (rep["variants"], rep["completed"], rep["crashed"]) == (4, 3, 1)
+    assert (rep["runs"], rep["completed"], rep["crashed"]) == (4, 3, 1)
     assert (rep["over_v_h"], rep["over_v_h_unsafe"], rep["judged"]) == (1, 1, 2)
-    assert (rep["unsafe"], rep["unsafe_at_workspace_entry"], rep["unsafe_at_contact"]) == (1, 1, 0)
-    assert rep["unsafe_indices"] == [1] and rep["crashed_indices"] == [3]
+    assert (rep["unsafe"], rep["unsafe_at_entry"], rep["unsafe_at_contact"]) == (1, 1, 0)
+    assert rep["unsafe_ids"] == [1] and rep["crashed_ids"] == [3] and rep["over_v_h_ids"] == [2]
     assert rep["distributions"]["min_separation_m"]["n"] == 2
 
 
