@@ -2,27 +2,15 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import mujoco
 import numpy as np
 from mink.lie import SO3
 from numpy.typing import NDArray
 
+# The gains are parameters, not what the oracle checks: the package's one table of them.
+from safety_sim.control.controller import TaskGains
+
 FloatArray = NDArray[np.float64]
-
-
-def _vec(values: tuple[float, ...]) -> FloatArray:
-    return np.array(values, dtype=np.float64)
-
-
-@dataclass(frozen=True)
-class TaskGains:
-    """Gains of Eq. (11)."""
-
-    kp_per_s: FloatArray = field(default_factory=lambda: _vec((20, 20, 20, 40, 40, 40)))
-    kp_reg_per_s: FloatArray = field(default_factory=lambda: _vec((5,) * 7))
-    w_reg: float = 1e-7
 
 
 def pose_error(
