@@ -12,7 +12,7 @@ from functools import cached_property
 from typing import Any
 
 import numpy as np
-from numba import carray, cfunc, vectorize
+from numba import carray, cfunc, njit, vectorize
 from numpy.typing import NDArray
 
 from safety_sim.plugins import BRAKING_MODELS, C_SIGNATURE, StepFunction, compiled_step_function
@@ -111,8 +111,10 @@ def stopping_time(qd_rad_s: FloatArray, limits: JointLimits) -> float:
     return float(np.max(joint_stopping_times(qd_rad_s, limits)))
 
 
+@njit(cache=True)
 def available_stop_time(t_col_s: float, dt_s: float, t_acq_s: float) -> float:
-    """Eq. (4): time that can be allocated to braking, t'_stop = max(0, t_col − Δt − t_acq) [s]."""
+    """Eq. (4): time that can be allocated to braking, t'_stop = max(0, t_col − Δt − t_acq) [s]
+    (the frame timing rules pass their own age for t_acq, :mod:`safety_sim.timing`)."""
     return max(0.0, t_col_s - dt_s - t_acq_s)
 
 

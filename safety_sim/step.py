@@ -39,7 +39,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from safety_sim import mjc
-from safety_sim.braking import BR_Q, BR_QD
+from safety_sim.braking import BR_Q, BR_QD, available_stop_time
 from safety_sim.control import kernels as kn
 from safety_sim.control.controller import N_REF_OUT, REF_NOMINAL, control_step
 from safety_sim.ground_truth import (
@@ -294,7 +294,7 @@ def run_steps(  # type: ignore[no-untyped-def]
             qd[j] = qvel[dof[j]]
             bio[BR_Q * n + j], bio[BR_QD * n + j] = q[j], qd[j]
         # the envelope that holds whatever the rule: t'_stop at the frame's true age (a column)
-        t_true = max(t_col - mon[M_DT] - max(age, mon[M_TACQ]), 0.0) if have else 0.0
+        t_true = available_stop_time(t_col, mon[M_DT], max(age, mon[M_TACQ])) if have else 0.0
         for j in range(n):
             bio[j] = t_true
         status = brake[0](brake[1].ctypes, brake[2].ctypes, bio.ctypes, bio[3 * n :].ctypes)

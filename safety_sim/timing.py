@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from safety_sim.braking import available_stop_time
 from safety_sim.scenario import TIMING_RULES
 
 # Parameters: v_h [m/s], Δt [s], t_acq [s], frame period [s], stale timeout [s], rule (index).
@@ -89,4 +90,4 @@ def frame_state(mon, readings, n_readings, state, t):  # type: ignore[no-untyped
         sub = max(age, mon[M_TACQ] + mon[M_PERIOD])
     else:
         sub = max(age, mon[M_TACQ])
-    return True, d_s, t_col, max(t_col - mon[M_DT] - sub, 0.0), age, stale
+    return True, d_s, t_col, available_stop_time(t_col, mon[M_DT], sub), age, stale
