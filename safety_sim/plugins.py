@@ -20,8 +20,9 @@ policy, the braking model and the reference through one C signature::
 ``out`` are laid out per kind (see the kind's module: ``policies.base``, ``braking``,
 ``trajectory``). A non-zero return stops the run with an error. Such a function is a
 :class:`StepFunction`: either compiled (``numba.cfunc`` with :data:`C_SIGNATURE`, called at
-full speed, ~2 ns) or plain Python (:func:`python_step_function`, called through a ctypes
-callback, ~5 µs). The step is the same either way; the summary's ``plugins`` says which ran.
+full speed) or plain Python (:func:`python_step_function`, called through a ctypes callback;
+their costs are in docs/performance.md). The step is the same either way; the summary's
+``plugins`` says which ran.
 """
 
 from __future__ import annotations

@@ -24,9 +24,7 @@ Plug-ins are C function pointers (:mod:`safety_sim.plugins`): compiled ones run 
 plain-Python ones through a ctypes callback, in the same kernel. Captures stay in Python at the
 frame rate: :meth:`Step.run` stops after a frame step's physics and ground truth (part A), the
 runner captures and pushes the reading, and the next call resumes with that step's control
-(part B). A capture on a snapshot beside the step (on a second thread, the kernel releasing
-the GIL) was tried and lost: 0.95× with camera + scanner + recording, the capture's Python and
-the worker's contending for the GIL (docs/performance.md).
+(part B). (Why not on a second thread beside the step: docs/performance.md.)
 """
 
 from __future__ import annotations

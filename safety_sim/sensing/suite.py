@@ -204,7 +204,7 @@ class SensorSuite:
         xyz = np.concatenate([p[0] for p in pts])
         owner = np.concatenate([p[1] for p in pts])
         xy = np.ascontiguousarray(xyz[:, :2])
-        several = bool((owner != owner[0]).any())  # (np.unique's sort cost 0.15 ms a frame)
+        several = bool((owner != owner[0]).any())  # linear: no sort of the pixels' owners
         groups = split_by_owner(xy, owner) if several else [xy]
         d, ellipse, nearest = grouped_separation(groups, self.circle)
         return d, ellipse, nearest, xyz
