@@ -9,7 +9,8 @@ and measured joint velocities; each figure is exact or errs on the unsafe side.
   pair's distance is then ``mj_geomDistance`` − margin: at most the distance to either mesh, at
   least the distance to their union − margin. Distances to the visual meshes themselves would
   cost up to ~300 µs a pair (44k vertices, no hull); the margins cost nothing per step.
-- ``ContactMonitor.min_distance_m``: the exact minimum over every step, not only sampled ones.
+- ``capped_distance_kernel``'s ``state[C_MIN]``: the exact minimum over every step, not only
+  sampled ones.
 - The human's speed bounds its capsules' fastest surface point between two poses: per capsule,
   the faster end point's displacement + radius × ‖R₁ − R₀‖₂ (= 2 sin(θ/2) for a turn by θ),
   exact for a capsule spinning about its axis or swinging about an end point.
@@ -45,14 +46,10 @@ class Capsules(NamedTuple):
     a_m: FloatArray
     b_m: FloatArray
     radius_m: FloatArray
-    # [a; b] (2k, 3) when a_m and b_m are its halves (human_capsules): saves a concatenate
-    ends_m: FloatArray | None = None
 
     @property
     def endpoints_m(self) -> FloatArray:
         """[a; b] [m], shape (2k, 3), a new array."""
-        if self.ends_m is not None:
-            return self.ends_m.copy()
         return np.concatenate([self.a_m, self.b_m])
 
 
@@ -60,7 +57,7 @@ def human_capsules(model: mujoco.MjModel, data: mujoco.MjData, geoms: NDArray[np
     """The human's capsules from ``MjData`` (after kinematics). Capsule axes are local z."""
     ends, radius = _capsules_kernel(data.geom_xpos, data.geom_xmat, model.geom_size, geoms)
     k = len(radius)
-    return Capsules(ends[:k], ends[k:], radius, ends)
+    return Capsules(ends[:k], ends[k:], radius)
 
 
 @njit(cache=True)
@@ -288,9 +285,8 @@ class ContactMonitor:
     ``distmax`` when the distance is below it, so the order does not change the floats either
     (the tests check both against every pair in index order).
 
-    ``min_distance_m``: the exact minimum over every :meth:`capped_distance` call (one a step, one
-    monitor a run), at most ``FAR_M``; :meth:`distance` reports it too, so a caller sampling the
-    distance every few steps gets the minimum of the steps in between as well.
+    The step's :func:`capped_distance_kernel` keeps the exact minimum over every call (one a
+    step) in its state's ``C_MIN`` slot, at most ``FAR_M``.
     """
 
     # Skip a pair only when its bound exceeds the best distance by this much [m]: covers
@@ -302,7 +298,6 @@ class ContactMonitor:
         model: mujoco.MjModel,
         human_geoms: NDArray[np.int_],
         robot_geoms: NDArray[np.int_],
-        near_m: float = 0.05,
         visual: bool = True,
     ) -> None:
         self.model = model
@@ -312,13 +307,12 @@ class ContactMonitor:
             robot_geoms = np.concatenate([np.asarray(robot_geoms), extra]).astype(int)
             margin = np.concatenate([margin, np.zeros(len(extra))])  # extras: as they are
         self.margin_m, self.human_geoms, self.robot_geoms = margin, human_geoms, robot_geoms
-        self.near_m = near_m
-        self._rh = model.geom_rbound[human_geoms][:, None]
-        self._rr = (model.geom_rbound[robot_geoms] + margin)[None, :]
-        self._rhr = self._rh + self._rr
+        rh = model.geom_rbound[human_geoms][:, None]
+        rr = (model.geom_rbound[robot_geoms] + margin)[None, :]
+        self._rhr = rh + rr
         self._hg = np.ascontiguousarray(human_geoms, dtype=np.int64)
         self._rg = np.ascontiguousarray(robot_geoms, dtype=np.int64)
-        # geom ids and margins of the pairs in lower_bounds' flattened (h, r) order (Python's)
+        # geom ids and margins of the pairs in the sphere bounds' flattened (h, r) order
         self._pair_h = [int(h) for h in human_geoms for _ in robot_geoms]
         self._pair_r = [int(r) for _ in human_geoms for r in robot_geoms]
         self._pair_e = [float(e) for _ in human_geoms for e in margin]
@@ -326,13 +320,9 @@ class ContactMonitor:
         # capsule's own; a point of radius rbound for any other type), per robot geom rbound.
         capsule = model.geom_type[human_geoms] == mujoco.mjtGeom.mjGEOM_CAPSULE
         half = np.where(capsule, model.geom_size[human_geoms, 1], 0.0)
-        radius = np.where(capsule, model.geom_size[human_geoms, 0], self._rh[:, 0])
+        radius = np.where(capsule, model.geom_size[human_geoms, 0], rh[:, 0])
         self._hseg = np.stack([half, radius], axis=1)
-        self._rrad, self._fromto = np.ascontiguousarray(self._rr[0]), np.zeros(6)
-
-    def lower_bounds(self, data: mujoco.MjData) -> FloatArray:
-        """Sphere lower bounds of every pair's distance [m], shape (h, r)."""
-        return _sphere_bounds_kernel(data.geom_xpos, self._hg, self._rg, self._rhr)[0]
+        self._rrad, self._fromto = np.ascontiguousarray(rr[0]), np.zeros(6)
 
     def arrays(self) -> tuple:
         """What the step's kernels (:func:`capped_distance_kernel`) read of this monitor."""
@@ -347,16 +337,6 @@ class ContactMonitor:
             exact_kernel(self.model._address, data._address, data.geom_xpos, data.geom_xmat,
                          self.arrays(), lb, cap_m)
         )  # fmt: skip
-
-    def segment_bounds(self, data: mujoco.MjData) -> FloatArray:
-        """Lower bounds of every pair's distance [m], shape (h, r), at least the sphere bounds:
-        |c_r − segment_h| − radius_h − rbound_r − margin_r."""
-        everyone = np.full((len(self._hg), len(self._rg)), -np.inf)
-        idx, bound = _candidates_kernel(data.geom_xpos, data.geom_xmat, self._hg, self._rg,
-                                        self._hseg, self._rrad, everyone, np.inf)  # fmt: skip
-        out = np.empty(everyone.size)
-        out[idx] = bound
-        return out.reshape(everyone.shape)
 
 
 # Slots of the contact state (owned by the step): calls left to skip while provably farther

@@ -32,7 +32,6 @@ __all__ = ["ARMS", "PHASE_KINDS", "HumanScript", "Phase"]  # the script (configu
 
 FloatArray = NDArray[np.float64]
 
-SHOULDER_OFFSET_M = {"left": np.array([0.0, 0.21, 1.42]), "right": np.array([0.0, -0.21, 1.42])}
 UPPER_ARM_LENGTH_M = 0.30
 
 
@@ -61,7 +60,7 @@ _BODY_NAMES = (
     "human_upper_arm_r",
     "human_lower_arm_r",
 )
-_SHOULDER_OFFSETS_M = np.array([SHOULDER_OFFSET_M[arm] for arm in ARMS])  # (2, 3), as ARMS
+_SHOULDER_OFFSETS_M = np.array([[0.0, 0.21, 1.42], [0.0, -0.21, 1.42]])  # (2, 3), as ARMS
 
 # The timeline table: one row per phase, then one for after the script (a pause). Per row: its
 # start [s] and duration [s], the start state (x, y [m], heading [rad], reach per arm), what the
@@ -262,6 +261,11 @@ class HumanMotion:
         self._fill(table[n], t, 0.0, x, y, heading, reach, targets)
         self.duration_s = t
         self._timeline = _Timeline(ends, table, kinds, arms)
+
+    @property
+    def ends_s(self) -> FloatArray:
+        """The end of each phase [s], shape (k,)."""
+        return self._timeline.ends_s
 
     @staticmethod
     def _fill(

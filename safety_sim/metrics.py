@@ -43,7 +43,7 @@ def safety_metrics(cols: dict[str, FloatArray], v_h_m_s: float) -> dict[str, Any
         "human_max_speed_m_s": human_max,
         "human_respects_v_h": bool(human_max <= v_h_m_s + 1e-6),
         "assumption_violated": bool(human_max > v_h_m_s + 1e-6),
-        "min_footprint_distance_m": float(np.min(cols["d_footprint_m"])) if speed.size else None,
+        "min_footprint_distance_m": _min_or_none(cols["d_footprint_m"]),
     }
 
 

@@ -7,7 +7,7 @@ are vectorised and the recorder can send whole batches with ``rr.send_columns``.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import IntEnum
 from typing import Any, Protocol
 
@@ -69,10 +69,7 @@ class StepLog:
     """Columns for ``capacity`` steps; ``n`` rows are filled, a chunk of the step's rows at a
     time (:meth:`extend`); the derived columns are filled when a view asks for them."""
 
-    def __init__(
-        self, capacity: int, derive: Callable[[dict[str, FloatArray]], None] | None = None
-    ) -> None:
-        self.capacity = capacity
+    def __init__(self, capacity: int, derive: Callable[[dict[str, FloatArray]], None]) -> None:
         self.derive = derive  # fills derived columns of a freshly written batch, in place
         self.n = 0
         self.columns: dict[str, FloatArray] = {
@@ -82,7 +79,7 @@ class StepLog:
         self._derived = 0  # rows whose derived columns are filled
 
     def _materialise(self) -> None:
-        if self.derive is not None and self._derived < self.n:
+        if self._derived < self.n:
             lo, hi = self._derived, self.n
             self.derive({k: v[lo:hi] for k, v in self.columns.items()})
         self._derived = self.n
@@ -124,7 +121,6 @@ class FrameRecord:
     nearest_xy_m: FloatArray | None = None  # (2,)
     occupied_xy_m: FloatArray | None = None  # (M, 2) possibly occupied accessible cell centres
     scan_points_m: FloatArray | None = None  # (S, 3) laser scanner hits
-    extra: dict[str, Any] = field(default_factory=dict)
     # Instead of depth_m: the camera frame itself, whose full-size depth image [m] (H, W) is
     # assembled only when read (a recorder keeps one frame in ten; ~0.1 ms each otherwise).
     depth_frame: Any = None

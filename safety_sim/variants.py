@@ -124,7 +124,7 @@ def random_human(
 def phase_peak_speeds(spec: HumanSpec, dt_s: float = SAMPLE_DT_S) -> list[float]:
     """Predicted peak speed [m/s] of any capsule end point during each phase (its start and end
     as ``HumanMotion`` times the script)."""
-    ends = HumanMotion(spec.script())._timeline.ends_s
+    ends = HumanMotion(spec.script()).ends_s
     if not len(ends):
         return []
     mid, speed = _point_speeds(spec, float(ends[-1]), dt_s)

@@ -54,10 +54,9 @@ def fit_workspace_circle(
     robot_geoms: NDArray[np.int_],
     configurations: Iterable[FloatArray],
     margin_m: float,
-    base_xy_m: FloatArray | None = None,
 ) -> WorkspaceCircle:
     """Circle around the base axis enclosing the swept collision geometry, plus ``margin_m``."""
-    center = np.zeros(2) if base_xy_m is None else np.asarray(base_xy_m, dtype=float)
+    center = np.zeros(2)  # the base axis: the robot's base is at the origin
     data = mujoco.MjData(model)
     radius = 0.0
     for q in configurations:

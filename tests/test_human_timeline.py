@@ -114,7 +114,7 @@ def _loop_times(n_steps: int) -> np.ndarray:
 
 
 def _ends(motion: HumanMotion) -> list[float]:
-    return motion._timeline.ends_s.tolist()
+    return motion.ends_s.tolist()
 
 
 def _assert_matches_oracle(motion: HumanMotion, t_s, script: HumanScript | None = None) -> None:

@@ -21,6 +21,8 @@ from safety_sim.ground_truth import (
     Capsules,
     ContactMonitor,
     HumanGroundTruth,
+    _candidates_kernel,
+    _sphere_bounds_kernel,
     capped_distance_kernel,
     footprint_distance,
     human_capsules,
@@ -39,6 +41,23 @@ from tests.oracles.ground_truth_oracle import (
 
 TOL = 1e-12  # [m] a few ulps of the numpy formulation's arithmetic
 DIST_TOL_M = 1e-9  # mj_geomDistance's result in another visiting order
+
+
+def _lower_bounds(mon, data):
+    """The monitor's sphere lower bounds of every pair's distance [m], shape (h, r)."""
+    return _sphere_bounds_kernel(data.geom_xpos, mon._hg, mon._rg, mon._rhr)[0]
+
+
+def _segment_bounds(mon, data):
+    """The monitor's segment lower bounds of every pair's distance [m], shape (h, r), at least
+    the sphere bounds: |c_r − segment_h| − radius_h − rbound_r − margin_r."""
+    everyone = np.full((len(mon._hg), len(mon._rg)), -np.inf)
+    idx, bound = _candidates_kernel(
+        data.geom_xpos, data.geom_xmat, mon._hg, mon._rg, mon._hseg, mon._rrad, everyone, np.inf
+    )
+    out = np.empty(everyone.size)
+    out[idx] = bound
+    return out.reshape(everyone.shape)
 
 
 def _random_data(rng, ngeom):
@@ -118,7 +137,7 @@ def test_contact_distance_agrees_with_every_pair_in_index_order(scene):
     for _ in range(80):
         _random_state(m, d, rng)
         np.testing.assert_allclose(
-            mon.lower_bounds(d), lower_bounds_reference(mon, d), rtol=0, atol=TOL
+            _lower_bounds(mon, d), lower_bounds_reference(mon, d), rtol=0, atol=TOL
         )
         every = distance_reference(mon, d)
         for cap in (FAR_M, 0.5, 0.05, 0.01):
@@ -135,7 +154,7 @@ def test_segment_bounds_are_lower_bounds_tighter_than_spheres(scene):
     gain = 0.0
     for _ in range(60):
         _random_state(m, d, rng)
-        seg, sphere = mon.segment_bounds(d), mon.lower_bounds(d)
+        seg, sphere = _segment_bounds(mon, d), _lower_bounds(mon, d)
         assert np.all(seg >= sphere - 1e-12)
         true = np.array(
             [
