@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses as dc
+import inspect
 import json
 import os
 import platform
@@ -68,45 +69,40 @@ def _kinect_and_scanner(s: Scenario) -> Scenario:
     return dc.replace(s, sensing=dc.replace(s.sensing, sensors=keep))
 
 
-def run_current(setting: str, duration_s: float) -> dict[str, Any]:
-    """One recorded run of ``setting`` with this code; the recorder set up as ``run`` does."""
+def recorded_run(scenario: str, sensors: str, mode: str, duration_s: float) -> dict[str, Any]:
+    """One recorded run, set up as ``run`` records, by whichever ``safety_sim`` is imported: this
+    code's (:func:`run_current`), or a baseline's (this source run in a subprocess, ``_CHILD``)."""
+    import safety_sim
     from safety_sim.cli import RECORD_DEPTH_EVERY, RECORD_HUMAN_STRIDE
     from safety_sim.recording import RerunRecorder
+    from safety_sim.runner import run_scenario
+    from safety_sim.scenario import load_scenario
 
-    sensors, mode = LOOPS[setting]
-    s = dc.replace(load_scenario(SCENARIO), duration_s=duration_s)
+    s = dc.replace(load_scenario(scenario), duration_s=duration_s)
     s = _kinect_and_scanner(s) if sensors == "kinect_scanner" else s
     s = dc.replace(s, controller=dc.replace(s.controller, mode=mode))
     with tempfile.TemporaryDirectory() as tmp:
         rec = RerunRecorder(Path(tmp) / "bench.rrd", depth_every=RECORD_DEPTH_EVERY,
                             human_stride=RECORD_HUMAN_STRIDE)  # fmt: skip
-        summary = run_scenario(s, observers=[rec])
+        run_scenario(s, out_dir=Path(tmp), observers=[rec])
+        summary = json.loads((Path(tmp) / "summary.json").read_text())
+    return {"package": safety_sim.__file__, "summary": summary}
+
+
+def run_current(setting: str, duration_s: float) -> dict[str, Any]:
+    """One recorded run of ``setting`` with this code."""
+    summary = recorded_run(SCENARIO, *LOOPS[setting], duration_s)["summary"]
     return {k: summary[k] for k in ("real_time_factor", "controller_update_us", "profile_s",
                                     "plugins")}  # fmt: skip
 
 
-# The baseline's run, with DIR's own loader, runner and recorder (set up as its ``run`` does).
-_CHILD = """
-import dataclasses as dc, json, sys, tempfile
-from pathlib import Path
-import safety_sim
-from safety_sim.cli import RECORD_DEPTH_EVERY, RECORD_HUMAN_STRIDE
-from safety_sim.recording import RerunRecorder
-from safety_sim.runner import run_scenario
-from safety_sim.scenario import load_scenario
-from safety_sim.sensing.specs import CameraSpec
-s = dc.replace(load_scenario(sys.argv[1]), duration_s=float(sys.argv[3]))
-if sys.argv[2] == "kinect_scanner":
-    keep = tuple(x for x in s.sensing.sensors
-                 if not (isinstance(x, CameraSpec) and x.name != "kinect"))
-    s = dc.replace(s, sensing=dc.replace(s.sensing, sensors=keep))
-with tempfile.TemporaryDirectory() as tmp:
-    rec = RerunRecorder(Path(tmp) / "bench.rrd", depth_every=RECORD_DEPTH_EVERY,
-                        human_stride=RECORD_HUMAN_STRIDE)
-    run_scenario(s, out_dir=Path(tmp), observers=[rec])
-    print(json.dumps({"package": safety_sim.__file__,
-                      "summary": json.loads((Path(tmp) / "summary.json").read_text())}))
-"""
+# The baseline's run: recorded_run's source, with DIR's own loader, runner and recorder.
+_CHILD = "\n".join([
+    "from __future__ import annotations\nimport dataclasses as dc, json, sys, tempfile",
+    "from pathlib import Path",
+    *(inspect.getsource(f) for f in (_kinect_and_scanner, recorded_run)),
+    "print(json.dumps(recorded_run(*json.loads(sys.argv[1]))))",
+])  # fmt: skip
 
 
 def run_baseline(baseline: Path, setting: str, duration_s: float) -> dict[str, Any]:
@@ -114,7 +110,7 @@ def run_baseline(baseline: Path, setting: str, duration_s: float) -> dict[str, A
     baseline = baseline.resolve()
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}  # DIR's own cache
     env["PYTHONPATH"] = str(baseline)
-    args = [sys.executable, "-c", _CHILD, SCENARIO, LOOPS[setting][0], str(duration_s)]
+    args = [sys.executable, "-c", _CHILD, json.dumps([SCENARIO, *LOOPS[setting], duration_s])]
     p = subprocess.run(args, cwd=baseline, env=env, capture_output=True, text=True, timeout=1800)
     if p.returncode != 0:
         raise RuntimeError(f"baseline run in {baseline} failed:\n{p.stderr[-2000:]}")

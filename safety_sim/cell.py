@@ -61,10 +61,6 @@ def wall_box(w: WallSpec) -> Box2D:
     return Box2D(center, (length / 2, w.thickness_m / 2), math.atan2(dy, dx), w.height_m)
 
 
-def obstacle_box(pos_m: tuple[float, float, float], half_m: tuple[float, float, float]) -> Box2D:
-    return Box2D((pos_m[0], pos_m[1]), (half_m[0], half_m[1]), 0.0, pos_m[2] + half_m[2])
-
-
 def blocking_boxes(
     walls: tuple[WallSpec, ...],
     obstacles: Sequence[tuple[Sequence[float], Sequence[float]]],
@@ -73,7 +69,7 @@ def blocking_boxes(
     (``obstacles``: (centre (3,), half sizes (3,)) pairs [m])."""
     boxes = [wall_box(w) for w in walls]
     for pos, half in obstacles:
-        box = obstacle_box((pos[0], pos[1], pos[2]), (half[0], half[1], half[2]))
+        box = Box2D((pos[0], pos[1]), (half[0], half[1]), 0.0, pos[2] + half[2])
         if box.top_m >= BLOCKING_TOP_M:
             boxes.append(box)
     return tuple(boxes)
@@ -90,8 +86,7 @@ def check_path(
         for k, box in enumerate(boxes):
             d = box.signed_distance(pts)
             if np.any(d < BODY_RADIUS_M):
-                j = int(np.argmax(d < BODY_RADIUS_M))
-                p = pts[j]
+                p = pts[np.argmax(d < BODY_RADIUS_M)]
                 raise ScenarioError(
                     f"{label}: the walk from {tuple(np.round(a, 2))} to {tuple(np.round(b, 2))} "
                     f"passes through wall/obstacle {k} near ({p[0]:.2f}, {p[1]:.2f}); a person "

@@ -29,7 +29,6 @@ from safety_sim.sensing.occupancy import fuse, separation_to_occupied
 class Coverage:
     """The empty cell's coverage: masks over the grid (ny*nx,) and the verdict."""
 
-    seen_free: np.ndarray
     possibly_occupied: np.ndarray  # accessible and not seen free, outside the circle
     inaccessible: np.ndarray
     d0_m: float
@@ -56,15 +55,14 @@ def empty_cell_coverage(loop: Any) -> Coverage:
     cells = suite.cells
     pairs = zip(suite.free_space, suite.sensors, strict=True)
     views = [fs.view(s.capture(data, rng)) for fs, s in pairs]
-    occupied = fuse(views, float(data.time), loop.scenario.controller.v_h_m_s, cells)
-    d0, i = separation_to_occupied(cells, occupied, suite.config.cap_m)
     c = loop.scenario.controller
+    occupied = fuse(views, float(data.time), c.v_h_m_s, cells)
+    d0, i = separation_to_occupied(cells, occupied, suite.config.cap_m)
     t_stop = stopping_time(PANDA_LIMITS.qd_max_rad_s, PANDA_LIMITS)
     d_full = c.v_h_m_s * (t_stop + loop.dt_s + suite.latency_s + 1.0 / suite.rate_hz)
     verdict = "full speed" if d0 >= d_full else ("slowed" if d0 > 0.0 else "stopped")
     outside = cells.ring_m > 0.0
     return Coverage(
-        seen_free=~occupied & outside,
         possibly_occupied=occupied & cells.accessible & outside,
         inaccessible=~cells.accessible & outside,
         d0_m=float(d0),

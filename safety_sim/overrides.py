@@ -34,12 +34,10 @@ class Overrides:
     def __post_init__(self) -> None:
         if self.duration_s is not None and not self.duration_s > 0:
             raise ScenarioError(f"--duration {self.duration_s}: must be > 0")
-        if self.sensing_source is not None and self.sensing_source not in SENSING_SOURCES:
-            raise ScenarioError(
-                f"--sensing {self.sensing_source!r}: allowed {', '.join(SENSING_SOURCES)}"
-            )
-        if self.mode is not None and self.mode not in CONTROLLER_MODES:
-            raise ScenarioError(f"--mode {self.mode!r}: allowed {', '.join(CONTROLLER_MODES)}")
+        for flag, value, allowed in (("--sensing", self.sensing_source, SENSING_SOURCES),
+                                     ("--mode", self.mode, CONTROLLER_MODES)):  # fmt: skip
+            if value is not None and value not in allowed:
+                raise ScenarioError(f"{flag} {value!r}: allowed {', '.join(allowed)}")
 
     def apply(self, scenario: Scenario) -> Scenario:
         """The scenario with the overridden fields replaced (the input is not modified)."""

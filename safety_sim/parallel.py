@@ -29,6 +29,9 @@ BACKENDS = ("local", "ray")
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
+DoneCallback = Callable[[int, Any], None]
+
+
 @dataclass(frozen=True)
 class TaskFailure:
     """A task that raised or whose worker process died.
@@ -40,9 +43,7 @@ class TaskFailure:
     message: str
 
 
-def progress_lines(
-    n: int, line: Callable[[int, Any], str]
-) -> Callable[[int, Any], None]:
+def progress_lines(n: int, line: Callable[[int, Any], str]) -> DoneCallback:
     """A progress callback for :func:`run_local` / :func:`run_tasks`: one stderr line per
     finished task, ``[k/n] <line(i, result)>`` (the result may be a :class:`TaskFailure`)."""
     finished = 0
@@ -54,9 +55,6 @@ def progress_lines(
         sys.stderr.flush()
 
     return progress
-
-
-DoneCallback = Callable[[int, Any], None]
 
 
 def default_jobs() -> int:
@@ -97,29 +95,44 @@ def run_local(
         on_done: called in this process as ``on_done(index, result_or_failure)`` when each
             task finishes, in completion order.
     """
-    results: list[Any] = [None] * len(tasks)
     if not tasks:
-        return results
+        return []
     context = multiprocessing.get_context("spawn")
     with _single_threaded_children():
         pool = ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=context)
         try:
             futures: dict[Future[R], int] = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
-            pending = set(futures)
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in sorted(done, key=futures.__getitem__):
-                    i = futures[fut]
-                    try:
-                        results[i] = fut.result()
-                    except Exception as err:  # the task raised, or its worker died
-                        results[i] = TaskFailure(_one_line(err))
-                    if on_done is not None:
-                        on_done(i, results[i])
+            results = _gather(
+                futures, lambda p: wait(p, return_when=FIRST_COMPLETED), Future.result, on_done
+            )
         except BaseException:
             pool.shutdown(wait=False, cancel_futures=True)
             raise
         pool.shutdown()
+    return results
+
+
+def _gather(
+    index: dict[Any, int],
+    wait_some: Callable[[Any], tuple[Any, Any]],
+    get: Callable[[Any], Any],
+    on_done: DoneCallback | None,
+) -> list[Any]:
+    """The results of the tasks in ``index`` (handle: task index) in task order, as ``wait_some``
+    reports them done; a TaskFailure for each whose ``get`` raises (Ray's error has ``.cause``)."""
+    results: list[Any] = [None] * len(index)
+    pending = list(index)
+    while pending:
+        done, pending = wait_some(pending)
+        for handle in sorted(done, key=index.__getitem__):
+            i = index[handle]
+            try:
+                results[i] = get(handle)
+            except Exception as err:
+                cause = getattr(err, "cause", None)
+                results[i] = TaskFailure(_one_line(cause if cause is not None else err))
+            if on_done is not None:
+                on_done(i, results[i])
     return results
 
 
@@ -181,30 +194,16 @@ def run_ray(
         raise ResourceError(
             "--backend ray: ray is not installed (pip install 'safety-sim[ray]')"
         ) from None
-    results: list[Any] = [None] * len(tasks)
     if not tasks:
-        return results
+        return []
     started = _connect_ray(ray, jobs)
     try:
         remote = ray.remote(num_cpus=1, max_retries=0)(fn)
-        refs = [remote.remote(t) for t in tasks]
-        index = {ref: i for i, ref in enumerate(refs)}
-        pending = list(refs)
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            for ref in done:
-                i = index[ref]
-                try:
-                    results[i] = ray.get(ref)
-                except Exception as err:  # RayTaskError wraps the task's own exception
-                    cause = getattr(err, "cause", None)
-                    results[i] = TaskFailure(_one_line(cause if cause is not None else err))
-                if on_done is not None:
-                    on_done(i, results[i])
+        refs = {remote.remote(t): i for i, t in enumerate(tasks)}
+        return _gather(refs, lambda p: ray.wait(p, num_returns=1), ray.get, on_done)
     finally:
         if started:
             ray.shutdown()
-    return results
 
 
 def run_tasks(
