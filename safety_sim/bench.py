@@ -90,10 +90,8 @@ def recorded_run(scenario: str, sensors: str, mode: str, duration_s: float) -> d
 
 
 def run_current(setting: str, duration_s: float) -> dict[str, Any]:
-    """One recorded run of ``setting`` with this code."""
-    summary = recorded_run(SCENARIO, *LOOPS[setting], duration_s)["summary"]
-    return {k: summary[k] for k in ("real_time_factor", "controller_update_us", "profile_s",
-                                    "plugins")}  # fmt: skip
+    """One recorded run of ``setting`` with this code: its summary."""
+    return recorded_run(SCENARIO, *LOOPS[setting], duration_s)["summary"]
 
 
 # The baseline's run: recorded_run's source, with DIR's own loader, runner and recorder.
