@@ -153,15 +153,27 @@ class HumanGroundTruth:
         self._prev_mat = np.zeros((len(geoms), 9))
         self.have_prev = np.zeros(1)  # 1 once a previous pose is in _prev_*
 
+    def arrays(self, data: mujoco.MjData) -> tuple:
+        """What :func:`human_step` takes: the geoms' poses and sizes, the human's geoms, the
+        circle, the previous pose and whether there is one."""
+        return (data.geom_xpos, data.geom_xmat, self.model.geom_size, self.geoms, self._centre,
+                float(self.circle.radius_m), self._prev_ends, self._prev_mat,
+                self.have_prev)  # fmt: skip
+
     def step(self, data: mujoco.MjData) -> tuple[float, float]:
         """(footprint distance [m], human speed [m/s]) at the state in ``data``."""
-        d_fp, speed = _human_step_kernel(
-            data.geom_xpos, data.geom_xmat, self.model.geom_size, self.geoms, self._centre,
-            self.circle.radius_m, self._prev_ends, self._prev_mat, self.have_prev[0] > 0.0,
-            self.dt_s,
-        )  # fmt: skip
-        self.have_prev[0] = 1.0
-        return d_fp, speed
+        return human_step(self.arrays(data), self.dt_s)  # type: ignore[no-any-return]
+
+
+@njit(cache=True)
+def human_step(gt, dt):  # type: ignore[no-untyped-def]
+    """:func:`_human_step_kernel` on :meth:`HumanGroundTruth.arrays` ``gt``, over ``dt`` [s];
+    the pose becomes the previous one."""
+    xpos, xmat, size, geoms, centre, radius, prev_ends, prev_mat, have_prev = gt
+    out = _human_step_kernel(xpos, xmat, size, geoms, centre, radius, prev_ends, prev_mat,
+                             have_prev[0] > 0.0, dt)  # fmt: skip
+    have_prev[0] = 1.0
+    return out
 
 
 @njit(cache=True)

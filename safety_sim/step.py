@@ -8,7 +8,7 @@ piece                  function                               state (owner)
 =====================  =====================================  =================================
 human pose             the timeline's rows → mocap            ``HumanTimeline`` (precomputed)
 physics                ``mj_step1`` / ``mj_step2``            ``MjData``
-ground truth           ``ground_truth._human_step_kernel``,   ``HumanGroundTruth`` arrays,
+ground truth           ``ground_truth.human_step``,           ``HumanGroundTruth`` arrays,
                        ``capped_distance_kernel``             ``Step.contact`` (skips, minimum)
 frame timing (Eq. 4)   ``timing.frame_state``                 ``FrameTiming`` (readings, head)
 braking model (Eq. 5)  plug-in (``plugins.BRAKING_MODELS``)   the plug-in's ``state``
@@ -43,10 +43,10 @@ from safety_sim.control.controller import N_REF_OUT, REF_NOMINAL, control_step
 from safety_sim.ground_truth import (
     C_MIN,
     FAR_M,
-    _human_step_kernel,
     _sphere_bounds_kernel,
     capped_distance_kernel,
     exact_kernel,
+    human_step,
     note_lower_bound,
 )
 from safety_sim.plugins import C_DOUBLE_P, StepFunction
@@ -131,10 +131,7 @@ class Step:
         self._sim = (model._address, data._address, float(sim.dt_s), data.mocap_pos,
                      data.mocap_quat, np.asarray(ids, dtype=np.int64), data.qpos, data.qvel,
                      np.ascontiguousarray(robot.qpos_adr, dtype=np.int64), robot.dof)  # fmt: skip
-        ht = human_truth
-        self._gt = (data.geom_xpos, data.geom_xmat, model.geom_size, ht.geoms, ht._centre,
-                    float(ht.circle.radius_m), ht._prev_ends, ht._prev_mat,
-                    ht.have_prev)  # fmt: skip
+        self._gt = human_truth.arrays(data)
         self._contact = contact.arrays()
         self.contact = np.array([0.0, 0.0, FAR_M])  # ground_truth's C_* slots
         self._lead = np.ascontiguousarray(policy.brake_lead_s, dtype=float)
@@ -224,7 +221,7 @@ def _event(events, n_ev, i, code, a, b):  # type: ignore[no-untyped-def]
 def _part_a(i, k, blocks, same, sim, gt, contact, cstate, S, near_m, exact_every, clock, T):  # type: ignore[no-untyped-def]
     """The human's pose, mj_step1 and the ground truth of step i (row k of the window)."""
     m, d, dt, mocap_pos, mocap_quat, mocap_rows, _, _, _, _ = sim
-    xpos, xmat, gsize, hgeoms, centre, circle_r, prev_ends, prev_mat, have_prev = gt
+    xpos, xmat = gt[0], gt[1]
     c0 = mjc.now_us(clock)
     if not same[k]:
         for b in range(mocap_rows.shape[0]):
@@ -234,9 +231,7 @@ def _part_a(i, k, blocks, same, sim, gt, contact, cstate, S, near_m, exact_every
     c1 = mjc.now_us(clock)
     mjc.mj_step1(mjc.ptr(m), mjc.ptr(d))
     c2 = mjc.now_us(clock)
-    d_fp, h_speed = _human_step_kernel(xpos, xmat, gsize, hgeoms, centre, circle_r, prev_ends,
-                                       prev_mat, have_prev[0] > 0.0, dt)  # fmt: skip
-    have_prev[0] = 1.0
+    d_fp, h_speed = human_step(gt, dt)
     d3 = capped_distance_kernel(m, d, xpos, xmat, contact, cstate, near_m)
     if i % exact_every == 0 and d3 >= near_m:  # the minimum between the capped steps
         cap = min(min(S[S_MIN_SEP], FAR_M), cstate[C_MIN])
