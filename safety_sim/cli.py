@@ -9,6 +9,7 @@ override is one line on stderr and exit code 2.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
@@ -58,7 +59,7 @@ def _number(convert: Callable[[str], Any], what: str, ok: Callable[[Any], bool])
     return parse
 
 
-_positive_float = _number(float, "a positive number", lambda v: v > 0)
+_positive_float = _number(float, "a positive number", lambda v: 0 < v < math.inf)
 _positive_int = _number(int, "a positive integer", lambda v: v >= 1)
 _int = _number(int, "an integer", lambda v: True)
 

@@ -6,6 +6,8 @@ Every error names the field (``controller.mode``) and what is allowed, as one li
 from __future__ import annotations
 
 import dataclasses
+import math
+import re
 import tomllib
 import types
 import typing
@@ -21,6 +23,7 @@ from safety_sim.script import ARMS, PHASE_KINDS, HumanScript, Phase
 from safety_sim.sensing.specs import CameraSpec, Faults, SensorSpec
 
 SENSOR_KINDS = {spec.kind: spec for spec in typing.get_args(SensorSpec)}
+NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+-]*")  # a scenario's name (a folder name)
 TIMING_RULES = ("held", "conservative", "paper")  # the frame timing rules (safety_sim.timing)
 V_HUMAN_M_S = 1.6  # ISO/TS 15066 walking speed used by the paper
 MAX_REACH_Z_M = 1.8  # the hand stays inside the slab the sensors see (up to 1.95 m)
@@ -239,6 +242,8 @@ def _convert(value: Any, tp: Any, path: str, meta: dict[str, Any]) -> Any:
         choices = meta.get("choices")
         if choices and value not in choices:
             raise ScenarioError(f"{path} = {value!r}: allowed {', '.join(choices)}")
+        if tp is float and not math.isfinite(value):  # TOML has inf and nan; no field takes them
+            raise ScenarioError(f"{path} = {value!r}: must be a finite number")
         return float(value) if tp is float else value
     return value
 
@@ -332,6 +337,9 @@ def _validate(s: Scenario) -> None:
     """The checks of a loaded scenario beyond the fields' types: ranges, plug-in names and
     parameters, the fields each kind needs, the humans' paths against walls, the expectations."""
     c, sn, task = s.controller, s.sensing, s.task
+    if not NAME.fullmatch(s.name):  # it names the run's folder under runs/
+        allowed = "letters, digits and _ . + - (a letter, digit or _ first)"
+        raise ScenarioError(f"name = {s.name!r}: allowed {allowed}")
     plugin_params(POLICIES, c.mode, c.params, "controller.params")
     plugin_params(BRAKING_MODELS, c.braking_model, c.braking_params, "controller.braking_params")
     _known(REFERENCES, task.kind)
@@ -443,11 +451,13 @@ def _read_toml(path: Path, label: str) -> dict[str, Any]:
 
 
 def resolve_path(name_or_path: str) -> Path:
+    """A file that exists (any suffix), else a bare name of the library (``scenarios/<name>``);
+    a path that does not exist is an error, never another scenario of the same stem."""
     p = Path(name_or_path)
-    if p.suffix == ".toml" and p.exists():
+    if p.is_file():
         return p
     candidate = SCENARIO_DIR / f"{p.stem}.toml"
-    if candidate.exists():
+    if p.parent == Path(".") and candidate.exists():
         return candidate
     names = ", ".join(sorted(q.stem for q in SCENARIO_DIR.glob("*.toml")))
     raise ScenarioError(f"scenario {name_or_path!r}: no such file or name; available: {names}")

@@ -29,6 +29,8 @@ def test_list_prints_one_line_per_scenario(capsys):
     [
         (["run", "no_such_scenario"], "no_such_scenario"),
         (["run", "paper_fig5_approach", "--duration", "-3"], "--duration"),
+        (["run", "paper_fig5_approach", "--duration", "inf"], "--duration"),
+        (["run", "/nowhere/paper_fig5_approach.toml"], "no such file"),
         (["run", "paper_fig5_approach", "--mode", "fast"], "--mode"),
         (["frobnicate"], "invalid choice"),
         (["acceptance"], "acceptance: name a SCENARIO (a cell) or give --tag"),

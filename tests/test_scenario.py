@@ -36,6 +36,15 @@ def test_every_scenario_file_loads_with_description_seed_and_expectations():
         (lambda t: t.update(sensing={"pixel_dropout_prob": 2.0}), "sensing.pixel_dropout_prob"),
         (lambda t: t.update(sensing={"outages_s": [[2.0, 1.0]]}), "sensing.outages_s[0]"),
         (lambda t: t.update(sensing={"pos_m": [1, 2, 3]}), "sensing.pos_m"),
+        (lambda t: t.update(duration_s=float("inf")), "duration_s"),
+        (lambda t: t["human"].update(heading_deg=float("nan")), "human.heading_deg"),
+        (lambda t: t["human"].update(start_xy_m=[float("nan"), 0.0]), "human.start_xy_m[0]"),
+        (
+            lambda t: t["human"]["phases"][1].update(speed_m_s=float("inf")),
+            "human.phases[1].speed_m_s",
+        ),
+        (lambda t: t["task"].update(start_m=[0.4, float("nan"), 0.4]), "task.start_m[1]"),
+        (lambda t: t.update(name="../../escape"), "name"),
     ],
 )
 def test_bad_fields_are_named(mutate, field):
@@ -57,6 +66,18 @@ def test_choice_errors_list_allowed_values():
 def test_unknown_name_lists_available():
     with pytest.raises(ScenarioError, match="available: .*paper_fig5_approach"):
         load_scenario("nope")
+
+
+def test_a_missing_path_is_an_error_not_the_library_scenario_of_its_stem(tmp_path):
+    with pytest.raises(ScenarioError, match="no such file"):
+        load_scenario(str(tmp_path / "nowhere" / "paper_fig5_approach.toml"))
+    assert load_scenario("paper_fig5_approach.toml").name == "paper_fig5_approach"  # a name
+
+
+def test_an_existing_file_loads_whatever_its_suffix(tmp_path):
+    f = tmp_path / "my_scenario.txt"
+    f.write_text((SCENARIO_DIR / "paper_fig5_approach.toml").read_text())
+    assert load_scenario(str(f)).name == "paper_fig5_approach"
 
 
 def test_the_flat_sensing_keys_are_the_camera_data_sheet():
