@@ -242,7 +242,7 @@ def _convert(value: Any, tp: Any, path: str, meta: dict[str, Any]) -> Any:
         choices = meta.get("choices")
         if choices and value not in choices:
             raise ScenarioError(f"{path} = {value!r}: allowed {', '.join(choices)}")
-        if tp is float and not math.isfinite(value):  # TOML has inf and nan; no field takes them
+        if tp is float and not math.isfinite(float(value)):  # TOML has inf and nan: none fits
             raise ScenarioError(f"{path} = {value!r}: must be a finite number")
         return float(value) if tp is float else value
     return value
