@@ -47,14 +47,12 @@ class FrameTiming:
         self.readings = np.zeros((max(capacity, 1), 3))
         self.n = 0
         self.state = np.array([0.0, -1.0, 0.0])
-        self.sources: list[Any] = []  # the pushed reading objects, rows of ``readings``
 
     def push(self, reading: Any) -> None:
         """A usable reading (not dropped): its t_usable_s, t_capture_s, distance_m."""
         if self.n == len(self.readings):
             self.readings = np.concatenate([self.readings, np.zeros_like(self.readings)])
         self.readings[self.n] = (reading.t_usable_s, reading.t_capture_s, reading.distance_m)
-        self.sources.append(reading)
         self.n += 1
 
     @property

@@ -13,9 +13,11 @@ class SeparationMonitor:
     def __init__(self, v_h_m_s=1.6, dt_s=0.001, t_acq_s=0.03, rule="held",
                  stale_timeout_s=0.2, frame_period_s=1.0 / 30.0):  # fmt: skip
         self.timing = FrameTiming(v_h_m_s, dt_s, t_acq_s, rule, stale_timeout_s, frame_period_s)
+        self.pushed = []  # the reading objects, rows of the timing's readings
 
     def push(self, reading):
         self.timing.push(reading)
+        self.pushed.append(reading)
 
     def state(self, t_s):
         tm = self.timing
@@ -23,7 +25,7 @@ class SeparationMonitor:
                                                           tm.state, t_s)  # fmt: skip
         cur = int(tm.state[1])
         return SimpleNamespace(
-            reading=tm.sources[cur] if have else None, distance_m=d, t_col_s=t_col,
+            reading=self.pushed[cur] if have else None, distance_m=d, t_col_s=t_col,
             t_stop_available_s=t_avail, frame_age_s=age, stale=stale,
         )  # fmt: skip
 
