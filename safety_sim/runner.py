@@ -194,7 +194,8 @@ def warm_up(scenario: Scenario) -> float:
     per process and configuration. If it fails, the real run reports the failure.
     """
     sn, c = scenario.sensing, scenario.controller
-    key = (sn.source, sn.classifier, c.mode, scenario.task.kind, len(scenario.other_humans) > 0)
+    key = (sn.source, sn.classifier, c.mode, c.braking_model, scenario.task.kind,
+           len(scenario.other_humans) > 0)  # fmt: skip
     if key in _WARM:
         return 0.0
     t0 = time.perf_counter()
