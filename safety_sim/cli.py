@@ -156,7 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
         "negative twin of the unseen-space rule)",
     )
 
-    # its options are safety_sim.bench's own parser's (main hands it the arguments)
+    # its options are safety_sim.bench's own parser's: cmd_bench hands it the rest
     sub.add_parser("bench", help="controller and closed-loop speed, side by side", add_help=False)
     return p
 
@@ -364,13 +364,18 @@ def cmd_coverage(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if argv[:1] == ["bench"]:
-        from safety_sim import bench
+def cmd_bench(args: argparse.Namespace) -> int:
+    from safety_sim import bench
 
-        return bench.main(argv[1:])
-    args = build_parser().parse_args(argv)
+    return bench.main(args.rest)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args, rest = parser.parse_known_args(argv)  # bench's options go to bench's own parser
+    if rest and args.command != "bench":
+        parser.error(f"unrecognized arguments: {' '.join(rest)}")
+    args.rest = rest
     handler: Callable[[argparse.Namespace], int] = globals()[f"cmd_{args.command}"]
     try:
         return handler(args)
