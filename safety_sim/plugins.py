@@ -88,15 +88,18 @@ def python_step_function(
     run and are raised again by the runner."""
     p, s = _floats(params), _floats(state)
     errors: list[BaseException] = []
+    # numpy views of the step's input and output buffers, by address: the step calls with the
+    # same buffers every period, so each view is made once, not twice per call
+    views: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
 
     def call(_p: Any, _s: Any, inputs: Any, out: Any) -> int:
+        key = (ctypes.addressof(inputs.contents), ctypes.addressof(out.contents))
         try:
-            fn(
-                p,
-                s,
-                np.ctypeslib.as_array(inputs, (n_inputs,)),
-                np.ctypeslib.as_array(out, (n_out,)),
-            )
+            io = views.get(key)
+            if io is None:
+                io = views[key] = (np.ctypeslib.as_array(inputs, (n_inputs,)),
+                                   np.ctypeslib.as_array(out, (n_out,)))  # fmt: skip
+            fn(p, s, *io)
         except BaseException as err:  # noqa: BLE001 - handed to the runner
             errors.append(err)
             return 1
