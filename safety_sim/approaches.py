@@ -176,7 +176,7 @@ def bearings(step_deg: float) -> tuple[float, ...]:
 
 def workspace_radius(cell: Scenario) -> float:
     """The workspace circle's radius [m] the runner computes for ``cell``'s task (builds the
-    cell's scene once; ~2 s)."""
+    cell's scene once)."""
     from safety_sim.runner import ClosedLoop
 
     gt = dataclasses.replace(cell.sensing, source="ground_truth")

@@ -82,7 +82,7 @@ class _Timeline(NamedTuple):
     arms: NDArray[np.int64]  # (k + 1,) the arm a reach or retract moves, 0 left, 1 right
 
 
-# The kernels index scalars only: an array view costs numba reference counting, ~10 ns each.
+# The kernels index scalars only: an array view costs numba reference counting.
 @njit(cache=True)
 def _quat_from_to(
     ax: float, ay: float, az: float, bx: float, by: float, bz: float

@@ -1,6 +1,6 @@
 """MuJoCo's C functions, callable from numba kernels (nopython mode).
 
-The Python bindings cost 1-3 µs per call in argument conversion; a compiled loop that steps the
+The Python bindings convert their arguments at every call; a compiled loop that steps the
 simulator calls the C library directly instead. The functions are declared by symbol name
 (``numba.types.ExternalFunction``) and resolved in ``libmujoco`` (the library the ``mujoco``
 package ships and its bindings use), which is loaded into LLVM's symbol table once: kernels

@@ -122,7 +122,7 @@ class FrameRecord:
     occupied_xy_m: FloatArray | None = None  # (M, 2) possibly occupied accessible cell centres
     scan_points_m: FloatArray | None = None  # (S, 3) laser scanner hits
     # Instead of depth_m: the camera frame itself, whose full-size depth image [m] (H, W) is
-    # assembled only when read (a recorder keeps one frame in ten; ~0.1 ms each otherwise).
+    # assembled only when read (a recorder keeps one frame in ten).
     depth_frame: Any = None
 
     @property

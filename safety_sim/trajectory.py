@@ -58,8 +58,7 @@ class Trapezoid1D:
 
 class Reference(NamedTuple):
     """Desired end-effector state: position [m] (3,), orientation, twist (6,)
-    = (linear [m/s], angular [rad/s]) in the world frame. (A NamedTuple: one is built every
-    control step, and a frozen dataclass costs ~1 µs more.)"""
+    = (linear [m/s], angular [rad/s]) in the world frame."""
 
     pos_m: FloatArray
     rot: SO3

@@ -5,8 +5,8 @@ The arithmetic is the straightforward formulation's term by term (the test oracl
 ``tests/oracles/piqp_controller.py``, with mink and piqp); ``tests/test_control_kernels.py`` and
 ``tests/test_controller.py`` compare them with tolerances.
 
-Numba's dispatch costs about 0.25 µs per argument, so the per-step state travels in a few packed
-arrays whose rows are named below.
+Numba's dispatch costs time per argument, so the per-step state travels in a few packed arrays
+whose rows are named below.
 """
 
 from __future__ import annotations

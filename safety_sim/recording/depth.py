@@ -1,9 +1,8 @@
 """Depth images as the recording stores them: uint16 millimetres, buffered until a flush.
 
 ``depth_mm_into`` converts one image [m] in a single compiled pass, straight into its slot of a
-block of images (no float64 temporaries: the numpy version took ≈ 1.5 ms per 512x424 image in
-four passes over two 1.7 MB buffers, this one ≈ 0.1 ms). ``DepthBlocks`` holds the images of
-one flush interval; the recorder sends each block with one ``send_columns``.
+block of images (no float64 temporaries). ``DepthBlocks`` holds the images of one flush
+interval; the recorder sends each block with one ``send_columns``.
 """
 
 from __future__ import annotations

@@ -4,8 +4,8 @@ The Menagerie Panda's visual geoms (group 2) are meshes split by material. Their
 read from ``model.mesh_vert``/``mesh_face`` rather than from the .obj files: that is exactly what
 MuJoCo renders (already re-centred by the compiler, matching ``geom_pos``/``geom_quat``) and it
 needs no file paths. trimesh merges the duplicated corner vertices (≈ 374 k → 65 k for the arm)
-and computes smooth vertex normals. The work (≈ 0.3 s) is cached per mesh content, so
-repeated runs in one process pay it once.
+and computes smooth vertex normals. The work is cached per mesh content, so repeated runs in
+one process pay it once.
 """
 
 from __future__ import annotations

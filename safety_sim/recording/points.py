@@ -1,9 +1,8 @@
 """Point rows (one row of 3D points per frame) buffered until a flush, as rerun stores them.
 
 Every ``stride``-th point of a frame is cast to float32 straight into one buffer per flush, in
-one compiled pass over the frame's array (numpy's strided (N, 3) cast took ≈ 30 µs for the
-≈ 2 700 points a frame keeps, a copy per coordinate ≈ 15 µs, this ≈ 5 µs), so the flush sends
-the buffer as it is instead of concatenating a copy per frame.
+one compiled pass over the frame's array, so the flush sends the buffer as it is instead of
+concatenating a copy per frame.
 """
 
 from __future__ import annotations
