@@ -2,24 +2,16 @@
 
 Only this package imports rerun; the runner hands over plain records. Everything time-varying is
 buffered and sent columnar (``send_columns``) every ``flush_interval_s`` of simulated time. Each
-``send_columns`` call has a fixed cost whatever its length (≈ 0.1 ms in rerun's native code, as
-much again to build its arrow columns), so a flush makes as few as it can: one per scalar entity
-(8 series, and one per joint holding q̇ and its ±|q̇_brake| envelope), per posed body and per
-3D overlay, about 33 in all, with columns built straight from numpy (``columns.py``).
+``send_columns`` call has a fixed cost whatever its length, so a flush makes as few as it can:
+one per scalar entity (8 series, and one per joint holding q̇ and its ±|q̇_brake| envelope), per
+posed body and per 3D overlay, with columns built straight from numpy (``columns.py``).
 
 Depth images are buffered too: a logged frame's depth [m] is converted to uint16 mm in one
-compiled pass straight into a block of images (``depth.py``; the numpy conversion took ≈ 1.5 ms
-an image, ``rr.log(rr.DepthImage)`` ≈ 1 ms more), and a flush sends each block of up to 8 with
-one ``send_columns`` (same ``DepthImage`` buffer, format and meter per row, same values). Human
-points go straight into one float32 buffer per flush (``points.py``), outlines are closed and
-lifted for all frames at once, body poses converted for all bodies at once.
-
-Per simulated step of ``paper_fig6_work_nearby`` (6 s, depth every 10th frame, every 4th human
-point; ``run_scenario``'s ``profile_s["recording"]`` on this 2-core host, whose speed drifts
-2x): 36-40 µs before the columnar flushes, 17-23 µs with them and depth logged per frame,
-≈ 10 µs now (old and new side by side in one process). What is left is mostly rerun's own
-per-chunk and per-row cost of the ≈ 40 chunks a flush, and the camera assembling the depth
-images the recorder reads (``FrameRecord.depth()``, ≈ 0.4 ms each).
+compiled pass straight into a block of images (``depth.py``), and a flush sends each block of up
+to 8 with one ``send_columns`` (same ``DepthImage`` buffer, format and meter per row, same
+values). Human points go straight into one float32 buffer per flush (``points.py``), outlines are
+closed and lifted for all frames at once, body poses converted for all bodies at once. What each
+of these saves: docs/performance.md ("The recorder").
 
 Lifecycle: ``on_finish`` sends what is buffered, flushes the stream and closes the file. If it
 is never called (a crash outside the runner's ``finally``), an ``atexit`` hook does the same,
@@ -50,8 +42,9 @@ from safety_sim.recording.series import SCALAR_SERIES, SeriesSpec
 from safety_sim.recording.static_scene import FLOOR_Z_M, SceneLayout, log_static_scene
 from safety_sim.records import Event, FrameRecord, RunInfo
 
-FILE_FLUSH_INTERVAL_S = 2.0  # replaying a run: 1 → 2 s took 16 → 13 µs per step, 5 s 10.5
+FILE_FLUSH_INTERVAL_S = 2.0  # [s]; what other intervals cost: docs/performance.md
 SPAWN_FLUSH_INTERVAL_S = 0.2
+CLOSE_TIMEOUT_S = 30.0  # at most this long [s] is waited for the stream to drain on close
 _POINTS_CAPACITY = 1 << 16  # human points buffered per flush at first (grows as needed)
 # rerun's standard log levels (``rr.TextLogLevel``), which the viewer colours; others are INFO
 _EVENT_LEVELS = {
@@ -75,7 +68,6 @@ class RerunRecorder:
     Args:
         path: ``.rrd`` file to write (parent folders are created), or ``None`` for viewer only.
         spawn: also start a rerun viewer and stream to it live.
-        application_id: rerun application id (the viewer keys blueprints by it).
         flush_interval_s: simulated time [s] buffered between sends; larger is cheaper, smaller
             makes a live viewer lag less. Default: 2 s for a file only, 0.2 s with ``spawn``.
             Whatever it is, ``on_finish``, ``close`` or the ``atexit`` hook sends the rest; only
@@ -84,8 +76,6 @@ class RerunRecorder:
         cloud_stride: keep every n-th point of the full camera cloud (``cloud_points_m``).
         human_stride: keep every n-th human point (``human_points_m``; 10-20 k per frame at
             512x424, 0.2 MB, the largest part of a recording at 30 Hz).
-        close_timeout_s: at most this long [s] is waited for the stream to drain on close.
-        recording_id: rerun recording id; a fresh UUID by default, so runs never merge.
 
     Raises:
         ValueError: neither a path nor ``spawn`` was given.
@@ -95,14 +85,11 @@ class RerunRecorder:
         self,
         path: Path | str | None,
         spawn: bool = False,
-        application_id: str = "safety_sim",
         *,
         flush_interval_s: float | None = None,
         depth_every: int = 1,
         cloud_stride: int = 1,
         human_stride: int = 1,
-        close_timeout_s: float = 30.0,
-        recording_id: str | None = None,
     ) -> None:
         if path is None and not spawn:
             raise ValueError("RerunRecorder: give a path to an .rrd file, spawn=True, or both")
@@ -117,10 +104,8 @@ class RerunRecorder:
         self.depth_every = depth_every
         self.cloud_stride = cloud_stride
         self.human_stride = max(1, int(human_stride))
-        self.close_timeout_s = close_timeout_s
-        self.stream = rr.RecordingStream(
-            application_id, recording_id=recording_id or str(uuid.uuid4())
-        )
+        # application id: the viewer keys blueprints by it; a fresh recording id: runs never merge
+        self.stream = rr.RecordingStream("safety_sim", recording_id=str(uuid.uuid4()))
         # One timeline: the only rr.log calls on a timeline (depth images) must not add
         # log_time / log_tick.
         self.stream.set_log_time_enabled(False)
@@ -235,7 +220,7 @@ class RerunRecorder:
             self._send_events(events)
 
     def close(self) -> None:
-        """Flush, wait up to ``close_timeout_s`` for the data to be written, close the sinks.
+        """Flush, wait up to ``CLOSE_TIMEOUT_S`` for the data to be written, close the sinks.
 
         Idempotent; afterwards the recorder ignores further records.
         """
@@ -247,7 +232,7 @@ class RerunRecorder:
             self._closed = True
             atexit.unregister(self._close_at_exit)
             try:
-                self.stream.flush(timeout_sec=self.close_timeout_s)
+                self.stream.flush(timeout_sec=CLOSE_TIMEOUT_S)
             except RuntimeError as err:  # e.g. a spawned viewer that never came up
                 warnings.warn(f"RerunRecorder: flushing the recording failed: {err}", stacklevel=2)
             finally:
