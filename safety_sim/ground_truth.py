@@ -7,8 +7,8 @@ and measured joint velocities; each figure is exact or errs on the unsafe side.
   visual meshes (:func:`visual_margins`). Menagerie's visual meshes stick out of the collision
   hulls by up to 6.5 mm (link5, whose three hulls cut its corners; under 1 mm elsewhere). A
   pair's distance is then ``mj_geomDistance`` − margin: at most the distance to either mesh, at
-  least the distance to their union − margin. Distances to the visual meshes themselves would
-  cost up to ~300 µs a pair (44k vertices, no hull); the margins cost nothing per step.
+  least the distance to their union − margin. The margins cost nothing per step; distances to
+  the visual meshes themselves (44k vertices, no hull) would be far dearer.
 - ``capped_distance_kernel``'s ``state[C_MIN]``: the exact minimum over every step, not only
   sampled ones.
 - The human's speed bounds its capsules' fastest surface point between two poses: per capsule,
@@ -167,31 +167,18 @@ class HumanGroundTruth:
 
 @njit(cache=True)
 def human_step(gt, dt):  # type: ignore[no-untyped-def]
-    """:func:`_human_step_kernel` on :meth:`HumanGroundTruth.arrays` ``gt``, over ``dt`` [s];
-    the pose becomes the previous one."""
-    xpos, xmat, size, geoms, centre, radius, prev_ends, prev_mat, have_prev = gt
-    out = _human_step_kernel(xpos, xmat, size, geoms, centre, radius, prev_ends, prev_mat,
-                             have_prev[0] > 0.0, dt)  # fmt: skip
-    have_prev[0] = 1.0
-    return out
-
-
-@njit(cache=True)
-def _human_step_kernel(
-    xpos: FloatArray, xmat: FloatArray, size: FloatArray, geoms: NDArray[np.int64],
-    centre: FloatArray, circle_radius_m: float, prev_ends: FloatArray, prev_mat: FloatArray,
-    have_prev: bool, dt: float,
-) -> tuple[float, float]:  # fmt: skip
-    """HumanGroundTruth.step: the capsules' endpoints (``_capsules_kernel``), the footprint
-    distance (``_footprint_kernel``) and the surface-speed bound since ``prev_ends`` (2k, 3) and
-    ``prev_mat`` (k, 9) over ``dt`` [s], which it then overwrites with the new pose: per capsule
+    """HumanGroundTruth.step on its :meth:`~HumanGroundTruth.arrays` ``gt``: the capsules'
+    endpoints (``_capsules_kernel``), the footprint distance (``_footprint_kernel``) and the
+    surface-speed bound since ``prev_ends`` (2k, 3) and ``prev_mat`` (k, 9) over ``dt`` [s] (0
+    without a previous pose), which it then overwrites with the new pose: per capsule
     |Δ end point| (the faster one) + radius · ‖ΔR‖_F / √2, the squares summed left to right as
     numpy's ``(step * step).sum(1)`` does for three columns and as the reference for nine."""
+    xpos, xmat, size, geoms, centre, circle_radius_m, prev_ends, prev_mat, have_prev = gt
     ends, radius = _capsules_kernel(xpos, xmat, size, geoms)
     k = len(radius)
     d_fp = _footprint_kernel(ends[:k], ends[k:], radius, centre, circle_radius_m)
     speed = 0.0
-    if have_prev:
+    if have_prev[0] > 0.0:
         worst = -np.inf
         for i in range(k):
             sq_a, sq_b, rot = 0.0, 0.0, 0.0
@@ -209,6 +196,7 @@ def _human_step_kernel(
     prev_ends[:, :] = ends
     for i in range(k):
         prev_mat[i] = xmat[geoms[i]]
+    have_prev[0] = 1.0
     return d_fp, speed
 
 
@@ -325,9 +313,8 @@ class ContactMonitor:
         self._hg = np.ascontiguousarray(human_geoms, dtype=np.int64)
         self._rg = np.ascontiguousarray(robot_geoms, dtype=np.int64)
         # geom ids and margins of the pairs in the sphere bounds' flattened (h, r) order
-        self._pair_h = [int(h) for h in human_geoms for _ in robot_geoms]
-        self._pair_r = [int(r) for _ in human_geoms for r in robot_geoms]
-        self._pair_e = [float(e) for _ in human_geoms for e in margin]
+        nh, nr = len(self._hg), len(self._rg)
+        self._pairs = (np.repeat(self._hg, nr), np.tile(self._rg, nh), np.tile(margin, nh))
         # The tighter bound's shapes: per human geom (half-length, radius) of its segment (a
         # capsule's own; a point of radius rbound for any other type), per robot geom rbound.
         capsule = model.geom_type[human_geoms] == mujoco.mjtGeom.mjGEOM_CAPSULE
@@ -338,8 +325,7 @@ class ContactMonitor:
 
     def arrays(self) -> tuple:
         """What the step's kernels (:func:`capped_distance_kernel`) read of this monitor."""
-        pairs = (np.asarray(p) for p in (self._pair_h, self._pair_r, self._pair_e))
-        return (self._hg, self._rg, self._rhr, self._hseg, self._rrad, *pairs, self._fromto,
+        return (self._hg, self._rg, self._rhr, self._hseg, self._rrad, *self._pairs, self._fromto,
                 float(self.SKIP_SLACK_M))  # fmt: skip
 
     def distance(self, data: mujoco.MjData, cap_m: float = FAR_M) -> float:

@@ -15,7 +15,7 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from dataclasses import replace as dc_replace
 from pathlib import Path
 from typing import Any, TextIO
@@ -36,13 +36,7 @@ from safety_sim.sensing.build import make_source, recorded_camera_pose, wall_obs
 from safety_sim.separation import SeparationSource
 from safety_sim.setup_ik import HOME_Q_RAD, site_rotation, solve_pose
 from safety_sim.sim import Simulation
-from safety_sim.step import (
-    S_LIMITED,
-    S_RESTARTS,
-    S_SATURATED,
-    TIMER_SECTIONS,
-    Step,
-)  # fmt: skip
+from safety_sim.step import S_LIMITED, S_RESTARTS, S_SATURATED, TIMER_SECTIONS, Step
 from safety_sim.timing import FrameTiming
 from safety_sim.trajectory import STATE_PROGRESS
 from safety_sim.workspace import WorkspaceCircle, fit_workspace_circle
@@ -115,13 +109,16 @@ class ClosedLoop:
         self.scene = cached_scene(
             SceneConfig(
                 robot_variant=sc.robot.variant,
+                payload_kg=sc.robot.payload_kg,
+                payload_com_m=sc.robot.payload_com_m,
+                payload_inertia_kgm2=sc.robot.payload_inertia_kgm2,
                 camera=recorded_camera_pose(sn, c.t_acq_s),
                 obstacles=tuple(BoxObstacle(o.pos_m, o.half_size_m) for o in sc.obstacles)
                 + tuple(wall_obstacle(w) for w in sc.walls),
                 n_humans=1 + len(sc.other_humans),
             )
         )
-        self.sim = Simulation(self.scene, limits=self.limits)
+        self.sim = Simulation(self.scene, limits=self.limits, plant=sc.robot.plant)
         model, ix = self.scene.model, self.scene.index
         self.dt_s = self.sim.dt_s
         specs = (sc.human, *sc.other_humans)
@@ -145,7 +142,7 @@ class ClosedLoop:
         params = plugin_params(
             BRAKING_MODELS, c.braking_model, c.braking_params, "controller.braking_params"
         )
-        self.brake = BRAKING_MODELS.make(c.braking_model, params, **ctx)
+        self.brake = BRAKING_MODELS.make(c.braking_model, params, **ctx, sim=self.sim)
         self.controller = QpController(
             model, ix.ee_site, ix.robot_dof_adr, self.limits, modulate=c.modulate_trajectory
         )
@@ -188,8 +185,8 @@ WARM_UP_S = 0.1  # simulated time of the throwaway run that loads the kernels [s
 def warm_up(scenario: Scenario) -> float:
     """Load the compiled code a run of ``scenario`` calls; returns the time it took [s].
 
-    numba loads a cached kernel at its first call (~0.3 s for a camera run in all), which would
-    otherwise land inside the first run's timed loop and lower its real-time factor. A throwaway
+    numba loads a cached kernel at its first call, which would otherwise land inside the first
+    run's timed loop and lower its real-time factor. A throwaway
     run of ``WARM_UP_S`` on a fresh ``ClosedLoop`` (the scene is cached) makes those calls; once
     per process and configuration. If it fails, the real run reports the failure.
     """
@@ -393,10 +390,7 @@ def summarise(
     summary["events"] = compact
     summary["event_counts"] = counts
     results = check_expectations(dict(sc.expect), summary)
-    summary["expectations"] = [
-        {"key": r.key, "expected": r.expected, "actual": r.actual, "passed": r.passed}
-        for r in results
-    ]
+    summary["expectations"] = [asdict(r) for r in results]  # key, expected, actual, passed
     summary["expectations_passed"] = all(r.passed for r in results)
     summary["plugins"] = loop.plugin_paths
     return round_floats(summary | run)

@@ -36,33 +36,13 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from safety_sim import ground_truth as truth
 from safety_sim import mjc
 from safety_sim.braking import BR_Q, BR_QD, available_stop_time
 from safety_sim.control import kernels as kn
 from safety_sim.control.controller import N_REF_OUT, REF_NOMINAL, control_step
-from safety_sim.ground_truth import (
-    C_MIN,
-    FAR_M,
-    _sphere_bounds_kernel,
-    capped_distance_kernel,
-    exact_kernel,
-    human_step,
-    note_lower_bound,
-)
 from safety_sim.plugins import C_DOUBLE_P, StepFunction
-from safety_sim.policies.base import (
-    IN_AGE,
-    IN_BRAKE,
-    IN_DS,
-    IN_EE_SPEED,
-    IN_Q,
-    IN_QD,
-    IN_STALE,
-    IN_T,
-    IN_TAVAIL,
-    IN_TCOL,
-    N_INPUTS,
-)  # fmt: skip
+from safety_sim.policies import base as pb
 from safety_sim.records import DERIVED_FIELDS, STEP_FIELDS, EventKind
 from safety_sim.robot import rate_limit_kernel, torque_kernel
 from safety_sim.timing import M_DT, M_TACQ, frame_state
@@ -133,9 +113,9 @@ class Step:
                      np.ascontiguousarray(robot.qpos_adr, dtype=np.int64), robot.dof)  # fmt: skip
         self._gt = human_truth.arrays(data)
         self._contact = contact.arrays()
-        self.contact = np.array([0.0, 0.0, FAR_M])  # ground_truth's C_* slots
+        self.contact = np.array([0.0, 0.0, truth.FAR_M])  # ground_truth's C_* slots
         self._lead = np.ascontiguousarray(policy.brake_lead_s, dtype=float)
-        self._policy_in = np.zeros(N_INPUTS)
+        self._policy_in = np.zeros(pb.N_INPUTS)
         self._brake_io = np.zeros(4 * n)  # inputs (t, q, q̇) and output, n each
         self._ref_io = np.zeros(2 + N_REF_OUT)
         fn, params, state = _fn(task.function)
@@ -187,7 +167,7 @@ class Step:
     @property
     def min_sep_m(self) -> float:
         """The exact minimum human-robot distance over the run so far [m]."""
-        return float(min(self.scalars[S_MIN_SEP], self.contact[C_MIN]))
+        return float(min(self.scalars[S_MIN_SEP], self.contact[truth.C_MIN]))
 
     def count(self, slot: int) -> int:
         return int(self.scalars[slot])
@@ -231,14 +211,14 @@ def _part_a(i, k, blocks, same, sim, gt, contact, cstate, S, near_m, exact_every
     c1 = mjc.now_us(clock)
     mjc.mj_step1(mjc.ptr(m), mjc.ptr(d))
     c2 = mjc.now_us(clock)
-    d_fp, h_speed = human_step(gt, dt)
-    d3 = capped_distance_kernel(m, d, xpos, xmat, contact, cstate, near_m)
+    d_fp, h_speed = truth.human_step(gt, dt)
+    d3 = truth.capped_distance_kernel(m, d, xpos, xmat, contact, cstate, near_m)
     if i % exact_every == 0 and d3 >= near_m:  # the minimum between the capped steps
-        cap = min(min(S[S_MIN_SEP], FAR_M), cstate[C_MIN])
-        lb, _ = _sphere_bounds_kernel(xpos, contact[0], contact[1], contact[2])
-        d_far = exact_kernel(m, d, xpos, xmat, contact, lb, cap)
+        cap = min(min(S[S_MIN_SEP], truth.FAR_M), cstate[truth.C_MIN])
+        lb, _ = truth._sphere_bounds_kernel(xpos, contact[0], contact[1], contact[2])
+        d_far = truth.exact_kernel(m, d, xpos, xmat, contact, lb, cap)
         S[S_MIN_SEP] = min(S[S_MIN_SEP], d_far)
-        note_lower_bound(cstate, d_far, near_m)
+        truth.note_lower_bound(cstate, d_far, near_m)
     if d3 < near_m:
         S[S_MIN_SEP] = min(S[S_MIN_SEP], d3)
     S[S_DFP], S[S_HSPEED], S[S_D3] = d_fp, h_speed, d3
@@ -298,10 +278,11 @@ def run_steps(  # type: ignore[no-untyped-def]
         if status != 0:
             S[S_FAILED] = 2.0
             return n_ev, i - i0
-        pin[IN_T], pin[IN_DS], pin[IN_TCOL], pin[IN_TAVAIL] = t, d_s, t_col, t_avail
-        pin[IN_AGE], pin[IN_STALE], pin[IN_EE_SPEED] = age, 1.0 if stale else 0.0, S[S_EE_SPEED]
+        pin[pb.IN_T], pin[pb.IN_DS], pin[pb.IN_TCOL], pin[pb.IN_TAVAIL] = t, d_s, t_col, t_avail
+        pin[pb.IN_AGE], pin[pb.IN_EE_SPEED] = age, S[S_EE_SPEED]
+        pin[pb.IN_STALE] = 1.0 if stale else 0.0
         for j in range(n):
-            pin[IN_Q + j], pin[IN_QD + j], pin[IN_BRAKE + j] = q[j], qd[j], bio[3 * n + j]
+            pin[pb.IN_Q + j], pin[pb.IN_QD + j], pin[pb.IN_BRAKE + j] = q[j], qd[j], bio[3 * n + j]
         if policy[0](policy[1].ctypes, policy[2].ctypes, pin.ctypes, bound.ctypes) != 0:
             S[S_FAILED] = 1.0
             return n_ev, i - i0
