@@ -25,6 +25,7 @@ import numpy as np
 
 from safety_sim.check import columns, fmt
 from safety_sim.errors import ScenarioError
+from safety_sim.expectations import BOOL_FIELDS
 from safety_sim.metrics import STOPPED_RAD_S
 from safety_sim.overrides import Overrides
 from safety_sim.parallel import TaskFailure, progress_lines, run_tasks
@@ -33,13 +34,8 @@ from safety_sim.variants import VariantRanges, make_variant
 
 T = TypeVar("T")
 
-FLAGS = (
-    "workspace_entry",
-    "stopped_before_workspace_entry",
-    "contact",
-    "contact_while_moving",
-    "human_respects_v_h",
-)
+# The summary's boolean flags (assumption_violated is only the negation of human_respects_v_h).
+FLAGS = tuple(f for f in BOOL_FIELDS if f != "assumption_violated")
 FIGURES = (
     "min_separation_m",
     "min_sensed_separation_m",
