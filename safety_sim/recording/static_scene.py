@@ -202,19 +202,18 @@ def _camera_model(model: mujoco.MjModel, ix: Any, camera_info: Any) -> CameraMod
     if cam is None or model.ncam == 0:
         return None
     cam = int(cam)
-    intrinsics = camera_info[0] if isinstance(camera_info, tuple | list) else camera_info
-    width = getattr(intrinsics, "width_px", None)
-    height = getattr(intrinsics, "height_px", None)
-    resolution = (int(width), int(height)) if width and height else DEFAULT_RESOLUTION_PX
-    fov_y = float(getattr(intrinsics, "fov_y_deg", model.cam_fovy[cam]))
-    fov_x = getattr(intrinsics, "fov_x_deg", None)
+    if camera_info is None:  # no intrinsics: the model's camera, at the default resolution
+        resolution, fov_y, fov_x = DEFAULT_RESOLUTION_PX, float(model.cam_fovy[cam]), None
+    else:  # a CameraSpec
+        resolution = (int(camera_info.width_px), int(camera_info.height_px))
+        fov_y, fov_x = float(camera_info.fov_y_deg), float(camera_info.fov_x_deg)
     body = int(model.cam_bodyid[cam])
     return CameraModel(
         body_id=body,
         pos_in_body_m=model.cam_pos[cam].copy(),
         quat_in_body_wxyz=model.cam_quat[cam].copy(),
         fov_y_deg=fov_y,
-        fov_x_deg=None if fov_x is None else float(fov_x),
+        fov_x_deg=fov_x,
         resolution_px=resolution,
         moving=int(model.body_weldid[body]) != 0,
     )
