@@ -19,6 +19,7 @@ import numpy as np
 from dm_control import mjcf
 
 from safety_sim.errors import ResourceError, ScenarioError
+from safety_sim.sensing.sensors import look_at_rotation
 
 ASSETS_DIR = Path(__file__).resolve().parent.parent / "assets"
 HUMAN_XML = ASSETS_DIR / "human.xml"
@@ -61,6 +62,24 @@ class SceneConfig:
     camera: CameraPose = field(default_factory=CameraPose)
     obstacles: tuple[BoxObstacle, ...] = ()
     n_humans: int = 1
+    # a payload on the flange: mass [kg], centre of mass in the flange frame [m], diagonal
+    # inertia about it [kg·m²] (empty: a solid sphere of radius PAYLOAD_RADIUS_M)
+    payload_kg: float = 0.0
+    payload_com_m: tuple[float, float, float] = (0.0, 0.0, 0.05)
+    payload_inertia_kgm2: tuple[float, ...] = ()
+
+
+PAYLOAD_RADIUS_M = 0.05
+
+
+def add_payload(flange: mjcf.Element, config: SceneConfig) -> None:
+    """A body ``payload`` on the flange with the payload's mass and inertia (no geom: it adds
+    to the dynamics, M(q) and the gravity torques, not to contact or sensing)."""
+    if config.payload_kg <= 0.0:
+        return
+    inertia = config.payload_inertia_kgm2 or (0.4 * config.payload_kg * PAYLOAD_RADIUS_M**2,) * 3
+    body = flange.add("body", name="payload", pos=list(config.payload_com_m))
+    body.add("inertial", pos=[0, 0, 0], mass=config.payload_kg, diaginertia=list(inertia))
 
 
 def human_prefix(index: int) -> str:
@@ -106,7 +125,7 @@ def _menagerie_panda_dir() -> Path:
         ) from err
 
 
-def _load_panda(variant: str) -> mjcf.RootElement:
+def _load_panda(variant: str) -> tuple[mjcf.RootElement, mjcf.Element]:
     if variant not in ROBOT_VARIANTS:
         raise ScenarioError(f"robot.variant = {variant!r}: allowed {', '.join(ROBOT_VARIANTS)}")
     folder = _menagerie_panda_dir()
@@ -138,22 +157,14 @@ def _load_panda(variant: str) -> mjcf.RootElement:
     flange = panda.find("body", "attachment") or panda.find("body", "hand")
     offset = [0.0, 0.0, 0.0] if panda.find("body", "attachment") else [0.0, 0.0, 0.1034]
     flange.add("site", name="ee_site", pos=offset, size=[0.01], group=4)
-    return panda
+    return panda, flange
 
 
 def _look_at_quat(pos: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """MuJoCo camera quaternion (w, x, y, z) looking from ``pos`` at ``target`` with z up."""
-    fwd = target - pos
-    fwd /= np.linalg.norm(fwd)
-    right = np.cross(fwd, [0.0, 0.0, 1.0])
-    if np.linalg.norm(right) < 1e-9:
-        right = np.array([1.0, 0.0, 0.0])
-    right /= np.linalg.norm(right)
-    up = np.cross(right, fwd)
-    # MuJoCo cameras look along -z with +y up.
-    rot = np.column_stack([right, up, -fwd])
+    """MuJoCo camera quaternion (w, x, y, z) looking from ``pos`` at ``target`` with z up (the
+    ray sensors' camera frame: along -z, +y up)."""
     quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, rot.flatten())
+    mujoco.mju_mat2Quat(quat, look_at_rotation(pos, target).flatten())
     return quat
 
 
@@ -197,7 +208,8 @@ def build_mjcf(config: SceneConfig) -> mjcf.RootElement:
         template = mjcf.from_path(str(HUMAN_XML))
         for i in range(1, config.n_humans):
             _add_human_copy(arena, template, i)
-    panda = _load_panda(config.robot_variant)
+    panda, flange = _load_panda(config.robot_variant)
+    add_payload(flange, config)
     arena.attach(panda)
     return arena
 
