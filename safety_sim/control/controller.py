@@ -178,7 +178,8 @@ def solve_eq10(W, P, R, n):  # type: ignore[no-untyped-def]
                          p(lo.ctypes.data), p(hi.ctypes.data))  # fmt: skip
     restarts = 0
     while rank >= 0:
-        residual = kn.check_answer(P, W, n)  # also clips the answer into row CMD
+        W[kn.NORMS, kn.OUT_OF_BOX] = kn.clip_command(W, n)  # the answer clipped into row CMD
+        residual = kn.kkt_residual(P, W, n)
         if residual <= kn.KKT_TOL:
             break
         if residual == np.inf:  # NaN in the problem

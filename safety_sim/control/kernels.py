@@ -265,11 +265,3 @@ def clip_command(W: np.ndarray, n: int) -> float:
         W[CMD, i] = c
         dev = max(dev, abs(c - x))
     return dev
-
-
-@njit(cache=True)
-def check_answer(P: np.ndarray, W: np.ndarray, n: int) -> float:
-    """``clip_command`` (row CMD, its deviation into NORMS[OUT_OF_BOX]) and ``kkt_residual`` of
-    the QP's answer in one call (one dispatch less per control step); returns the residual."""
-    W[NORMS, OUT_OF_BOX] = clip_command(W, n)
-    return kkt_residual(P, W, n)
