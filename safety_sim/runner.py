@@ -371,9 +371,9 @@ def summarise(
     summary.update(task_metrics(cols))
     summary["path_progress_m"] = loop.path_progress_m
     summary["path_progress"] = loop.path_progress_m
-    summary["rate_limited_commands"] = step.count(S_LIMITED)
-    summary["torque_saturated_steps"] = step.count(S_SATURATED)
-    summary["qp_restarts"] = step.count(S_RESTARTS)  # mju_boxQP answers restarted to the optimum
+    summary["rate_limited_commands"] = int(step.scalars[S_LIMITED])
+    summary["torque_saturated_steps"] = int(step.scalars[S_SATURATED])
+    summary["qp_restarts"] = int(step.scalars[S_RESTARTS])  # boxQP answers restarted to optimum
     summary["frames_used"] = loop.timing.frames_used
     sensing_summary = getattr(loop.source, "summary", None)
     if sensing_summary is not None:

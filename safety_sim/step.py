@@ -169,9 +169,6 @@ class Step:
         """The exact minimum human-robot distance over the run so far [m]."""
         return float(min(self.scalars[S_MIN_SEP], self.contact[truth.C_MIN]))
 
-    def count(self, slot: int) -> int:
-        return int(self.scalars[slot])
-
     def columns(self) -> dict[str, FloatArray]:
         """The last chunk's rows as StepLog columns (views)."""
         rows, out = self.chunk_rows, {}
