@@ -234,6 +234,17 @@ class HumanMotion:
         heading, reach = math.radians(script.heading_deg), [0.0, 0.0]
         targets: list[tuple[float, float, float] | None] = [None, None]
         t = 0.0
+
+        def fill(row: FloatArray, t0: float, duration: float) -> None:
+            """A row's start [s], duration [s] and start state: the current x, y, heading,
+            reaches and targets."""
+            row[[_T0, _DURATION, _X, _Y, _HEADING]] = t0, duration, x, y, heading
+            for i, target in enumerate(targets):
+                row[_REACH + i] = reach[i]
+                if target is not None:
+                    row[_AIMABLE + i] = 1.0
+                    row[_TARGET + 3 * i : _TARGET + 3 * i + 3] = target
+
         for k, phase in enumerate(script.phases):
             i = 0 if phase.arm == "left" else 1
             row = table[k]
@@ -251,14 +262,14 @@ class HumanMotion:
                 assert phase.target_m is not None
                 tx, ty, tz = phase.target_m
                 targets[i] = (float(tx), float(ty), float(tz))
-            self._fill(row, t, duration, x, y, heading, reach, targets)
+            fill(row, t, duration)
             # an unknown kind moves nothing, like a pause
             kinds[k] = PHASE_KINDS.index(phase.kind) if phase.kind in PHASE_KINDS else _PAUSE
             arms[k] = i
             ends[k] = t + duration
             x, y, heading, reach[0], reach[1] = _phase_state(table, kinds, arms, k, 1.0)
             t += duration
-        self._fill(table[n], t, 0.0, x, y, heading, reach, targets)
+        fill(table[n], t, 0.0)
         self.duration_s = t
         self._timeline = _Timeline(ends, table, kinds, arms)
 
@@ -266,24 +277,6 @@ class HumanMotion:
     def ends_s(self) -> FloatArray:
         """The end of each phase [s], shape (k,)."""
         return self._timeline.ends_s
-
-    @staticmethod
-    def _fill(
-        row: FloatArray,
-        t0: float,
-        duration: float,
-        x: float,
-        y: float,
-        heading: float,
-        reach: list[float],
-        targets: list[tuple[float, float, float] | None],
-    ) -> None:
-        row[[_T0, _DURATION, _X, _Y, _HEADING]] = t0, duration, x, y, heading
-        for i, target in enumerate(targets):
-            row[_REACH + i] = reach[i]
-            if target is not None:
-                row[_AIMABLE + i] = 1.0
-                row[_TARGET + 3 * i : _TARGET + 3 * i + 3] = target
 
     def state(self, t_s: float) -> HumanState:
         k, x, y, heading, reach_l, reach_r = _state_at(float(t_s), *self._timeline)

@@ -112,17 +112,11 @@ class WaypointTrajectory:
     @cached_property
     def _segments(self) -> list[tuple[FloatArray, FloatArray, Trapezoid1D]]:
         pts = [np.asarray(p, dtype=float) for p in self.waypoints_m]
-        segs = []
-        for i, p0 in enumerate(pts):
-            p1 = pts[(i + 1) % len(pts)]
-            segs.append(
-                (
-                    p0,
-                    p1,
-                    Trapezoid1D(float(np.linalg.norm(p1 - p0)), self.v_max_m_s, self.a_max_m_s2),
-                )
-            )
-        return segs
+        ends = pts[1:] + pts[:1]  # the last segment goes back to the first waypoint
+        return [
+            (p0, p1, Trapezoid1D(float(np.linalg.norm(p1 - p0)), self.v_max_m_s, self.a_max_m_s2))
+            for p0, p1 in zip(pts, ends, strict=True)
+        ]
 
     @cached_property
     def period_s(self) -> float:
