@@ -16,9 +16,10 @@ from typing import Any
 import pytest
 
 from safety_sim.recording import RerunRecorder, paths
-from safety_sim.recording.readback import read_entities, scalar_samples
+from safety_sim.recording.readback import scalar_samples
 from safety_sim.runner import run_scenario
 from safety_sim.scenario import load_scenario
+from tests.readback import read_entities
 
 SCENARIO = "paper_fig5_approach"
 STARTUP_TIMEOUT_S = 240.0  # scene build + the first simulated second, on a loaded 2-core machine

@@ -15,13 +15,14 @@ import pytest
 from safety_sim.recording import RerunRecorder, default_blueprint, paths
 from safety_sim.recording.meshes import robot_visual_meshes
 from safety_sim.recording.poses import compose, quat_mul_wxyz, quat_rotate_wxyz, xyzw
-from safety_sim.recording.readback import has_blueprint, read_entities, scalar_samples
+from safety_sim.recording.readback import scalar_samples
 from safety_sim.recording.series import SCALAR_SERIES
 from safety_sim.recording.static_scene import _camera_model, human_body_capsules
 from safety_sim.records import STEP_FIELDS, Event
 from safety_sim.runner import run_scenario
 from safety_sim.scenario import load_scenario
 from tests.helpers import ColumnGrabber
+from tests.readback import has_blueprint, read_entities
 
 DURATION_S = 0.5
 N_STEPS = 500  # 0.5 s at 1 kHz

@@ -11,10 +11,11 @@ import rerun as rr
 from rerun.chunk import RrdReader
 
 from safety_sim.recording import RerunRecorder, columns, paths
-from safety_sim.recording.readback import read_entities, scalar_samples
+from safety_sim.recording.readback import scalar_samples
 from safety_sim.recording.series import SCALAR_SERIES
 from safety_sim.recording.static_scene import FLOOR_Z_M
 from safety_sim.records import STEP_FIELDS, FrameRecord
+from tests.readback import read_entities
 
 RNG = np.random.default_rng(7)
 

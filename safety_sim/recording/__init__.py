@@ -1,7 +1,7 @@
 """Rerun recordings of safety_sim runs: the only package that imports rerun.
 
 ``RerunRecorder`` is a ``safety_sim.records.RunObserver``; ``default_blueprint()`` is the viewer
-layout it sends; ``paths`` names every entity; ``readback`` reads an ``.rrd`` back for tests.
+layout it sends; ``paths`` names every entity; ``readback`` reads a recorded series back.
 """
 
 from safety_sim.recording import paths

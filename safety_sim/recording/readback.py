@@ -1,13 +1,12 @@
 """Read a recording back with rerun's own reader (``rerun.chunk.RrdReader``, rerun 0.41).
 
 rerun 0.41 has no ``rerun.dataframe`` module any more; its chunk API reads an ``.rrd`` without a
-viewer or a server. Used by the tests and handy to inspect what a run wrote.
+viewer or a server: :func:`scalar_samples` reads a plotted series back (the README's figures).
 """
 
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -16,46 +15,6 @@ from rerun.chunk import RrdReader
 
 from safety_sim.recording import paths
 from safety_sim.recording.poses import FloatArray
-
-
-@dataclass
-class EntityContents:
-    """What one entity holds in a recording.
-
-    Attributes:
-        static_components: component names logged as static (e.g. ``Mesh3D:vertex_positions``).
-        temporal_components: component names logged on a timeline.
-        temporal_rows: number of rows on the ``sim_time`` timeline (over all its chunks).
-    """
-
-    static_components: set[str] = field(default_factory=set)
-    temporal_components: set[str] = field(default_factory=set)
-    temporal_rows: int = 0
-
-
-def _components(batch: pa.RecordBatch) -> set[str]:
-    out = set()
-    for f in batch.schema:
-        kind = (f.metadata or {}).get(b"rerun:kind", b"")
-        if kind == b"data":
-            out.add(f.name)
-    return out
-
-
-def read_entities(path: Path | str) -> dict[str, EntityContents]:
-    """Entity path (without the leading ``/``) → what it holds."""
-    out: dict[str, EntityContents] = {}
-    for chunk in RrdReader(path).stream():
-        entity = chunk.entity_path.lstrip("/")
-        contents = out.setdefault(entity, EntityContents())
-        comps = _components(chunk.to_record_batch())
-        if chunk.is_static:
-            contents.static_components |= comps
-        else:
-            contents.temporal_components |= comps
-            if paths.TIMELINE in chunk.timeline_names:
-                contents.temporal_rows += chunk.num_rows
-    return out
 
 
 def _split_instance(entity: str) -> tuple[str, int]:
@@ -96,8 +55,3 @@ def scalar_samples(path: Path | str, entity: str) -> tuple[FloatArray, FloatArra
     t, v = np.concatenate(times), np.concatenate(values)
     order = np.argsort(t, kind="stable")
     return t[order], v[order]
-
-
-def has_blueprint(path: Path | str) -> bool:
-    """Whether the file carries a blueprint store (the default layout)."""
-    return len(RrdReader(path).blueprints()) > 0
