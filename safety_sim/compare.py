@@ -109,14 +109,7 @@ def plot(rows: Sequence[ModeFigures], title: str, path: Path) -> None:
         values = [getattr(r, attr) for r in rows]
         heights = [0.0 if v is None else float(v) for v in values]
         bars = ax.bar(modes, heights, color=["C0", "C1", "C2", "C3", "C4"][: len(modes)])
-        for bar, v in zip(bars, values, strict=True):
-            ax.annotate(
-                fmt(v),
-                (bar.get_x() + bar.get_width() / 2, bar.get_height()),
-                ha="center",
-                va="bottom",
-                fontsize=8,
-            )
+        ax.bar_label(bars, labels=[fmt(v) for v in values], fontsize=8)  # n/a for None
         if attr.startswith("speed_at"):
             ax.axhline(STOPPED_RAD_S, color="k", ls="--", lw=0.8, label="stopped")
             ax.legend(fontsize=7, loc="upper left")
