@@ -73,8 +73,10 @@ PANDA_LIMITS = JointLimits(
     qddd_max_rad_s3=_a((7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0)),
 )
 
-# Joint torque limits of the Panda [N·m] (Franka data sheet; equal to the Menagerie force ranges).
+# Joint torque limits of the Panda [N·m] (Franka data sheet; equal to the Menagerie force ranges)
+# and its torque-rate limits [N·m/s] (the data sheet's τ̇_max).
 PANDA_TAU_MAX_NM = _a((87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0))
+PANDA_TAU_RATE_MAX_NM_S = _a((1000.0,) * 7)
 
 
 @vectorize(["float64(float64, float64, float64)"], cache=True)

@@ -156,6 +156,13 @@ def build_parser() -> argparse.ArgumentParser:
         "negative twin of the unseen-space rule)",
     )
 
+    about = "stopping time and angle of the torque-limited plant against Table I and 'dynamic'"
+    brake = command("brake-test", about, out="brake-test-<time>")
+    brake.add_argument("scenario", nargs="?", default="paper_fig5_approach",
+                       help="whose task start the configurations spread around")  # fmt: skip
+    brake.add_argument("--n", type=_positive_int, default=12, help="configurations per payload")
+    brake.add_argument("--seed", type=_int, default=0, help="seed of the configurations")
+    brake.add_argument("--jobs", type=_positive_int, default=default_jobs(), help="processes")
     # its options are safety_sim.bench's own parser's: cmd_bench hands it the rest
     sub.add_parser("bench", help="controller and closed-loop speed, side by side", add_help=False)
     return p
@@ -364,6 +371,21 @@ def cmd_coverage(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_brake_test(args: argparse.Namespace) -> int:
+    from safety_sim.brake_test import format_table, run_brake_test
+    from safety_sim.runner import ClosedLoop
+    from safety_sim.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    out = _out_dir(args, "brake-test")
+    doc = run_brake_test(ClosedLoop(scenario).q0_rad, args.n, args.seed, args.jobs, out)
+    print(f"brake-test around {scenario.name}'s task: {args.n} configurations x 3 speeds per "
+          f"payload, seed {args.seed}")  # fmt: skip
+    print(format_table(doc["summary"]))
+    print(f"  files: {out / 'brake_test.json'}, {out / 'brake_test.png'}")
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from safety_sim import bench
 
@@ -376,7 +398,8 @@ def main(argv: list[str] | None = None) -> int:
     if rest and args.command != "bench":
         parser.error(f"unrecognized arguments: {' '.join(rest)}")
     args.rest = rest
-    handler: Callable[[argparse.Namespace], int] = globals()[f"cmd_{args.command}"]
+    name = args.command.replace("-", "_")
+    handler: Callable[[argparse.Namespace], int] = globals()[f"cmd_{name}"]
     try:
         return handler(args)
     except SafetySimError as err:

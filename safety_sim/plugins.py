@@ -109,6 +109,15 @@ def python_step_function(
     return StepFunction(cb, p, s, False, name or getattr(fn, "__name__", "python"), errors, call)
 
 
+def call_step_function(f: StepFunction, inputs: Any, n_out: int) -> np.ndarray:
+    """One call of ``f`` from Python (tests, ``brake-test``): its ``out`` for ``inputs``."""
+    x, out = _floats(inputs), np.zeros(n_out)
+    p = [a.ctypes.data_as(C_DOUBLE_P) for a in (f.params, f.state, x, out)]
+    if f.pointer(*p) != 0:
+        raise RuntimeError(f"plug-in {f.name!r} failed") from (f.error[-1] if f.error else None)
+    return out
+
+
 def _floats(values: Any) -> np.ndarray:
     a = np.array(values, dtype=np.float64).ravel()
     return a if a.size else np.zeros(1)  # never a zero-size array: the step takes its pointer
@@ -127,15 +136,15 @@ class Entry(Generic[T]):
 class Registry(Generic[T]):
     """Named plug-ins of one kind: ``name -> (parameter dataclass, factory)``."""
 
-    def __init__(self, kind: str, builtins: str) -> None:
+    def __init__(self, kind: str, *builtins: str) -> None:
         self.kind, self._builtins = kind, builtins
         self._entries: dict[str, Entry[T]] = {}
 
     def _load(self) -> None:
         """Import the module that registers the built-ins (on first lookup: the configuration
         layer can list the names without importing any implementation itself)."""
-        if self._builtins:
-            name, self._builtins = self._builtins, ""
+        names, self._builtins = self._builtins, ()
+        for name in names:
             importlib.import_module(name)
 
     def register(self, name: str, params: type) -> Callable[[Callable[..., T]], Callable[..., T]]:
@@ -171,7 +180,9 @@ class Registry(Generic[T]):
 
 
 POLICIES: Registry[Any] = Registry("controller.mode", "safety_sim.policies")
-BRAKING_MODELS: Registry[Any] = Registry("controller.braking_model", "safety_sim.braking")
+BRAKING_MODELS: Registry[Any] = Registry(
+    "controller.braking_model", "safety_sim.braking", "safety_sim.braking_dynamic"
+)
 REFERENCES: Registry[Any] = Registry("task.kind", "safety_sim.trajectory")
 # Separation sources run at the frame rate in Python: factory(params, scenario=, model=, data=,
 # index=, workspace=) -> an object with capture(data, rng) -> separation.SeparationReading.

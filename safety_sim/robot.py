@@ -1,9 +1,20 @@
-"""A robot interface that behaves like the Franka joint-velocity interface.
+"""The robot interface of the step: a commanded joint velocity q̇_cmd every 1 ms, tracked with
+joint torques. Two plants (``[robot] plant``):
 
-Every 1 ms it takes a commanded joint velocity q̇_cmd, rate-limits it to Table I's acceleration
-and jerk limits (counting the commands it had to change, as libfranka's rate limiter would), and
-tracks the result with joint torques that compensate gravity and Coriolis terms, clipped to the
-joint torque limits.
+``franka`` (libfranka's joint-velocity interface): q̇_cmd is rate-limited to Table I's
+acceleration and jerk limits (the commands it had to change are counted), then tracked by
+τ = M(q)·(a + kv·(v − q̇)) + bias, each τ_i clipped to ±τ_max,i. Table I is true by construction.
+
+``torque_limited``: no Table I clamp; v = clip(q̇_cmd, ±q̇_max) is tracked as well as the joint
+torques allow, |τ_i| ≤ τ_max,i and |τ̇_i| ≤ τ̇_max,i. The velocity error e = v − q̇ is driven
+to zero along its own direction ê = e/‖e‖∞: q̈ = α·ê, τ = bias + α·M(q)·ê, where the scalar α
+[rad/s²] is a 1-D rate limiter with state-dependent limits (the largest α with every |τ_i| ≤
+τ_max,i; α's rate such that every |τ̇_i| ≤ τ̇_max,i; the no-overshoot rule of
+:class:`RateLimiter` with that rate as the jerk; α ≤ ‖e‖∞/Δt). Each τ_i is finally kept within
+τ_max,i and within τ̇_max,i·Δt of the last torque (the actuator's limits, always). **The plant's
+stop** is q̇_cmd = 0: e = −q̇, so q̈ = −α·q̇/‖q̇‖∞ — every joint brakes along the velocity's own
+direction, as hard as the torques and torque rates allow, gravity and Coriolis compensated,
+with the no-overshoot ramp at the end (the stop :mod:`safety_sim.braking_dynamic` bounds).
 
 Measured joint velocities come from the simulator state (``MjData.qvel``); safety checks read
 those, never the command.
@@ -18,9 +29,13 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from safety_sim.braking import JointLimits
+from safety_sim.braking import PANDA_TAU_RATE_MAX_NM_S, JointLimits
 
 FloatArray = NDArray[np.float64]
+PLANTS = ("franka", "torque_limited")
+# Rows of the plant array (shape (6, n)): Table I's q⃛_max, q̈_max, q̇_max (the rate limiter's),
+# τ_max [N·m], τ̇_max·Δt [N·m per step], and the state row [torque_limited?, ‖e‖∞, α, Δt, ...].
+P_TAU, P_DTAU, P_STATE = 3, 4, 5
 
 
 @dataclass
@@ -77,6 +92,8 @@ def rate_limit_kernel(
     a = np.empty(n)
     h = 1.5 * dt
     err = 0.0
+    if lim3.shape[0] > P_STATE and lim3[P_STATE, 0] == 1.0:
+        return _error_direction(cmd, lim3, qvel, dof, qdd_nv)
     for i in range(n):
         j, a_max, v_max = lim3[0, i], lim3[1, i], lim3[2, i]
         dv = cmd[i] - qd[i]
@@ -106,23 +123,79 @@ def rate_limit_kernel(
 
 
 @njit(cache=True)
+def _error_direction(cmd, P, qvel, dof, e_nv):  # type: ignore[no-untyped-def]
+    """torque_limited: v = clip(cmd, ±q̇_max); writes ê = (v − q̇)/‖v − q̇‖∞ to ``e_nv`` at
+    ``dof`` and ‖v − q̇‖∞ to P[P_STATE, 1]; returns (v, zeros, limited)."""
+    n = len(cmd)
+    v, e = np.empty(n), np.empty(n)
+    s, err = 0.0, 0.0
+    for i in range(n):
+        v[i] = min(max(cmd[i], -P[2, i]), P[2, i])
+        e[i] = v[i] - qvel[dof[i]]
+        s = max(s, abs(e[i]))
+        err = max(err, abs(v[i] - cmd[i]))
+    e_nv[:] = 0.0
+    for i in range(n):
+        e_nv[dof[i]] = e[i] / s if s > 0.0 else 0.0
+    P[P_STATE, 1] = s
+    return v, np.zeros(n), err > 1e-9
+
+
+@njit(cache=True)
+def _torque_limited(m_e, bias, dof, P, act, ctrl, dt):  # type: ignore[no-untyped-def]
+    """torque_limited: τ = bias + α·(M·ê) with α the module's 1-D rate limiter (state α in
+    P[P_STATE, 2]), then each τ_i within ±τ_max,i and τ̇_max,i·Δt of the last τ_i."""
+    n = len(dof)
+    s, alpha0 = P[P_STATE, 1], P[P_STATE, 2]
+    amp, rate = np.inf, np.inf
+    for i in range(n):
+        u, b, t_max = m_e[dof[i]], bias[dof[i]], P[P_TAU, i]
+        if u > 0.0:
+            amp = min(amp, (t_max - b) / u)
+        elif u < 0.0:
+            amp = min(amp, (t_max + b) / -u)
+        if u != 0.0:
+            rate = min(rate, P[P_DTAU, i] / abs(u))  # α's change per step
+    h = 1.5 * dt
+    jerk = rate / dt
+    a_nov = jerk * (np.sqrt(h * h + 2.0 * s / jerk) - h) if jerk < np.inf else s / dt
+    alpha = max(0.0, min(amp, alpha0 + rate, a_nov, s / dt))
+    P[P_STATE, 2] = alpha
+    out = np.empty(n)
+    saturated = alpha < min(alpha0 + rate, a_nov, s / dt)
+    for i in range(n):
+        tau = bias[dof[i]] + alpha * m_e[dof[i]]
+        prev, t_max, dtau = ctrl[act[i]], P[P_TAU, i], P[P_DTAU, i]
+        c = min(max(tau, prev - dtau, -t_max), prev + dtau, t_max)
+        saturated = saturated or c != tau
+        out[i] = c
+        ctrl[act[i]] = c
+    return out, saturated
+
+
+@njit(cache=True)
 def torque_kernel(
     m_qdd: FloatArray,
     bias: FloatArray,
     dof: NDArray[np.int64],
-    tau_max: FloatArray,
+    plant: FloatArray,
     actuators: NDArray[np.int64],
     ctrl: FloatArray,
 ) -> tuple[FloatArray, bool]:
-    """τ = (M·q̈)[dof] + bias[dof] clipped to ±tau_max [N·m] (n,), written to ``ctrl`` at
-    ``actuators``; returns (clipped τ, whether any was clipped), numpy's arithmetic."""
+    """``franka``: τ = (M·q̈)[dof] + bias[dof] clipped to ±τ_max [N·m] (n,), written to ``ctrl``
+    at ``actuators``; returns (clipped τ, whether any was clipped), numpy's arithmetic.
+    ``torque_limited`` (``m_qdd`` is then M·ê): the law of the module's docstring. ``plant`` is
+    the interface's :attr:`~FrankaVelocityInterface.plant_array`."""
+    if plant[P_STATE, 0] == 1.0:
+        return _torque_limited(m_qdd, bias, dof, plant, actuators, ctrl, plant[P_STATE, 3])
     n = len(dof)
     out = np.empty(n)
     saturated = False
     for i in range(n):
         tau = m_qdd[dof[i]] + bias[dof[i]]
-        c = tau if (tau >= -tau_max[i] or tau != tau) else -tau_max[i]
-        c = c if (c <= tau_max[i] or c != c) else tau_max[i]
+        t_max = plant[P_TAU, i]
+        c = tau if (tau >= -t_max or tau != tau) else -t_max
+        c = c if (c <= t_max or c != c) else t_max
         if c != tau:  # NaN != NaN: counted, like (clipped != tau).any()
             saturated = True
         out[i] = c
@@ -131,16 +204,17 @@ def torque_kernel(
 
 
 class FrankaVelocityInterface:
-    """Joint-velocity interface of the simulated Panda (torque mode): the rate limiter, then a
-    velocity-tracking torque loop τ = M(q)·(a + kv·(v − q̇)) + bias, clipped to the torque
-    limits, written to ``MjData.ctrl`` of the robot's actuators (:data:`arrays` for the step).
+    """Joint-velocity interface of the simulated Panda (torque mode): one of the module's two
+    plants, writing ``MjData.ctrl`` of the robot's actuators (:meth:`arrays` for the step).
 
     Args:
         model, data: the simulator (read here, stepped by the step).
         qpos_adr, dof_adr, actuators: the robot's addresses, shape (7,) each.
         limits: Table I limits used by the rate limiter.
         tau_max_nm: torque limits [N·m], shape (7,).
-        kv_per_s: velocity-tracking gain of the internal loop [1/s].
+        kv_per_s: velocity-tracking gain of the internal loop [1/s] (``franka``).
+        plant: ``franka`` or ``torque_limited`` (:data:`PLANTS`).
+        tau_rate_max_nm_s: torque-rate limits [N·m/s], shape (7,) (``torque_limited``).
     """
 
     def __init__(
@@ -153,6 +227,8 @@ class FrankaVelocityInterface:
         limits: JointLimits,
         tau_max_nm: FloatArray,
         kv_per_s: float = 300.0,
+        plant: str = "franka",
+        tau_rate_max_nm_s: FloatArray = PANDA_TAU_RATE_MAX_NM_S,
     ) -> None:
         self.model, self.data = model, data
         self.qpos_adr, self.dof_adr, self.actuators = qpos_adr, dof_adr, actuators
@@ -164,6 +240,14 @@ class FrankaVelocityInterface:
         self._nv_res = np.zeros(model.nv)
         self.dof = np.ascontiguousarray(dof_adr, dtype=np.int64)
         self._act = np.ascontiguousarray(actuators, dtype=np.int64)
+        self.plant = plant
+        n = limits.n
+        self.plant_array = np.zeros((P_STATE + 1, n))
+        self.plant_array[:3] = self.rate_limiter.lim3
+        self.plant_array[P_TAU] = self.tau_max_nm
+        self.plant_array[P_DTAU] = np.asarray(tau_rate_max_nm_s, dtype=float) * self.dt_s
+        self.plant_array[P_STATE, 0] = float(plant == "torque_limited")
+        self.plant_array[P_STATE, 3] = self.dt_s
 
     @property
     def q_rad(self) -> FloatArray:
@@ -179,11 +263,19 @@ class FrankaVelocityInterface:
         self.data.qpos[self.qpos_adr] = q_rad
         self.data.qvel[self.dof_adr] = 0.0
         self.rate_limiter.reset()
+        self.plant_array[P_STATE, 1:3] = 0.0
+
+    def hold(self) -> None:
+        """The actuators' last torque set to the bias forces (after ``mj_forward``): a plant
+        limited in torque rate starts from holding still, not from zero torque."""
+        bias = self.data.qfrc_bias[self.dof_adr]
+        self.data.ctrl[self.actuators] = np.clip(bias, -self.tau_max_nm, self.tau_max_nm)
 
     def arrays(self, data: mujoco.MjData) -> tuple:
-        """What the step's robot interface takes: (lim3, (1.5·dt)², kv, nv work arrays (2),
-        bias, τ_max, actuators, ctrl, the rate limiter's q̇ and q̈)."""
-        rl = self.rate_limiter
-        return (rl.lim3, (1.5 * self.dt_s) ** 2, float(self.kv_per_s), self._nv_vec,
-                self._nv_res, data.qfrc_bias, self.tau_max_nm, self._act, data.ctrl,
+        """What the step's robot interface takes: (the plant array as the rate limiter's limits,
+        (1.5·dt)², kv, nv work arrays (2), bias, the plant array, actuators, ctrl, the rate
+        limiter's q̇ and q̈)."""
+        rl, pa = self.rate_limiter, self.plant_array
+        return (pa, (1.5 * self.dt_s) ** 2, float(self.kv_per_s), self._nv_vec,
+                self._nv_res, data.qfrc_bias, pa, self._act, data.ctrl,
                 rl.qd_rad_s, rl.qdd_rad_s2)  # fmt: skip

@@ -25,6 +25,7 @@ from safety_sim.sensing.specs import CameraSpec, Faults, SensorSpec
 SENSOR_KINDS = {spec.kind: spec for spec in typing.get_args(SensorSpec)}
 NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+-]*")  # a scenario's name (a folder name)
 TIMING_RULES = ("held", "conservative", "paper")  # the frame timing rules (safety_sim.timing)
+PLANTS = ("franka", "torque_limited")  # the robot interfaces (safety_sim.robot)
 V_HUMAN_M_S = 1.6  # ISO/TS 15066 walking speed used by the paper
 MAX_REACH_Z_M = 1.8  # the hand stays inside the slab the sensors see (up to 1.95 m)
 
@@ -35,7 +36,17 @@ SENSING_SOURCES = ("ground_truth", "camera", "sensors")
 
 @dataclass(frozen=True)
 class RobotSpec:
+    """``plant``: ``franka`` (the command rate-limited to Table I, as libfranka does) or
+    ``torque_limited`` (tracked as well as the torques and torque rates allow, no Table I
+    clamp: :mod:`safety_sim.robot`). A payload on the flange: ``payload_kg`` (0 to 3, the
+    Panda's rated payload) at ``payload_com_m`` in the flange frame, with the diagonal inertia
+    ``payload_inertia_kgm2`` [kg·m²] (empty: a solid sphere of radius 5 cm)."""
+
     variant: str = "panda_nohand"
+    plant: str = "franka"
+    payload_kg: float = 0.0
+    payload_com_m: tuple[float, float, float] = (0.0, 0.0, 0.05)
+    payload_inertia_kgm2: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -198,6 +209,7 @@ class Scenario:
 # The string fields that take one of a few values: (class, field) -> the values allowed.
 CHOICES = {
     (RobotSpec, "variant"): ("panda_nohand", "panda"),
+    (RobotSpec, "plant"): PLANTS,
     (ControllerSpec, "timing_rule"): TIMING_RULES,
     (SensingSpec, "source"): SENSING_SOURCES,
     (SensingSpec, "classifier"): ("ideal", "realistic"),
@@ -346,6 +358,10 @@ def _validate(s: Scenario) -> None:
     _check(s, "", {"duration_s": POSITIVE})
     _check(c, "controller.", {"v_h_m_s": POSITIVE, "t_acq_s": NON_NEGATIVE})
     _check(task, "task.", {"v_max_m_s": POSITIVE, "a_max_m_s2": POSITIVE})
+    _check(s.robot, "robot.", {"payload_kg": (lambda v: 0 <= v <= 3, "allowed 0 to 3")})
+    if len(s.robot.payload_inertia_kgm2) not in (0, 3) or min(s.robot.payload_inertia_kgm2,
+                                                               default=1.0) <= 0:  # fmt: skip
+        raise ScenarioError("robot.payload_inertia_kgm2: allowed [] or 3 numbers > 0")
     _validate_sensor(dataclasses.replace(sn.camera, rate_hz=sn.rate_hz), "sensing.", CAMERA_KEYS)
     _validate_faults(sn.faults, "sensing.", FAULT_KEYS)
     for i, sensor in enumerate(sn.sensors):

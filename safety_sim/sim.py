@@ -15,14 +15,16 @@ from safety_sim.scene import Scene
 
 
 class Simulation:
-    def __init__(self, scene: Scene, limits: JointLimits = PANDA_LIMITS) -> None:
+    def __init__(
+        self, scene: Scene, limits: JointLimits = PANDA_LIMITS, plant: str = "franka"
+    ) -> None:
         self.scene = scene
         self.model = scene.model
         self.data = mujoco.MjData(self.model)
         ix = scene.index
         self.robot = FrankaVelocityInterface(
             self.model, self.data, ix.robot_qpos_adr, ix.robot_dof_adr, ix.robot_actuators,
-            limits, ix.tau_max_nm,
+            limits, ix.tau_max_nm, plant=plant,
         )  # fmt: skip
         self.dt_s = float(self.model.opt.timestep)
         self._mocap_ids = ix.human_mocap
@@ -37,6 +39,7 @@ class Simulation:
         self.robot.reset(q_rad)
         self.set_human(human)
         mujoco.mj_forward(self.model, self.data)
+        self.robot.hold()
 
     def set_human(self, poses: dict[str, BodyPose]) -> None:
         for name, pose in poses.items():
