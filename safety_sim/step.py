@@ -29,6 +29,7 @@ runner captures and pushes the reading, and the next call resumes with that step
 
 from __future__ import annotations
 
+from dataclasses import replace
 from itertools import accumulate
 from typing import Any
 
@@ -41,7 +42,7 @@ from safety_sim import mjc
 from safety_sim.braking import BR_Q, BR_QD, available_stop_time
 from safety_sim.control import kernels as kn
 from safety_sim.control.controller import N_REF_OUT, REF_NOMINAL, control_step
-from safety_sim.plugins import C_DOUBLE_P, StepFunction
+from safety_sim.plugins import StepFunction, call_step_function
 from safety_sim.policies import base as pb
 from safety_sim.records import DERIVED_FIELDS, STEP_FIELDS, EventKind
 from safety_sim.robot import rate_limit_kernel, torque_kernel
@@ -118,8 +119,10 @@ class Step:
         self._policy_in = np.zeros(pb.N_INPUTS)
         self._brake_io = np.zeros(4 * n)  # inputs (t, q, q̇) and output, n each
         self._ref_io = np.zeros(2 + N_REF_OUT)
-        fn, params, state = _fn(task.function)
-        self._ref_io[2 + REF_NOMINAL :] = _peek(fn, params, state.copy(), float(sim.dt_s))
+        # the reference's nominal twist at its first τ: an advance by α = 0 on a copy of its state
+        peek = replace(task.function, state=task.function.state.copy())
+        out = call_step_function(peek, [0.0, float(sim.dt_s)], N_REF_OUT)
+        self._ref_io[2 + REF_NOMINAL :] = out[REF_NOMINAL:]
         self._quat_des = np.ascontiguousarray(task.quat_wxyz, dtype=float)
         self._ctrl = controller.arrays(data)
         self.last_cmd = np.zeros(n)
@@ -176,16 +179,6 @@ class Step:
             o = _OFFSETS[name]
             out[name] = rows[:, o] if w == 1 else rows[:, o : o + w]
         return out
-
-
-def _peek(fn: Any, params: FloatArray, state: FloatArray, dt: float) -> FloatArray:
-    """The reference's nominal twist at its current τ (an advance by α = 0 on a copy)."""
-    io = np.zeros(2 + N_REF_OUT)
-    io[1] = dt
-    p = [a.ctypes.data_as(C_DOUBLE_P) for a in (params, state, io[:2], io[2:])]
-    if fn(*p) != 0:
-        raise RuntimeError("the reference plug-in failed at τ = 0")
-    return io[2 + REF_NOMINAL :]
 
 
 @njit(cache=True)
