@@ -32,6 +32,7 @@ STEP_FIELDS: dict[str, int] = {
     "t_col_s": 1,
     "t_stop_available_s": 1,  # Eq. (4) as applied
     "t_stop_required_s": 1,  # Eq. (3) at the measured velocity
+    "qd_brake_table1_rad_s": 7,  # Table I's |q̇_brake| (Eq. 5) beside the model's, same age
     "frame_age_s": 1,
     "v_des_norm_m_s": 1,
     "tracking_error_m": 1,
@@ -45,7 +46,7 @@ STEP_FIELDS: dict[str, int] = {
     "contact": 1,
 }
 # Fields computed from the others per batch (runner.derive_columns), not written per step.
-DERIVED_FIELDS = ("t_stop_required_s",)
+DERIVED_FIELDS = ("t_stop_required_s", "qd_brake_table1_rad_s")
 
 
 class EventKind(IntEnum):

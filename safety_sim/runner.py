@@ -22,7 +22,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from safety_sim.braking import PANDA_LIMITS, joint_stopping_times
+from safety_sim.braking import PANDA_LIMITS, brake_velocity, joint_stopping_times
 from safety_sim.control import QpController
 from safety_sim.expectations import check_expectations
 from safety_sim.ground_truth import ContactMonitor, HumanGroundTruth
@@ -170,11 +170,15 @@ class ClosedLoop:
         return {k: f"{f.name} ({'compiled' if f.compiled else 'python'})" for k, f in fns.items()}
 
 
-def derive_columns(cols: dict[str, np.ndarray], limits: Any) -> None:
-    """``t_stop_required_s``: Eq. (3) at the measured velocity, per batch of rows."""
-    cols["t_stop_required_s"][:] = np.max(
-        joint_stopping_times(cols["qd_meas_rad_s"], limits), axis=1
-    )
+def derive_columns(cols: dict[str, np.ndarray], loop: ClosedLoop) -> None:
+    """Per batch of rows: ``t_stop_required_s``, Eq. (3) at the measured velocity, and
+    ``qd_brake_table1_rad_s``, Table I's Eq. (5) at the frame's true age (the envelope of the
+    paper's constant model, beside the run's own model in ``qd_brake_rad_s``)."""
+    lim = loop.limits
+    cols["t_stop_required_s"][:] = np.max(joint_stopping_times(cols["qd_meas_rad_s"], lim), axis=1)
+    age = np.maximum(cols["frame_age_s"], loop.scenario.controller.t_acq_s)
+    t_true = np.maximum(cols["t_col_s"] - loop.dt_s - age, 0.0)
+    cols["qd_brake_table1_rad_s"][:] = brake_velocity(t_true[:, None], lim)
 
 
 # Configurations whose compiled code this process has loaded (see warm_up).
@@ -231,7 +235,7 @@ def run_scenario(
     loop = loop or ClosedLoop(scenario)
     sim, data, dt = loop.sim, loop.sim.data, loop.dt_s
     n_steps = int(round(scenario.duration_s / dt))
-    log = StepLog(n_steps, derive=lambda cols: derive_columns(cols, loop.limits))
+    log = StepLog(n_steps, derive=lambda cols: derive_columns(cols, loop))
     events: list[Event] = []
     info = RunInfo(scenario, loop.scene.model, loop.scene.index, loop.workspace,
                    getattr(loop.source, "camera_spec", None))  # fmt: skip

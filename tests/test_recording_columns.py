@@ -93,8 +93,10 @@ def test_joint_entity_holds_velocity_and_envelope_with_a_legend(tmp_path: Path) 
             f"q̇{j} [rad/s]",
             f"+|q̇{j},brake| [rad/s]",
             f"−|q̇{j},brake| [rad/s]",
+            f"+|q̇{j},brake| Table I [rad/s]",
+            f"−|q̇{j},brake| Table I [rad/s]",
         ]
-        assert len(set(_static(path, entity, "SeriesLines:colors"))) == 2  # blue, red, red
+        assert len(set(_static(path, entity, "SeriesLines:colors"))) == 3  # blue, red, grey
         t, qd = scalar_samples(path, paths.joint_qd(j))
         _, up = scalar_samples(path, paths.joint_brake_pos(j))
         _, lo = scalar_samples(path, paths.joint_brake_neg(j))
@@ -102,11 +104,13 @@ def test_joint_entity_holds_velocity_and_envelope_with_a_legend(tmp_path: Path) 
         np.testing.assert_array_equal(qd, cols["qd_meas_rad_s"][:, j - 1])
         np.testing.assert_array_equal(up, np.abs(cols["qd_brake_rad_s"][:, j - 1]))
         np.testing.assert_array_equal(lo, -up)
+        _, table1 = scalar_samples(path, paths.instance(entity, paths.TABLE1_POS))
+        np.testing.assert_array_equal(table1, cols["qd_brake_table1_rad_s"][:, j - 1])
     # A plain entity path reads its first line; a line that does not exist reads nothing.
     np.testing.assert_array_equal(
         scalar_samples(path, paths.joint_velocity(2))[1], cols["qd_meas_rad_s"][:, 1]
     )
-    assert len(scalar_samples(path, paths.instance(paths.joint_velocity(2), 3))[0]) == 0
+    assert len(scalar_samples(path, paths.instance(paths.joint_velocity(2), 5))[0]) == 0
     # Each single-line series keeps its own legend entry.
     for spec in SCALAR_SERIES:
         assert len(_static(path, spec.path, "SeriesLines:names")) == len(spec.lines)

@@ -54,7 +54,7 @@ def joint_velocity(j: int) -> str:
 
 
 # Instance of each line in joint_velocity(j), and rerun's ``entity[#instance]`` path of a line.
-QD, BRAKE_POS, BRAKE_NEG = 0, 1, 2
+QD, BRAKE_POS, BRAKE_NEG, TABLE1_POS, TABLE1_NEG = 0, 1, 2, 3, 4
 
 
 def instance(entity: str, index: int) -> str:

@@ -83,7 +83,8 @@ def _single(path: str, column: str, name: str, color: Rgb) -> SeriesSpec:
 
 
 def _joint_series(j: int) -> SeriesSpec:
-    """q̇_j inside its braking envelope: instances ``paths.QD``, ``BRAKE_POS``, ``BRAKE_NEG``."""
+    """q̇_j inside its braking envelope (the run's model) and Table I's beside it: instances
+    ``paths.QD``, ``BRAKE_POS``, ``BRAKE_NEG``, ``TABLE1_POS``, ``TABLE1_NEG``."""
     i = j - 1
     lines = {
         paths.QD: LineSpec("qd_meas_rad_s", f"q̇{j} [rad/s]", BLUE, index=i),
@@ -92,6 +93,12 @@ def _joint_series(j: int) -> SeriesSpec:
         ),
         paths.BRAKE_NEG: LineSpec(
             "qd_brake_rad_s", f"−|q̇{j},brake| [rad/s]", RED, index=i, absolute=True, sign=-1.0
+        ),
+        paths.TABLE1_POS: LineSpec(
+            "qd_brake_table1_rad_s", f"+|q̇{j},brake| Table I [rad/s]", GREY, index=i
+        ),
+        paths.TABLE1_NEG: LineSpec(
+            "qd_brake_table1_rad_s", f"−|q̇{j},brake| Table I [rad/s]", GREY, index=i, sign=-1.0
         ),
     }
     return SeriesSpec(paths.joint_velocity(j), tuple(lines[k] for k in sorted(lines)))
