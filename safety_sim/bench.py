@@ -22,7 +22,6 @@ import inspect
 import json
 import os
 import platform
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -37,6 +36,7 @@ from safety_sim.policies.base import IN_BRAKE, N_INPUTS, Policy
 from safety_sim.policies.braking_qp import BrakingQpParams
 from safety_sim.runner import ClosedLoop, run_scenario
 from safety_sim.scenario import Scenario, load_scenario
+from safety_sim.sweep import spread
 
 SCENARIO = "paper_fig5_approach"
 PYTHON_POLICY = "bench_python_braking_qp"
@@ -134,14 +134,14 @@ def bench_loops(duration_s: float, repeats: int, baseline: Path | None) -> dict[
     out: dict[str, Any] = {}
     for k, rs in runs.items():
         rtf = [x["real_time_factor"] for x in rs]
-        out[k] = {"real_time_factor": _stats(rtf), "runs": rtf, "plugins": rs[-1]["plugins"],
+        out[k] = {"real_time_factor": spread(rtf), "runs": rtf, "plugins": rs[-1]["plugins"],
                   "profile_s": rs[-1]["profile_s"]}  # fmt: skip
         for q in ("median", "p99"):
-            out[k][f"controller_update_{q}_us"] = _stats([x["controller_update_us"][q] for x in rs])
+            out[k][f"controller_update_{q}_us"] = spread([x["controller_update_us"][q] for x in rs])
         if k in base:
             b = [x["real_time_factor"] for x in base[k]]
-            out[k]["baseline_real_time_factor"], out[k]["baseline_runs"] = _stats(b), b
-            out[k]["over_baseline"] = _stats([x / y for x, y in zip(rtf, b, strict=True)])
+            out[k]["baseline_real_time_factor"], out[k]["baseline_runs"] = spread(b), b
+            out[k]["over_baseline"] = spread([x / y for x, y in zip(rtf, b, strict=True)])
     return out
 
 
@@ -221,11 +221,6 @@ def bench_sensing(n_poses: int = 60) -> dict[str, Any]:
     return out
 
 
-def _stats(values: list[float]) -> dict[str, float]:
-    return {"min": float(min(values)), "median": float(statistics.median(values)),
-            "max": float(max(values))}  # fmt: skip
-
-
 def _load() -> list[float]:
     """The machine's 1/5/15-minute load averages (how noisy the figures are likely to be)."""
     return [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else []
@@ -253,8 +248,8 @@ def run_bench(
                "load_average_before": load_before, "load_average_after": _load()}  # fmt: skip
     settings = {"scenario": SCENARIO, "duration_s": duration_s, "repeats": repeats,
                 "state_stride": every, "baseline": baseline and str(baseline)}  # fmt: skip
-    mink = {k: _stats([r[k] for r in mink_runs]) for k in ("kernel_us", "mink_us", "ratio")}
-    sensing = {k: {m: _stats([r[k][m] for r in sensing_runs]) for m in ("median_ms", "p99_ms")}
+    mink = {k: spread([r[k] for r in mink_runs]) for k in ("kernel_us", "mink_us", "ratio")}
+    sensing = {k: {m: spread([r[k][m] for r in sensing_runs]) for m in ("median_ms", "p99_ms")}
                for k in sensing_runs[0]}  # fmt: skip
     return {"machine": machine, "settings": settings, "closed_loop": loops,
             "mink": mink | {"states": mink_runs[0]["states"]}, "sensing": sensing}  # fmt: skip

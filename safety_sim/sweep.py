@@ -168,7 +168,8 @@ def meaningful(rows: Sequence[dict[str, Any]], key: str) -> list[dict[str, Any]]
     return [r for r in rows if r.get(key) is not None and (cond is None or r[cond])]
 
 
-def _stats(values: Sequence[float]) -> dict[str, Any]:
+def spread(values: Sequence[float]) -> dict[str, Any]:
+    """n, min, median and max of ``values`` (None each when there are none)."""
     keys, a = ("min", "median", "max"), np.asarray(values, dtype=float)
     if not a.size:
         return {"n": 0, **dict.fromkeys(keys)}
@@ -204,7 +205,7 @@ def report(rows: Sequence[dict[str, Any]], ident: str = "index") -> dict[str, An
         "unsafe_ids": [r[ident] for r in judged if r["unsafe"]],
         "crashed_ids": [r[ident] for r in rows if r not in done],
         "over_v_h_ids": [r[ident] for r in over],
-        "distributions": {k: _stats([r[k] for r in meaningful(judged, k)]) for k in FIGURES},
+        "distributions": {k: spread([r[k] for r in meaningful(judged, k)]) for k in FIGURES},
     }
 
 
