@@ -19,7 +19,6 @@ import trimesh
 from numpy.typing import NDArray
 
 from safety_sim.recording.poses import FloatArray
-from safety_sim.scene import GROUP_ROBOT_VISUAL
 
 _CACHE_MAX = 256
 _mesh_cache: dict[bytes, tuple[NDArray[np.float32], NDArray[np.uint32], NDArray[np.float32]]] = {}
@@ -89,15 +88,11 @@ def clean_mesh(
     return result
 
 
-def robot_visual_meshes(
-    model: mujoco.MjModel, geoms: NDArray[np.int_] | None = None
-) -> list[VisualMesh]:
-    """The visual meshes of ``geoms`` (default: every mesh geom of group 2).
+def robot_visual_meshes(model: mujoco.MjModel, geoms: NDArray[np.int_]) -> list[VisualMesh]:
+    """The visual meshes of ``geoms`` (the scene's robot visual geoms, group 2).
 
     Non-mesh geoms are skipped: the Menagerie Panda's visual geoms are all meshes.
     """
-    if geoms is None:
-        geoms = np.flatnonzero(model.geom_group == GROUP_ROBOT_VISUAL)
     out: list[VisualMesh] = []
     used: set[tuple[int, str]] = set()
     for g in (int(x) for x in geoms):

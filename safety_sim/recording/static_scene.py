@@ -101,9 +101,8 @@ def _transform(pos_m: FloatArray, quat_wxyz: FloatArray) -> rr.Transform3D:
 
 def _log_robot(stream: rr.RecordingStream, model: mujoco.MjModel, ix: Any) -> list[PosedBody]:
     """Static meshes; returns the posed bodies."""
-    geoms = getattr(ix, "robot_visual_geoms", None)
     bodies: dict[int, str] = {}
-    for m in robot_visual_meshes(model, geoms):
+    for m in robot_visual_meshes(model, ix.robot_visual_geoms):
         body_path = f"{paths.ROBOT}/{m.body_name}"
         bodies[m.body_id] = body_path
         stream.log(
@@ -176,11 +175,8 @@ def human_body_capsules(model: mujoco.MjModel, geoms: Any) -> list[BodyCapsules]
 
 
 def _log_human(stream: rr.RecordingStream, model: mujoco.MjModel, ix: Any) -> list[PosedBody]:
-    geoms = getattr(ix, "human_geoms", None)
-    if geoms is None:
-        return []
     out = []
-    for caps in human_body_capsules(model, geoms):
+    for caps in human_body_capsules(model, ix.human_geoms):
         body_path = f"{paths.HUMAN}/{caps.name}"
         stream.log(
             f"{body_path}/capsules",
@@ -198,10 +194,9 @@ def _log_human(stream: rr.RecordingStream, model: mujoco.MjModel, ix: Any) -> li
 
 
 def _camera_model(model: mujoco.MjModel, ix: Any, camera_info: Any) -> CameraModel | None:
-    cam = getattr(ix, "camera", None)
-    if cam is None or model.ncam == 0:
+    if model.ncam == 0:
         return None
-    cam = int(cam)
+    cam = int(ix.camera)
     if camera_info is None:  # no intrinsics: the model's camera, at the default resolution
         resolution, fov_y, fov_x = DEFAULT_RESOLUTION_PX, float(model.cam_fovy[cam]), None
     else:  # a CameraSpec
