@@ -74,11 +74,6 @@ class VariantRanges:
             raise ScenarioError(f"heading_jitter_deg = {self.heading_jitter_deg}: allowed [0, 180]")
 
 
-def variant_rng(seed: int, index: int) -> np.random.Generator:
-    """The generator of variant ``index``: ``default_rng([seed, index])``."""
-    return np.random.default_rng([seed, index])
-
-
 def round4(x: float) -> float:
     """A generated script value rounded to 4 decimals (0.1 mm, 1e-4 deg, 0.1 ms, ...)."""
     return round(float(x), 4)
@@ -166,7 +161,8 @@ def make_variant(
     """Variant ``index`` of ``scenario`` under ``seed``: its human randomised, all else kept."""
     ranges = ranges or VariantRanges()
     v_h = scenario.controller.v_h_m_s
-    human = random_human(scenario.human, v_h, variant_rng(seed, index), ranges)
+    rng = np.random.default_rng([seed, index])  # the variant's own stream (module docstring)
+    human = random_human(scenario.human, v_h, rng, ranges)
     human = enforce_speed_limit(human, v_h, ranges.v_h_margin)
     return dataclasses.replace(scenario, name=f"{scenario.name}-v{index}", human=human)
 

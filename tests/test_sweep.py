@@ -15,7 +15,6 @@ from safety_sim.variants import (
     make_variant,
     phase_peak_speeds,
     random_human,
-    variant_rng,
 )
 
 SCENARIO = "walk_into_robot"  # ground-truth sensing: the cheapest library scenario
@@ -87,7 +86,8 @@ def test_heading_range_is_a_choice_up_to_360_deg(tmp_path):
     full = VariantRanges(heading_jitter_deg=180.0)
 
     def offsets(ranges):
-        humans = [random_human(base.human, v_h, variant_rng(7, i), ranges) for i in range(60)]
+        rngs = (np.random.default_rng([7, i]) for i in range(60))  # variants 0..59 of seed 7
+        humans = [random_human(base.human, v_h, rng, ranges) for rng in rngs]
         return [(h.heading_deg - base.human.heading_deg + 180) % 360 - 180 for h in humans]
 
     assert min(offsets(full)) < -150 and max(offsets(full)) > 150  # any heading
