@@ -1,9 +1,7 @@
 """Scripted kinematic capsule human (its MJCF is ``assets/human.xml``).
 
-A script is a list of phases evaluated in order: ``walk`` (straight to a point at a constant
-speed, keeping the heading), ``pause``, ``turn`` (to a heading, at constant yaw rate), ``reach``
-(one arm swings, straight, from hanging to pointing at a target) and ``retract`` (it swings
-back). ``retreat`` is a walk. Every body is a mocap body, so the pose is set, never simulated.
+A script (:mod:`safety_sim.script`: walk, pause, turn, reach, retract) is a list of phases
+evaluated in order. Every body is a mocap body, so the pose is set, never simulated.
 
 :class:`HumanMotion` turns the script into a table, one row per phase (its start state and what
 the phase changes) and one for the state after the script. One set of kernels evaluates it:
