@@ -110,3 +110,26 @@ def test_dynamic_bound_grows_with_the_available_time():
     assert np.all(boxes[0] == 0.0)
     assert all(np.all(b1 >= b0) for b0, b1 in zip(boxes, boxes[1:], strict=False))
     assert np.all(boxes[-1] <= PANDA_LIMITS.qd_max_rad_s)
+
+
+def test_table_i_leaves_the_loaded_extended_arm_moving_where_dynamic_stops_it():
+    """Point 4's twin, judged on the simulator (the measured joint speeds when the human's
+    footprint first meets the workspace): with 3 kg on an extended arm, the torque-limited plant
+    cannot brake as Table I promises; the dynamic model stops it; the franka plant (Table I
+    true by construction) stops under Table I too."""
+    import dataclasses
+
+    from safety_sim.metrics import STOPPED_RAD_S
+    from safety_sim.runner import run_scenario
+    from safety_sim.scenario import load_scenario
+
+    def entry_speed(scenario):
+        s = run_scenario(scenario)
+        assert s["workspace_entry"] and not s.get("error")
+        return s["robot_max_joint_speed_at_workspace_entry_rad_s"]
+
+    table1 = load_scenario("torque_extended_tableI_3kg")
+    assert entry_speed(table1) > 10 * STOPPED_RAD_S
+    assert entry_speed(load_scenario("torque_extended_dynamic_3kg")) <= STOPPED_RAD_S
+    franka = dataclasses.replace(table1, robot=dataclasses.replace(table1.robot, plant="franka"))
+    assert entry_speed(franka) <= STOPPED_RAD_S
