@@ -2,7 +2,8 @@
 in the spirit of ISO 10218-1's stopping measurements.
 
 Sampled states: configurations spread over the task's workspace and beyond (the scenario's
-start configuration with Gaussian joint offsets of ``spread_rad``, clipped to the joint range),
+start configuration with Gaussian joint offsets of ``spread_rad``, clipped to the joint range,
+drawn again while the robot touches the floor or itself),
 joint velocities in the direction of the task's motion (the end effector along ±y, through the
 Jacobian's pseudo-inverse) scaled so the fastest joint runs at 33 / 66 / 100 % of its q̇_max,
 payloads 0 / 1.5 / 3 kg. From each state held at constant velocity (torques = bias forces) the
@@ -133,8 +134,14 @@ def run_state(task: BrakeTask) -> list[dict[str, Any]]:
     sim, model = _plant(task.payload_kg)
     lim, k = PANDA_LIMITS, task.index
     rng = np.random.default_rng([task.seed, k])  # the same configurations for every payload
-    q = np.clip(np.asarray(task.q0_rad) + rng.normal(0.0, task.spread_rad, 7),
-                lim.q_min_rad + 0.05, lim.q_max_rad - 0.05)  # fmt: skip
+    for _ in range(1000):  # a configuration in which the robot touches nothing (floor, itself)
+        q = np.clip(np.asarray(task.q0_rad) + rng.normal(0.0, task.spread_rad, 7),
+                    lim.q_min_rad + 0.05, lim.q_max_rad - 0.05)  # fmt: skip
+        sim.reset(q, {})
+        if sim.data.ncon == 0:
+            break
+    else:
+        raise RuntimeError(f"brake-test: no contact-free configuration near {task.q0_rad}")
     direction = task_direction(sim, q, 1.0 if k % 2 == 0 else -1.0)
     unit = direction / np.max(np.abs(direction) / lim.qd_max_rad_s)
     rows = []
