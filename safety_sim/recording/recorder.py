@@ -292,9 +292,7 @@ class RerunRecorder:
         n_bodies = 0 if layout is None else len(layout.posed_bodies)
         posed = [k for k, p in enumerate(frames.body_pos_m) if len(p) == n_bodies > 0]
         if layout is not None and posed:  # frames after on_start
-            ptc = (
-                tc if len(posed) == len(frames.t_s) else time_column([frames.t_s[k] for k in posed])
-            )
+            ptc = time_column([frames.t_s[k] for k in posed])
             # (n_bodies, n_frames, 3 | 4): one conversion for all bodies, sliced per body
             pos = np.stack([frames.body_pos_m[k] for k in posed], axis=1)
             quat = np.stack([frames.body_quat_wxyz[k] for k in posed], axis=1)
