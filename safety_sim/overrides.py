@@ -56,13 +56,10 @@ class Overrides:
 
     def describe(self) -> str:
         """One line for progress output, e.g. ``"duration 2 s, sensing ground_truth"``."""
-        parts = []
-        if self.duration_s is not None:
-            parts.append(f"duration {self.duration_s:g} s")
-        if self.sensing_source is not None:
-            parts.append(f"sensing {self.sensing_source}")
-        if self.mode is not None:
-            parts.append(f"mode {self.mode}")
-        if self.occupancy is not None:
-            parts.append(f"occupancy {'on' if self.occupancy else 'off'}")
-        return ", ".join(parts) or "no overrides"
+        parts = {
+            "duration": None if self.duration_s is None else f"{self.duration_s:g} s",
+            "sensing": self.sensing_source,
+            "mode": self.mode,
+            "occupancy": None if self.occupancy is None else ("on" if self.occupancy else "off"),
+        }
+        return ", ".join(f"{k} {v}" for k, v in parts.items() if v is not None) or "no overrides"

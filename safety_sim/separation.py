@@ -61,16 +61,10 @@ def grouped_separation(
 ) -> tuple[float, Ellipse2D, FloatArray]:
     """One ellipse per person (each group of points), d_s = the smallest distance (Sec. IV for
     each human; a single ellipse around two people would be needlessly conservative)."""
-    best: tuple[float, Ellipse2D, FloatArray] | None = None
-    for pts in groups_xy_m:
-        if len(pts) == 0:
-            continue
-        res = ellipse_separation(pts, circle)
-        if best is None or res[0] < best[0]:
-            best = res
-    if best is None:
+    results = [ellipse_separation(pts, circle) for pts in groups_xy_m if len(pts)]
+    if not results:
         raise ValueError("no points in any group")
-    return best
+    return min(results, key=lambda r: r[0])  # the first of the nearest
 
 
 def split_by_owner(points: FloatArray, owner: NDArray[np.int_]) -> list[FloatArray]:

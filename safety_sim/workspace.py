@@ -7,7 +7,7 @@ robot's collision meshes over a set of configurations (the task trajectory), plu
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import mujoco
 import numpy as np
@@ -24,12 +24,7 @@ class WorkspaceCircle:
     margin_m: float
 
     def to_dict(self) -> dict[str, object]:
-        return {
-            "center_xy_m": [float(v) for v in self.center_xy_m],
-            "radius_m": self.radius_m,
-            "swept_radius_m": self.swept_radius_m,
-            "margin_m": self.margin_m,
-        }
+        return {**asdict(self), "center_xy_m": [float(v) for v in self.center_xy_m]}
 
 
 def collision_vertices_world(
