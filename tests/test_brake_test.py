@@ -11,8 +11,10 @@ from safety_sim.cli import main
 
 
 def _row(payload, measured, constant, dynamic):
-    return {"payload_kg": payload, "qd_rad_s": [1.0] * 7, "measured_s": measured,
-            "measured_rad": [0.05] * 7, "constant_s": [constant] * 7, "dynamic_s": [dynamic] * 7}  # fmt: skip
+    return {
+        "payload_kg": payload, "qd_rad_s": [1.0] * 7, "measured_s": measured,
+        "measured_rad": [0.05] * 7, "constant_s": [constant] * 7, "dynamic_s": [dynamic] * 7,
+    }  # fmt: skip
 
 
 def test_summary_counts_optimistic_joint_stops_and_their_worst_excess():
@@ -29,7 +31,8 @@ def test_summary_counts_optimistic_joint_stops_and_their_worst_excess():
 
 
 def test_command_writes_the_table_json_and_png(tmp_path, capsys):
-    assert main(["brake-test", "--n", "1", "--jobs", "1", "--seed", "3", "--out", str(tmp_path)]) == 0
+    args = ["brake-test", "--n", "1", "--jobs", "1", "--seed", "3", "--out", str(tmp_path)]
+    assert main(args) == 0
     out = capsys.readouterr()
     assert "payload" in out.out and "[3/3]" in out.err  # the table and the progress lines
     doc = json.loads((tmp_path / "brake_test.json").read_text())
