@@ -359,6 +359,9 @@ def _validate(s: Scenario) -> None:
     _check(c, "controller.", {"v_h_m_s": POSITIVE, "t_acq_s": NON_NEGATIVE})
     _check(task, "task.", {"v_max_m_s": POSITIVE, "a_max_m_s2": POSITIVE})
     _check(s.robot, "robot.", {"payload_kg": (lambda v: 0 <= v <= 3, "allowed 0 to 3")})
+    if c.braking_model == "dynamic" and s.robot.plant != "torque_limited":
+        raise ScenarioError("controller.braking_model = 'dynamic' bounds the stop of robot.plant "
+                            "= 'torque_limited' (set it, or use 'constant')")  # fmt: skip
     if len(s.robot.payload_inertia_kgm2) not in (0, 3) or min(s.robot.payload_inertia_kgm2,
                                                                default=1.0) <= 0:  # fmt: skip
         raise ScenarioError("robot.payload_inertia_kgm2: allowed [] or 3 numbers > 0")

@@ -4,6 +4,8 @@ optimistic), and the twins that show the stop check can fail."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import mujoco
 import numpy as np
 import pytest
@@ -70,6 +72,16 @@ def test_dynamic_is_never_optimistic_on_sampled_stops(rows):
     assert any(np.isfinite(r["dynamic_s"][0]) for r in rows)  # it did predict some stops
 
 
+def test_the_check_catches_a_bound_10_percent_beyond_what_the_plant_does(rows):
+    """The check's power: a model promising stops 10 % shorter than the plant's measured ones
+    (a bound 10 % above the plant's capability) is flagged on every stop that lasts over 10 ms."""
+    inflated = [dict(r, dynamic_s=[0.9 * max(r["measured_s"])] * 7) for r in rows]
+    summary = summarise(inflated)
+    for payload in ("0", "3"):
+        assert summary[payload]["dynamic"]["optimistic_fraction"] > 0.5, summary[payload]
+        assert summary[payload]["dynamic"]["worst_excess_s"] > 0.005
+
+
 def test_the_stop_check_fails_for_table_i_and_for_an_inflated_dynamic_bound():
     """The twins: from the box's edge (|q̇| at the bound for t'_stop), the plant stops within
     t'_stop; at 1.1x Table I's bound for a heavy payload it does not. The dynamic bound's slack
@@ -133,3 +145,12 @@ def test_table_i_leaves_the_loaded_extended_arm_moving_where_dynamic_stops_it():
     assert entry_speed(load_scenario("torque_extended_dynamic_3kg")) <= STOPPED_RAD_S
     franka = dataclasses.replace(table1, robot=dataclasses.replace(table1.robot, plant="franka"))
     assert entry_speed(franka) <= STOPPED_RAD_S
+
+
+def test_dynamic_on_the_franka_plant_is_a_one_line_error(tmp_path):
+    from safety_sim.cli import main
+
+    text = (Path(__file__).parents[1] / "scenarios" / "torque_fig5_dynamic_0kg.toml").read_text()
+    path = tmp_path / "franka_dynamic.toml"
+    path.write_text(text.replace('plant = "torque_limited"', 'plant = "franka"'))
+    assert main(["run", str(path), "--no-record", "--out", str(tmp_path / "o")]) == 2
