@@ -171,3 +171,53 @@ def test_measured_state_is_a_snapshot_not_a_view(scene):
     before = q.copy()
     sim.data.qpos[sim.robot.qpos_adr] += 0.1
     assert np.array_equal(q, before)
+
+
+def _torque_limited(payload_kg):
+    from safety_sim.scene import SceneConfig, build_scene
+
+    sim = Simulation(build_scene(SceneConfig(payload_kg=payload_kg)), plant="torque_limited")
+    far = {"human_root": BodyPose(np.array([3.0, 0, 0]), np.array([1.0, 0, 0, 0]))}
+    sim.reset(HOME_Q_RAD, far)
+    return sim
+
+
+@pytest.mark.parametrize("payload_kg", [0.0, 3.0])
+def test_torque_limited_plant_tracks_within_torque_and_torque_rate_limits(payload_kg):
+    """No Table I clamp, only τ_max and τ̇_max: the wrist accelerates beyond Table I's
+    20 rad/s², every torque stays in range and changes at most τ̇_max·Δt per step, and the
+    command is reached and held (gravity with the payload compensated)."""
+    from safety_sim.braking import PANDA_TAU_RATE_MAX_NM_S
+
+    sim = _torque_limited(payload_kg)
+    tau_max = sim.scene.index.tau_max_nm
+    cmd = np.array([0.5, -0.3, 0.2, 0.4, -0.5, 0.3, 1.5])
+    prev, qd7 = sim.data.ctrl[sim.robot.actuators].copy(), []
+    for _ in range(400):
+        _run(sim, cmd, 1)
+        tau = sim.data.ctrl[sim.robot.actuators]
+        assert np.all(np.abs(tau) <= tau_max + 1e-9)
+        assert np.all(np.abs(tau - prev) <= PANDA_TAU_RATE_MAX_NM_S * sim.dt_s + 1e-9)
+        prev = tau.copy()
+        qd7.append(sim.robot.qd_rad_s[6])
+    assert np.max(np.diff(qd7)) / sim.dt_s > PANDA_LIMITS.qdd_max_rad_s2[6]
+    np.testing.assert_allclose(sim.robot.qd_rad_s, cmd, atol=2e-3)
+
+
+def test_torque_limited_stop_brakes_along_the_velocity_without_overshoot():
+    """The plant's stop (command 0) from a uniform 0.8 rad/s: every joint reaches rest with
+    no sign change beyond the stopped band, and q̈ points against q̇ while braking."""
+    sim = _torque_limited(0.0)
+    qd0 = np.full(7, 0.8)
+    sim.data.qvel[sim.robot.dof_adr] = qd0
+    mujoco.mj_forward(sim.model, sim.data)
+    sim.robot.hold()
+    speeds = []
+    for _ in range(400):
+        _run(sim, np.zeros(7), 1)
+        speeds.append(sim.robot.qd_rad_s)
+    speeds = np.array(speeds)
+    assert np.all(np.abs(speeds[-1]) <= 0.01)
+    assert np.all(speeds >= -0.01)  # no reversal past the stopped band
+    ratio = speeds[50] / qd0  # braking along q̇'s own direction: one ratio for every joint
+    assert np.ptp(ratio) < 0.05 and ratio.max() < 1.0
