@@ -199,8 +199,7 @@ def bench_sensing(n_poses: int = 60) -> dict[str, Any]:
     """Cost of one fused frame [ms] (all its sensors' ray casts, free space, fusion and d_s;
     SensorSuite's own timing) on paper_fig6_work_nearby's human poses, per sensor set."""
     base = load_scenario("paper_fig6_work_nearby")
-    one_camera = dc.replace(base, sensing=dc.replace(
-        base.sensing, source="camera", sensors=()), walls=base.walls)  # fmt: skip
+    one_camera = dc.replace(base, sensing=dc.replace(base.sensing, source="camera", sensors=()))
     sets = {
         "kinect": one_camera,
         "kinect_scanner": _kinect_and_scanner(base),

@@ -142,7 +142,6 @@ class WaypointTrajectory:
 
 KIND_SHUTTLE = 1
 KIND_WAYPOINTS = 2
-_HEADER = 6  # kind, period [s], rot (w, x, y, z)
 _PROFILE = 5  # Trapezoid1D: length [m], a_max [m/s²], t_acc [s], v_peak [m/s], duration [s]
 _SEGMENT = 1 + _PROFILE + 9  # segment time [s], profile, p0, p1, direction (3 each)
 

@@ -123,11 +123,8 @@ def phase_peak_speeds(spec: HumanSpec, dt_s: float = SAMPLE_DT_S) -> list[float]
     if not len(ends):
         return []
     mid, speed = _point_speeds(spec, float(ends[-1]), dt_s)
-    peaks = []
-    for t0, t1 in zip([0.0, *ends[:-1]], ends, strict=True):
-        inside = (mid >= t0) & (mid < t1)
-        peaks.append(float(np.max(speed[inside])) if np.any(inside) else 0.0)
-    return peaks
+    spans = [(mid >= t0) & (mid < t1) for t0, t1 in zip([0.0, *ends[:-1]], ends, strict=True)]
+    return [float(np.max(speed[inside])) if np.any(inside) else 0.0 for inside in spans]
 
 
 def enforce_speed_limit(spec: HumanSpec, v_h_m_s: float, margin: float) -> HumanSpec:
