@@ -125,6 +125,8 @@ def brake_velocity(t_stop_available_s: float | FloatArray, limits: JointLimits) 
 
     |q̇_i,brake| = max(0, min(q̇_i,max, (t'_stop − 2.5 q̈_i,max/q⃛_i,max) q̈_i,max)).
 
+    Eq. (6)'s safe velocity set is the box [−|q̇_brake|, |q̇_brake|] (the policies' bound).
+
     Returns:
         |q̇_brake| [rad/s], shape (n,) (or broadcast with ``t_stop_available_s``).
     """
@@ -132,18 +134,6 @@ def brake_velocity(t_stop_available_s: float | FloatArray, limits: JointLimits) 
     return eq5_brake_speed(  # type: ignore[no-any-return]
         t_stop_available_s, lim.t_slope_s, lim.qdd_max_rad_s2, lim.qd_max_rad_s
     )
-
-
-def safe_velocity_bounds(
-    t_col_s: float, dt_s: float, t_acq_s: float, limits: JointLimits
-) -> tuple[FloatArray, FloatArray]:
-    """Eq. (6): [q̇_safe] = [−|q̇_brake|, |q̇_brake|] from the time to collision (Eqs. 4-5).
-
-    Returns:
-        (lower, upper) joint velocity bounds [rad/s], each of shape (n,).
-    """
-    qd_brake = brake_velocity(available_stop_time(t_col_s, dt_s, t_acq_s), limits)
-    return -qd_brake, qd_brake
 
 
 # ---- the braking-model plug-in (plugins.BRAKING_MODELS)

@@ -20,7 +20,6 @@ from safety_sim.braking import (
     brake_velocity,
     eq5_brake_speed,
     joint_stopping_times,
-    safe_velocity_bounds,
     stopping_time,
 )
 from safety_sim.plugins import (
@@ -337,26 +336,10 @@ def _single(limits: JointLimits, i: int) -> JointLimits:
 
 
 @SETTINGS
-@given(
-    limits=any_limits,
-    t_col=st.floats(min_value=-1.0, max_value=5.0),
-    dt=st.floats(min_value=0.0, max_value=0.1),
-    t_acq=st.floats(min_value=0.0, max_value=0.1),
-)
-def test_safe_velocity_bounds_is_symmetric_brake_velocity(
-    limits: JointLimits, t_col: float, dt: float, t_acq: float
-) -> None:
-    lower, upper = safe_velocity_bounds(t_col, dt, t_acq, limits)
-    b = brake_velocity(available_stop_time(t_col, dt, t_acq), limits)
-    np.testing.assert_array_equal(upper, b)
-    np.testing.assert_array_equal(lower, -b)
-    assert np.all(lower <= upper)
-
-
-def test_safe_velocity_bounds_collapse_when_time_is_used_up() -> None:
-    lower, upper = safe_velocity_bounds(0.03, 0.001, 0.033, PANDA_LIMITS)
+def test_safe_velocity_box_collapses_when_time_is_used_up() -> None:
+    """Eq. (6) from Eqs. (4)-(5): t_col below Δt + t_acq leaves no velocity at all."""
+    upper = brake_velocity(available_stop_time(0.03, 0.001, 0.033), PANDA_LIMITS)
     np.testing.assert_array_equal(upper, np.zeros(N_PANDA))
-    np.testing.assert_array_equal(lower, np.zeros(N_PANDA))
 
 
 # ---------------------------------------------------------------------------------------------
