@@ -335,7 +335,6 @@ def _single(limits: JointLimits, i: int) -> JointLimits:
 # ---------------------------------------------------------------------------------------------
 
 
-@SETTINGS
 def test_safe_velocity_box_collapses_when_time_is_used_up() -> None:
     """Eq. (6) from Eqs. (4)-(5): t_col below Δt + t_acq leaves no velocity at all."""
     upper = brake_velocity(available_stop_time(0.03, 0.001, 0.033), PANDA_LIMITS)
