@@ -242,10 +242,13 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     scenario = _overrides(args).apply(load_scenario(args.scenario))
     out = _out_dir(args, scenario.name)
+    rrd = None if args.no_record else (args.rrd or out / "recording.rrd")
+    for flag, folder in (("--out", out), ("--rrd", None if rrd is None else rrd.parent)):
+        if folder is not None and not _writable(folder):  # before any simulation runs
+            return _usage_error(f"{flag} {folder}: cannot create or write this folder")
     if not args.quiet:
         _note_first_compile()
     observers: list[RunObserver] = []
-    rrd = None if args.no_record else (args.rrd or out / "recording.rrd")
     if rrd is not None or args.spawn:
         from safety_sim.recording import RerunRecorder  # rerun is loaded only when recording
 
@@ -269,7 +272,17 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(f"  summary: {out / 'summary.json'}")
     if rrd is not None:
         print(f"  recording: {rrd}  (open with: rerun {rrd})")
-    return 0 if not summary.get("interrupted") else 130
+    if summary.get("interrupted"):
+        return 130
+    return 0 if summary.get("expectations_passed", True) and not summary.get("error") else 1
+
+
+def _writable(folder: Path) -> bool:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return False
+    return os.access(folder, os.W_OK)
 
 
 def cmd_list(args: argparse.Namespace) -> int:

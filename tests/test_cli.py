@@ -62,11 +62,13 @@ def test_bad_scenario_file_exit_2(tmp_path):
 
 
 def test_run_writes_summary(tmp_path):
+    """0.3 s cannot make fig. 5's path progress: the summary is written, and run exits 1 for
+    the failed expectation, as check does."""
     out = tmp_path / "run"
-    assert (
-        main(["run", "paper_fig5_approach", "--duration", "0.3", "--out", str(out), "--quiet"]) == 0
-    )
+    args = ["run", "paper_fig5_approach", "--duration", "0.3", "--out", str(out), "--quiet"]
+    assert main(args) == 1
     s = json.loads((out / "summary.json").read_text())
+    assert not s["expectations_passed"]
     required = [
         "scenario",
         "sim_time_s",
@@ -92,3 +94,14 @@ def test_run_writes_summary(tmp_path):
     assert s["sim_time_s"] == pytest.approx(0.3)
     assert set(s["controller_update_us"]) == {"median", "p99"}
     assert Path(out / "summary.json").stat().st_size > 100
+
+
+@pytest.mark.parametrize("flag", ["--out", "--rrd"])
+def test_an_unwritable_output_is_one_line_before_any_run(tmp_path, capsys, flag):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    target = blocker / ("x.rrd" if flag == "--rrd" else "run")  # below a file: cannot exist
+    out = [] if flag == "--out" else ["--out", str(tmp_path / "run")]
+    assert main(["run", "paper_fig5_approach", flag, str(target), *out, "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"safety_sim: error: {flag} ")
