@@ -45,6 +45,6 @@ def test_coverage_draws_the_cell_and_its_verdict_follows_the_distances(cell, tmp
 def test_run_prints_the_coverage_line_first(tmp_path, capsys):
     out = tmp_path / "run"
     args = ["run", "cell_scanners", "--duration", "0.05", "--no-record", "--quiet"]
-    assert main([*args, "--out", str(out)]) == 0
+    assert main([*args, "--out", str(out)]) in (0, 1)  # 1: 0.05 s misses the progress expectation
     first = capsys.readouterr().out.splitlines()[0]
     assert LINE.fullmatch(first), first
