@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import re
 import tomllib
 import types
@@ -470,16 +471,19 @@ def _read_toml(path: Path, label: str) -> dict[str, Any]:
 
 
 def resolve_path(name_or_path: str) -> Path:
-    """A file that exists (any suffix), else a bare name of the library (``scenarios/<name>``);
-    a path that does not exist is an error, never another scenario of the same stem."""
-    p = Path(name_or_path)
-    if p.is_file():
-        return p
-    candidate = SCENARIO_DIR / f"{p.stem}.toml"
-    if p.parent == Path(".") and candidate.exists():
-        return candidate
+    """A path (it holds a separator or ends in ``.toml``) is that file and nothing else; a bare
+    name is the library's ``scenarios/<name>.toml``."""
+    if "/" in name_or_path or os.sep in name_or_path or name_or_path.endswith(".toml"):
+        if Path(name_or_path).is_file():
+            return Path(name_or_path)
+        stem = Path(name_or_path).stem
+        in_library = (SCENARIO_DIR / f"{stem}.toml").is_file()
+        hint = f" (the library's is the bare name {stem!r})" if in_library else ""
+        raise ScenarioError(f"scenario file {name_or_path!r}: no such file{hint}")
+    if (SCENARIO_DIR / f"{name_or_path}.toml").is_file():
+        return SCENARIO_DIR / f"{name_or_path}.toml"
     names = ", ".join(sorted(q.stem for q in SCENARIO_DIR.glob("*.toml")))
-    raise ScenarioError(f"scenario {name_or_path!r}: no such file or name; available: {names}")
+    raise ScenarioError(f"scenario {name_or_path!r}: no such name; available: {names}")
 
 
 def load_scenario(name_or_path: str) -> Scenario:

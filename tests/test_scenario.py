@@ -68,10 +68,15 @@ def test_unknown_name_lists_available():
         load_scenario("nope")
 
 
-def test_a_missing_path_is_an_error_not_the_library_scenario_of_its_stem(tmp_path):
+def test_a_path_is_a_file_and_nothing_else_a_bare_name_is_the_library(tmp_path, monkeypatch):
     with pytest.raises(ScenarioError, match="no such file"):
         load_scenario(str(tmp_path / "nowhere" / "paper_fig5_approach.toml"))
-    assert load_scenario("paper_fig5_approach.toml").name == "paper_fig5_approach"  # a name
+    monkeypatch.chdir(tmp_path)  # no paper_fig5_approach.toml here
+    with pytest.raises(ScenarioError, match="no such file .*bare name 'paper_fig5_approach'"):
+        load_scenario("paper_fig5_approach.toml")
+    (tmp_path / "paper_fig5_approach").write_text("not toml")  # a file with a bare name's name
+    assert load_scenario("paper_fig5_approach").name == "paper_fig5_approach"  # the library's
+    assert load_scenario(str(SCENARIO_DIR / "paper_fig5_approach.toml")).seed == 5
 
 
 def test_an_existing_file_loads_whatever_its_suffix(tmp_path):
