@@ -11,8 +11,11 @@ Figures per mode (from each run's summary):
 - tracking error RMS [m];
 - min separation [m]: smallest true 3D robot-human distance;
 - robot speed at workspace entry and at contact [rad/s]: largest measured |q̇ᵢ| while the
-  human's footprint is inside the workspace circle / while touching; ``None`` if it never
-  happened.
+  human's footprint is inside the workspace circle / while touching; n/a in the table and the
+  plot if it never happened (``sweep.conditional``).
+
+A mode's row is sweep's outcome of its summary (flags, figures, ``unsafe``) with its ``mode``
+and ``task_time_s_per_m``; compare.json lists them.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import dataclasses
 import json
 import sys
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -29,24 +32,17 @@ from safety_sim.check import RunTask, columns, fmt, run_task
 from safety_sim.errors import ScenarioError
 from safety_sim.metrics import STOPPED_RAD_S
 from safety_sim.overrides import Overrides
-from safety_sim.parallel import TaskFailure, progress_lines, run_local
+from safety_sim.parallel import TaskFailure
 from safety_sim.scenario import CONTROLLER_MODES, Scenario
+from safety_sim.sweep import conditional, outcome, parse_choices, run_rows
 
 
-@dataclass(frozen=True)
-class ModeFigures:
-    """The compared figures of one mode (units in the names; see the module docstring)."""
+class ModeRow(dict[str, Any]):
+    """A mode's row (:func:`mode_row`); ``row.error`` is ``row["error"]`` (``cli`` reads it)."""
 
-    mode: str
-    path_progress_m: float | None = None
-    task_time_s_per_m: float | None = None
-    tracking_error_rms_m: float | None = None
-    min_separation_m: float | None = None
-    speed_at_entry_rad_s: float | None = None
-    speed_at_contact_rad_s: float | None = None
-    stopped_before_workspace_entry: bool | None = None
-    contact_while_moving: bool | None = None
-    error: str | None = None
+    @property
+    def error(self) -> str | None:
+        return self["error"]
 
 
 COLUMNS = (
@@ -54,49 +50,47 @@ COLUMNS = (
     ("task time [s/m]", "task_time_s_per_m"),
     ("track err RMS [m]", "tracking_error_rms_m"),
     ("min sep [m]", "min_separation_m"),
-    ("entry speed [rad/s]", "speed_at_entry_rad_s"),
-    ("contact speed [rad/s]", "speed_at_contact_rad_s"),
+    ("entry speed [rad/s]", "robot_max_joint_speed_at_workspace_entry_rad_s"),
+    ("contact speed [rad/s]", "robot_max_joint_speed_at_contact_rad_s"),
 )
 
 
 def parse_modes(text: str) -> tuple[str, ...]:
     """``"braking_qp,zones"`` -> ``("braking_qp", "zones")``; raises ScenarioError if bad."""
-    from safety_sim.sweep import parse_choices
-
     modes = parse_choices(text, "--modes", CONTROLLER_MODES)
     if len(set(modes)) != len(modes):
         raise ScenarioError(f"--modes {text!r}: a mode is listed twice")
     return modes
 
 
-def figures(mode: str, result: dict[str, Any] | TaskFailure) -> ModeFigures:
-    """The compared figures from one run's summary (all ``None`` for a failed run)."""
+def mode_row(mode: str, result: dict[str, Any] | TaskFailure) -> ModeRow:
+    """One mode's row: ``mode``, sweep's :func:`~safety_sim.sweep.outcome` of its summary and
+    ``task_time_s_per_m`` (None if the robot never moved); for a failed run, its error and
+    None figures."""
     if isinstance(result, TaskFailure):
-        return ModeFigures(mode, error=result.message)
+        return ModeRow(mode=mode, **outcome(None, result.message, task_time_s_per_m=None))
     progress, sim_time = result.get("path_progress_m"), result.get("sim_time_s")
-    entry = result.get("robot_max_joint_speed_at_workspace_entry_rad_s")
-    contact = result.get("robot_max_joint_speed_at_contact_rad_s")
-    same = {f.name: result[f.name] for f in dataclasses.fields(ModeFigures) if f.name in result}
-    return ModeFigures(
-        **{**same, "mode": mode},
-        speed_at_entry_rad_s=entry if result.get("workspace_entry") else None,
-        speed_at_contact_rad_s=contact if result.get("contact") else None,
-        task_time_s_per_m=sim_time / progress if progress and sim_time is not None else None,
-    )
+    per_m = sim_time / progress if progress and sim_time is not None else None
+    return ModeRow(mode=mode, **outcome(result, task_time_s_per_m=per_m))
 
 
-def format_table(rows: Sequence[ModeFigures]) -> str:
-    """One line per mode; ``safe`` is "yes" when the robot was still at entry and at contact."""
+def run_mode(task: RunTask) -> ModeRow:
+    """Worker: run one mode (``task.name``) and return its :func:`mode_row`."""
+    return mode_row(task.name, run_task(task))
+
+
+def format_table(rows: Sequence[dict[str, Any]]) -> str:
+    """One line per :func:`mode_row`; ``safe`` is "yes" when the run was not unsafe (the robot
+    was still while the human was inside the workspace and while touching)."""
     lines: list[tuple[str, ...]] = [("mode", *(c for c, _ in COLUMNS), "safe")]
     for r in rows:
-        safe = bool(r.stopped_before_workspace_entry) and not r.contact_while_moving
-        cells = tuple(fmt(None if r.error else getattr(r, attr)) for _, attr in COLUMNS)
-        verdict = f"CRASH: {r.error}" if r.error else "yes" if safe else "NO"
-        lines.append((r.mode, *cells, verdict))
+        cells = tuple(fmt(None if r["error"] else conditional(r, key)) for _, key in COLUMNS)
+        verdict = f"CRASH: {r['error']}" if r["error"] else "NO" if r["unsafe"] else "yes"
+        lines.append((r["mode"], *cells, verdict))
     return "\n".join(columns(lines))
 
 
-def plot(rows: Sequence[ModeFigures], title: str, path: Path) -> None:
+def plot(rows: Sequence[dict[str, Any]], title: str, path: Path) -> None:
     """Bar charts of the compared figures, one panel per figure, one bar per mode (PNG)."""
     import matplotlib
 
@@ -104,13 +98,13 @@ def plot(rows: Sequence[ModeFigures], title: str, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(2, 3, figsize=(12, 6.5))
-    modes = [r.mode for r in rows]
-    for ax, (label, attr) in zip(axes.flat, COLUMNS, strict=True):
-        values = [getattr(r, attr) for r in rows]
+    modes = [r["mode"] for r in rows]
+    for ax, (label, key) in zip(axes.flat, COLUMNS, strict=True):
+        values = [conditional(r, key) for r in rows]
         heights = [0.0 if v is None else float(v) for v in values]
         bars = ax.bar(modes, heights, color=["C0", "C1", "C2", "C3", "C4"][: len(modes)])
         ax.bar_label(bars, labels=[fmt(v) for v in values], fontsize=8)  # n/a for None
-        if attr.startswith("speed_at"):
+        if key.startswith("robot_max"):
             ax.axhline(STOPPED_RAD_S, color="k", ls="--", lw=0.8, label="stopped")
             ax.legend(fontsize=7, loc="upper left")
         ax.set_title(label, fontsize=10)
@@ -125,7 +119,7 @@ def plot(rows: Sequence[ModeFigures], title: str, path: Path) -> None:
 
 def run_compare(
     scenario: Scenario, modes: Sequence[str], overrides: Overrides, jobs: int, out_dir: Path
-) -> list[ModeFigures]:
+) -> list[ModeRow]:
     """Run ``scenario`` under every mode in ``jobs`` processes; writes
     ``out_dir/<mode>/summary.json``, ``out_dir/compare.json`` and ``out_dir/compare.png``."""
     path = str(Path(scenario.source_path).resolve())
@@ -135,16 +129,18 @@ def run_compare(
         f"{overrides.describe()}, output {out_dir}\n"
     )
 
-    def line(i: int, result: dict[str, Any] | TaskFailure) -> str:
-        return f"{modes[i]} {result.message if isinstance(result, TaskFailure) else 'done'}"
+    def failed(task: RunTask, _: None, message: str) -> ModeRow:
+        return mode_row(task.name, TaskFailure(message))
 
-    results = run_local(run_task, tasks, jobs, progress_lines(len(tasks), line))
-    rows = [figures(m, r) for m, r in zip(modes, results, strict=True)]
+    def detail(row: dict[str, Any]) -> str:
+        return f", task time {fmt(row['task_time_s_per_m'])} s/m"
+
+    rows = run_rows(run_mode, failed, tasks, jobs, "local", lambda t: t.name, detail)
     report = {
         "scenario": scenario.name,
         "overrides": asdict(overrides),
         "task_time_definition": "sim_time_s / path_progress_m [s per metre of task path]",
-        "modes": [asdict(r) for r in rows],
+        "modes": rows,
     }
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "compare.json").write_text(json.dumps(report, indent=2))

@@ -33,6 +33,7 @@ from safety_sim.scenario import Scenario
 from safety_sim.variants import VariantRanges, make_variant
 
 T = TypeVar("T")
+Row = TypeVar("Row", bound=dict[str, Any])
 
 # The summary's boolean flags (assumption_violated is only the negation of human_respects_v_h).
 FLAGS = tuple(f for f in BOOL_FIELDS if f != "assumption_violated")
@@ -131,19 +132,19 @@ def run_variant(task: SweepTask) -> dict[str, Any]:
 
 
 def run_rows(
-    fn: Callable[[T], dict[str, Any]],
-    row: Callable[[T, None, str], dict[str, Any]],
+    fn: Callable[[T], Row],
+    row: Callable[[T, None, str], Row],
     tasks: Sequence[T],
     jobs: int,
     backend: str,
     label: Callable[[T], str],
-    detail: Callable[[dict[str, Any]], str],
-) -> list[dict[str, Any]]:
+    detail: Callable[[Row], str],
+) -> list[Row]:
     """The rows of ``fn`` over ``tasks`` (``safety_sim.parallel.run_tasks``), in task order; a
     task that failed gets ``row(task, None, message)``. One stderr line per finished run:
     ``[k/n] <label> CRASH <message>``, else ``[k/n] <label> UNSAFE|safe<detail(row)>``."""
 
-    def line(i: int, result: dict[str, Any] | TaskFailure) -> str:
+    def line(i: int, result: Row | TaskFailure) -> str:
         if isinstance(result, TaskFailure):
             return f"{label(tasks[i])} CRASH {result.message}"
         return f"{label(tasks[i])} {'UNSAFE' if result['unsafe'] else 'safe'}{detail(result)}"
@@ -161,11 +162,16 @@ def split(rows: Sequence[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[di
     return done, [r for r in done if r["human_respects_v_h"]]
 
 
+def conditional(row: dict[str, Any], key: str) -> Any:
+    """Figure ``key`` of ``row``, None where it means nothing: unset, or its event
+    (``CONDITIONAL``) did not happen."""
+    event = CONDITIONAL.get(key)
+    return None if event is not None and not row.get(event) else row.get(key)
+
+
 def meaningful(rows: Sequence[dict[str, Any]], key: str) -> list[dict[str, Any]]:
-    """The rows where figure ``key`` means something: set, and its event happened
-    (``CONDITIONAL``)."""
-    cond = CONDITIONAL.get(key)
-    return [r for r in rows if r.get(key) is not None and (cond is None or r[cond])]
+    """The rows where figure ``key`` means something (:func:`conditional`)."""
+    return [r for r in rows if conditional(r, key) is not None]
 
 
 def spread(values: Sequence[float]) -> dict[str, Any]:

@@ -3,8 +3,9 @@ import json
 import pytest
 
 from safety_sim.cli import main
-from safety_sim.compare import figures, format_table, parse_modes
+from safety_sim.compare import format_table, mode_row, parse_modes
 from safety_sim.parallel import TaskFailure
+from safety_sim.sweep import conditional
 
 
 def test_compare_two_modes_writes_png_and_table(tmp_path, capsys):
@@ -26,7 +27,7 @@ def test_compare_two_modes_writes_png_and_table(tmp_path, capsys):
         )
 
 
-def test_figures_define_task_time_and_blank_events_that_did_not_happen():
+def test_mode_rows_define_task_time_and_blank_events_that_did_not_happen():
     summary = {
         "sim_time_s": 4.0,
         "path_progress_m": 2.0,
@@ -39,14 +40,17 @@ def test_figures_define_task_time_and_blank_events_that_did_not_happen():
         "stopped_before_workspace_entry": True,
         "contact_while_moving": False,
     }
-    f = figures("braking_qp", summary)
-    assert f.task_time_s_per_m == 2.0
-    assert f.speed_at_entry_rad_s is None and f.speed_at_contact_rad_s == 0.0
-    still = figures("none", {**summary, "path_progress_m": 0.0})
-    assert still.task_time_s_per_m is None
-    crashed = figures("zones", TaskFailure("RuntimeError: boom"))
+    f = mode_row("braking_qp", summary)
+    assert f["mode"] == "braking_qp" and f["task_time_s_per_m"] == 2.0 and not f["unsafe"]
+    assert conditional(f, "robot_max_joint_speed_at_workspace_entry_rad_s") is None
+    assert conditional(f, "robot_max_joint_speed_at_contact_rad_s") == 0.0
+    still = mode_row("none", {**summary, "path_progress_m": 0.0})
+    assert still["task_time_s_per_m"] is None
+    crashed = mode_row("zones", TaskFailure("RuntimeError: boom"))
+    assert crashed.error == "RuntimeError: boom" and crashed["unsafe"] is None
     table = format_table([f, still, crashed])
-    assert "n/a" in table.splitlines()[1] and "CRASH: RuntimeError: boom" in table
+    assert "n/a" in table.splitlines()[1] and table.splitlines()[1].endswith("yes")
+    assert "CRASH: RuntimeError: boom" in table
 
 
 @pytest.mark.parametrize("text", ["fast", "braking_qp,,fast", "none,none", ","])
