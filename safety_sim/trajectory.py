@@ -66,39 +66,6 @@ class Reference(NamedTuple):
 
 
 @dataclass(frozen=True)
-class ShuttleTrajectory:
-    """Back and forth between ``start_m`` and ``start_m + (0, length_m, 0)``, forever."""
-
-    start_m: tuple[float, float, float]
-    length_m: float
-    rot: SO3
-    v_max_m_s: float = 0.6
-    a_max_m_s2: float = 0.8
-    dwell_s: float = 0.0
-
-    @cached_property
-    def profile(self) -> Trapezoid1D:
-        return Trapezoid1D(abs(self.length_m), self.v_max_m_s, self.a_max_m_s2)
-
-    @cached_property
-    def period_s(self) -> float:
-        return 2 * (self.profile.duration_s + self.dwell_s)
-
-    def sample(self, tau_s: float) -> Reference:
-        return sample(self.packed(), self.rot, tau_s)
-
-    def packed(self) -> FloatArray:
-        """This trajectory for the compiled kernels (layout: :data:`PACKED_LAYOUT`), every value
-        the one :meth:`sample` uses. Raises as :attr:`period_s` does (ZeroDivisionError when
-        ``length_m == 0``: a zero-length profile has no duration)."""
-        prof = self.profile
-        head = _packed_header(KIND_SHUTTLE, self.period_s, self.rot)
-        direction = float(np.sign(self.length_m) or 1.0)
-        body = [prof.duration_s + self.dwell_s, *map(float, self.start_m), direction]
-        return np.array([*head, *body, *_packed_profile(prof)], dtype=np.float64)
-
-
-@dataclass(frozen=True)
 class WaypointTrajectory:
     """A closed cycle through waypoints (pick-and-place): straight rest-to-rest trapezoidal
     segments between consecutive waypoints (the last back to the first), with a dwell at each."""
@@ -129,7 +96,8 @@ class WaypointTrajectory:
         """This trajectory for the compiled kernels (layout: :data:`PACKED_LAYOUT`), every value
         (the norms, the directions) the one :meth:`sample` uses. Raises as :attr:`period_s`
         does (ZeroDivisionError for a zero-length segment: its profile has no duration)."""
-        out = [*_packed_header(KIND_WAYPOINTS, self.period_s, self.rot), len(self._segments)]
+        rot_wxyz = np.asarray(self.rot.wxyz, dtype=np.float64).tolist()
+        out = [float(self.period_s), *rot_wxyz, len(self._segments)]
         for p0, p1, prof in self._segments:
             # sample() never uses the direction of a zero-length segment (it returns p0, at rest)
             direction = np.zeros(3) if prof.length_m <= 0 else (p1 - p0) / prof.length_m
@@ -140,22 +108,14 @@ class WaypointTrajectory:
 
 # --- Compiled form (numba) ---------------------------------------------------------------------
 
-KIND_SHUTTLE = 1
-KIND_WAYPOINTS = 2
 _PROFILE = 5  # Trapezoid1D: length [m], a_max [m/s²], t_acc [s], v_peak [m/s], duration [s]
 _SEGMENT = 1 + _PROFILE + 9  # segment time [s], profile, p0, p1, direction (3 each)
 
 PACKED_LAYOUT = """float64 1-D; indices:
-  [0] kind (1 shuttle, 2 waypoint cycle)  [1] period_s  [2:6] rot wxyz (constant)
-  shuttle  [6] half period = profile duration + dwell [s]  [7:10] start_m  [10] direction (±1)
-           [11:16] profile: length_m (|length|), a_max_m_s2, t_acc_s, v_peak_m_s, duration_s
-  waypoint [6] n segments, then per segment k at 7 + 15 k: [+0] duration + dwell [s],
-           [+1:+6] profile (as above), [+6:+9] p0_m, [+9:+12] p1_m, [+12:+15] direction
-           ((p1 - p0) / length, zeros when length <= 0)"""
-
-
-def _packed_header(kind: int, period_s: float, rot: SO3) -> list[float]:
-    return [float(kind), float(period_s), *np.asarray(rot.wxyz, dtype=np.float64).tolist()]
+  [0] period_s  [1:5] rot wxyz (constant)  [5] n segments, then per segment k at 6 + 15 k:
+  [+0] duration + dwell [s], [+1:+6] profile: length_m, a_max_m_s2, t_acc_s, v_peak_m_s,
+  duration_s, [+6:+9] p0_m, [+9:+12] p1_m, [+12:+15] direction ((p1 - p0) / length, zeros
+  when length <= 0)"""
 
 
 def _packed_profile(prof: Trapezoid1D) -> list[float]:
@@ -187,23 +147,13 @@ def sample_into(
 ) -> None:
     """The packed trajectory at τ = ``tau_s``: position [m] into ``pos_out`` (3,), twist
     (linear [m/s], angular [rad/s]) into ``twist_out`` (6,)."""
-    t = tau_s % packed[1]  # numba's float % is CPython's (fmod, then the divisor's sign)
+    t = tau_s % packed[0]  # numba's float % is CPython's (fmod, then the divisor's sign)
     for i in range(6):
         twist_out[i] = 0.0
-    if packed[0] == KIND_SHUTTLE:
-        seg, d = packed[6], packed[10]
-        forward = t < seg
-        s, v = _profile_sample(packed, 11, t if forward else t - seg)
-        pos_out[0], pos_out[2] = packed[7], packed[9]
-        if forward:
-            pos_out[1], twist_out[1] = packed[8] + d * s, d * v
-        else:
-            pos_out[1], twist_out[1] = packed[8] + d * (packed[11] - s), -d * v
-        return
-    n = int(packed[6])
-    i = 7 + (n - 1) * _SEGMENT
+    n = int(packed[5])
+    i = 6 + (n - 1) * _SEGMENT
     for k in range(n):
-        j = 7 + k * _SEGMENT
+        j = 6 + k * _SEGMENT
         if t < packed[j] or k == n - 1:
             i = j
             break
@@ -269,7 +219,7 @@ class Task(NamedTuple):
     packed: FloatArray | None = None  # the trajectory of a packed reference (sample() it)
 
 
-def _packed_task(traj: ShuttleTrajectory | WaypointTrajectory) -> Task:
+def _packed_task(traj: WaypointTrajectory) -> Task:
     packed = traj.packed()
     pos = sample(packed, traj.rot, 0.0).pos_m
     fn = compiled_step_function(
@@ -314,9 +264,12 @@ class TeleopParams:
 
 @REFERENCES.register("shuttle", ShuttleParams)
 def shuttle(p: ShuttleParams, rot: SO3, **_: Any) -> Task:
-    return _packed_task(
-        ShuttleTrajectory(p.start_m, p.length_m, rot, p.v_max_m_s, p.a_max_m_s2, p.dwell_s)
-    )
+    """The two-waypoint cycle: ``start_m`` to ``start_m + (0, length_m, 0)`` and back, with
+    ``dwell_s`` at each end (a negative length runs along -Y; a zero one raises
+    ZeroDivisionError, as any zero-length segment does)."""
+    x, y, z = p.start_m
+    ends = (p.start_m, (x, y + p.length_m, z))
+    return _packed_task(WaypointTrajectory(ends, rot, p.v_max_m_s, p.a_max_m_s2, p.dwell_s))
 
 
 @REFERENCES.register("pick_place", PickPlaceParams)

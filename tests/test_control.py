@@ -27,7 +27,7 @@ from safety_sim.trajectory import (
     STATE_PROGRESS,
     STATE_TAU,
     ShuttleParams,
-    ShuttleTrajectory,
+    sample,
 )
 
 LIM = PANDA_LIMITS
@@ -44,8 +44,8 @@ class Update:
         self.d = mujoco.MjData(self.m)
         rot = site_rotation(self.m, EE_SITE, HOME_Q_RAD)
         p = ShuttleParams()
-        self.traj = ShuttleTrajectory(p.start_m, p.length_m, rot)
         self.task = REFERENCES.make("shuttle", p, rot=rot)
+        self.rot = rot
         self.ctl = QpController(self.m, ix.ee_site, self.dof_adr, LIM, **controller)
         self.ctrl = self.ctl.arrays(self.d)
         f = self.task.function
@@ -57,7 +57,7 @@ class Update:
 
     def seek(self, tau: float) -> None:
         """The reference at τ (its state, and its nominal twist there in ref_io)."""
-        s = self.traj.sample(tau)
+        s = sample(self.task.packed, self.rot, tau)
         self.task.function.state[STATE_TAU], self.task.function.state[2:5] = tau, s.pos_m
         self.ref_io[2 + REF_NOMINAL :] = s.twist
 

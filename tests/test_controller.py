@@ -26,7 +26,7 @@ from safety_sim.control.controller import (
 )
 from safety_sim.scene import EE_SITE
 from safety_sim.setup_ik import HOME_Q_RAD, site_rotation, solve_pose
-from safety_sim.trajectory import REFERENCES, STATE_TAU, ShuttleParams, ShuttleTrajectory
+from safety_sim.trajectory import REFERENCES, STATE_TAU, ShuttleParams, sample
 from tests.oracles.piqp_controller import RefPose, VelocityQpController
 from tests.oracles.piqp_qp import BoxQp, PiqpBoxSolver, build_qp
 
@@ -45,17 +45,15 @@ class Rig:
         self.d = mujoco.MjData(self.m)
         rot = site_rotation(self.m, EE_SITE, HOME_Q_RAD)
         p = ShuttleParams()
-        self.traj = ShuttleTrajectory(
-            p.start_m, p.length_m, rot, p.v_max_m_s, p.a_max_m_s2, p.dwell_s
-        )
         self.task = REFERENCES.make("shuttle", p, rot=rot)
+        self.rot = rot
         self.q0 = solve_pose(self.m, EE_SITE, self.task.points_m[0], rot, HOME_Q_RAD)
         self.ctl = QpController(self.m, ix.ee_site, self.dof_adr, LIM)
         self.ctrl = self.ctl.arrays(self.d)
         f = self.task.function
         self.ref = (f.pointer, f.params, f.state)
         self.ref_io = np.zeros(2 + N_REF_OUT)
-        self.ref_io[2 + REF_NOMINAL :] = self.traj.sample(0.0).twist
+        self.ref_io[2 + REF_NOMINAL :] = sample(self.task.packed, self.rot, 0.0).twist
         self.quat = np.ascontiguousarray(self.task.quat_wxyz)
         self.last_cmd = np.zeros(7)
         self.clock = np.zeros(2, dtype=np.int64)
@@ -68,8 +66,8 @@ class Rig:
         if tau is not None:  # move the reference to τ (its nominal twist there on entry)
             state = self.task.function.state
             state[STATE_TAU] = tau
-            state[2:5] = self.traj.sample(tau).pos_m
-            self.ref_io[2 + REF_NOMINAL :] = self.traj.sample(tau).twist
+            state[2:5] = sample(self.task.packed, self.rot, tau).pos_m
+            self.ref_io[2 + REF_NOMINAL :] = sample(self.task.packed, self.rot, tau).twist
 
     def step(self, q, qd, bound, have=True):
         """control_step; returns (command, lower, upper, α, tracking error, fallback, rank,
@@ -85,7 +83,7 @@ class Rig:
     def oracle_step(self, q, qd, bound, tau, nominal, last_cmd, have=True):
         """The oracle's update from the same state: its own α, the reference at τ + α·Δt."""
         alpha = self.oracle.alpha(self.d, nominal, bound, hold=not have)
-        s = self.traj.sample(tau + alpha * DT)
+        s = sample(self.task.packed, self.rot, tau + alpha * DT)
         self.oracle.last_cmd_rad_s = last_cmd.copy()
         ref = RefPose(s.pos_m, self.quat, alpha * s.twist)
         return self.oracle.update(self.d, q, qd, bound, DT, ref, alpha)
@@ -195,7 +193,7 @@ def test_control_step_is_the_oracle_on_random_states(rig):
     previous commands and reference times: large pose errors, the joint-position look-ahead
     binding, and the hold mode (no frame yet: α = 0)."""
     rng = np.random.default_rng(1)
-    period = rig.traj.period_s
+    period = float(rig.task.packed[0])  # PACKED_LAYOUT: [0] period_s
     devs, binding, below_cap = [], 0, 0
     for k in range(300):
         q = rng.uniform(LIM.q_min_rad - 0.05, LIM.q_max_rad + 0.05)

@@ -16,27 +16,41 @@ from safety_sim.trajectory import (
     STATE_TAU,
     PickPlaceParams,
     ShuttleParams,
-    ShuttleTrajectory,
     TeleopParams,
     Trapezoid1D,
     WaypointTrajectory,
+    sample,
 )
 
 ROT = SO3.from_rpy_radians(0.3, -0.2, 1.1)
 PICK = ((0.45, -0.3, 0.25), (0.55, 0.25, 0.45), (0.35, 0.1, 0.2))
 
 
-def _speed_along(traj: ShuttleTrajectory, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+class Shuttle:
+    """The shuttle reference as ``trajectory.shuttle`` builds it, sampled as the kernels do."""
+
+    def __init__(self, rot: SO3 = ROT, **params) -> None:
+        self.params, self.rot = ShuttleParams(**params), rot
+        self.packed = REFERENCES.make("shuttle", self.params, rot=rot).packed
+        p = self.params
+        self.profile = Trapezoid1D(abs(p.length_m), p.v_max_m_s, p.a_max_m_s2)
+        self.period_s = float(self.packed[0])
+
+    def sample(self, tau_s: float):
+        return sample(self.packed, self.rot, tau_s)
+
+
+def _speed_along(traj: Shuttle, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(distance from the start along Y [m], signed speed along Y [m/s]) at the times ``ts``."""
     samples = [traj.sample(float(t)) for t in ts]
-    y = np.array([r.pos_m[1] for r in samples]) - traj.start_m[1]
+    y = np.array([r.pos_m[1] for r in samples]) - traj.params.start_m[1]
     v = np.array([r.twist[1] for r in samples])
     return y, v
 
 
 @pytest.mark.parametrize("length", [0.7, 0.2])  # trapezoidal; triangular (never reaches v_max)
 def test_profile_respects_its_limits_and_integrates_to_the_length(length):
-    traj = ShuttleTrajectory((0.45, -0.35, 0.4), length, SO3.identity(), 0.6, 0.8)
+    traj = Shuttle(SO3.identity(), start_m=(0.45, -0.35, 0.4), length_m=length)
     prof = traj.profile
     ts = np.linspace(0.0, prof.duration_s, 4001)
     s, v = _speed_along(traj, ts)
@@ -64,12 +78,16 @@ def test_trapezoid_phases():
 
 
 def test_shuttle_goes_there_and_back_parallel_to_y():
-    traj = ShuttleTrajectory((0.45, -0.35, 0.4), 0.7, SO3.identity(), dwell_s=0.1)
+    traj = Shuttle(SO3.identity(), start_m=(0.45, -0.35, 0.4), length_m=0.7, dwell_s=0.1)
     half = traj.period_s / 2
     assert half == pytest.approx(traj.profile.duration_s + 0.1)
     np.testing.assert_allclose(traj.sample(traj.profile.duration_s).pos_m, [0.45, 0.35, 0.4])
     np.testing.assert_allclose(traj.sample(half).pos_m, [0.45, 0.35, 0.4])
     np.testing.assert_allclose(traj.sample(traj.period_s).pos_m, [0.45, -0.35, 0.4], atol=1e-15)
+    for t_end, end in ((half, [0.45, 0.35, 0.4]), (traj.period_s, [0.45, -0.35, 0.4])):
+        dwell = traj.sample(t_end - 0.05)  # at rest at each end
+        np.testing.assert_allclose(dwell.pos_m, end, atol=1e-15)
+        assert not np.any(dwell.twist)
     for tau in np.linspace(0, 3 * traj.period_s, 150):
         r = traj.sample(float(tau))
         assert r.pos_m[0] == 0.45 and r.pos_m[2] == 0.4
@@ -80,7 +98,8 @@ def test_shuttle_goes_there_and_back_parallel_to_y():
         t = float(tau) % traj.period_s
         assert r.twist[1] >= 0 if t < half else r.twist[1] <= 0
     # a negative length runs the other way
-    back = ShuttleTrajectory((0.45, 0.35, 0.4), -0.7, SO3.identity())
+    back = Shuttle(SO3.identity(), start_m=(0.45, 0.35, 0.4), length_m=-0.7)
+    assert back.period_s == pytest.approx(2 * Trapezoid1D(0.7).duration_s)
     np.testing.assert_allclose(back.sample(back.period_s / 2).pos_m, [0.45, -0.35, 0.4])
     assert back.sample(1.0).twist[1] < 0
 
@@ -120,7 +139,7 @@ def _advance(fn, alpha: float, dt_s: float) -> np.ndarray:
 
 def test_shuttle_plugin_freezes_and_scales_with_alpha():
     p = ShuttleParams()
-    traj = ShuttleTrajectory(p.start_m, p.length_m, ROT, p.v_max_m_s, p.a_max_m_s2, p.dwell_s)
+    traj = Shuttle(ROT)
     task = REFERENCES.make("shuttle", p, rot=ROT)
     fn = task.function
     assert fn.compiled
@@ -150,7 +169,7 @@ def test_path_progress_is_the_distance_travelled(kind):
     the cycle's perimeter); at a random α it is the sum of the steps' lengths."""
     if kind == "shuttle":
         params, length = ShuttleParams(length_m=0.5, dwell_s=0.1), 2 * 0.5
-        traj = ShuttleTrajectory(params.start_m, 0.5, ROT, dwell_s=0.1)
+        traj = Shuttle(ROT, length_m=0.5, dwell_s=0.1)
     else:
         params = PickPlaceParams(PICK, dwell_s=0.1)
         length = sum(math.dist(PICK[k], PICK[(k + 1) % 3]) for k in range(3))

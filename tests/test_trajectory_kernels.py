@@ -1,7 +1,8 @@
 """The compiled reference (trajectory.sample_into / advance_into) against the trapezoidal
 profile written out below in plain Python from its definition (rest-to-rest, accelerate at
 a_max to v_max, cruise, brake at a_max; the shuttle there and back, the waypoint cycle segment
-by segment with a dwell at each point), within rounding."""
+by segment with a dwell at each point), within rounding. The shuttle is the reference plug-in
+``trajectory.shuttle`` builds (a two-waypoint cycle), checked against its own oracle."""
 
 import math
 
@@ -12,9 +13,11 @@ from numba import njit
 
 from safety_sim.trajectory import (
     PACKED_LAYOUT,
-    ShuttleTrajectory,
+    REFERENCES,
+    ShuttleParams,
     WaypointTrajectory,
     advance_into,
+    sample,
     sample_into,
 )
 
@@ -49,7 +52,7 @@ def duration(length_m: float, v_max: float, a_max: float) -> float:
     return 2 * t_acc + (length_m - a_max * t_acc**2) / (a_max * t_acc)
 
 
-def shuttle_oracle(traj: ShuttleTrajectory, tau_s: float) -> tuple[np.ndarray, np.ndarray]:
+def shuttle_oracle(traj: ShuttleParams, tau_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Position, twist of the shuttle: there along ±Y, dwell, back, dwell, repeated."""
     L, v, a = abs(traj.length_m), traj.v_max_m_s, traj.a_max_m_s2
     leg = duration(L, v, a) + traj.dwell_s
@@ -88,17 +91,28 @@ def waypoint_oracle(traj: WaypointTrajectory, tau_s: float) -> tuple[np.ndarray,
 
 
 def oracle(traj, tau_s: float) -> tuple[np.ndarray, np.ndarray]:
-    f = shuttle_oracle if isinstance(traj, ShuttleTrajectory) else waypoint_oracle
+    f = shuttle_oracle if isinstance(traj, ShuttleParams) else waypoint_oracle
     return f(traj, tau_s)
+
+
+def packed(traj: ShuttleParams | WaypointTrajectory) -> np.ndarray:
+    """The case packed for the kernels (a shuttle by its reference plug-in)."""
+    if isinstance(traj, ShuttleParams):
+        return REFERENCES.make("shuttle", traj, rot=ROT).packed
+    return traj.packed()
+
+
+def period_s(traj: ShuttleParams | WaypointTrajectory) -> float:
+    return float(packed(traj)[0])  # PACKED_LAYOUT: [0] period_s
 
 
 # --- The cases ---------------------------------------------------------------------------------
 
 TRAJ = {
-    "shuttle": ShuttleTrajectory((0.45, -0.35, 0.4), 0.7, ROT),
-    "shuttle_neg_dwell": ShuttleTrajectory((0.45, 0.35, 0.4), -0.7, ROT, dwell_s=0.25),
-    "shuttle_triangular": ShuttleTrajectory((0, -0.1, 1), 0.2, ROT, 0.6, 0.8, 0.1),
-    "shuttle_neg_triangular": ShuttleTrajectory((0.3, 0.1, 0.5), -0.13, ROT, 0.35, 1.7),
+    "shuttle": ShuttleParams((0.45, -0.35, 0.4), 0.7),
+    "shuttle_neg_dwell": ShuttleParams((0.45, 0.35, 0.4), -0.7, dwell_s=0.25),
+    "shuttle_triangular": ShuttleParams((0, -0.1, 1), 0.2, 0.6, 0.8, 0.1),
+    "shuttle_neg_triangular": ShuttleParams((0.3, 0.1, 0.5), -0.13, 0.35, 1.7),
     "waypoints": WaypointTrajectory(PICK, ROT),
     "waypoints_no_dwell": WaypointTrajectory(PICK[:3], ROT, 0.45, 1.3, 0.0),
     "waypoints_two": WaypointTrajectory(PICK[:2], ROT, dwell_s=0.05),
@@ -109,7 +123,7 @@ def _phase_taus(traj) -> np.ndarray:
     """τ at and just around every phase change (end of acceleration, start of braking,
     arrival, end of dwell) over several periods, negative τ included, plus random τ."""
     v, a = traj.v_max_m_s, traj.a_max_m_s2
-    if isinstance(traj, ShuttleTrajectory):
+    if isinstance(traj, ShuttleParams):
         L = abs(traj.length_m)
         lengths = [L, L]
     else:
@@ -121,7 +135,7 @@ def _phase_taus(traj) -> np.ndarray:
         starts += [t0, t0 + ta, t0 + T - ta, t0 + T]
         t0 += T + traj.dwell_s
     period = t0
-    assert period == pytest.approx(traj.period_s, rel=1e-14)
+    assert period == pytest.approx(period_s(traj), rel=1e-14)
     base = np.array(starts)
     taus = np.concatenate([base + m * period for m in (-2, -1, 0, 1, 2, 7)])
     taus = np.concatenate([taus, taus + 1e-9, taus - 1e-9])
@@ -132,16 +146,16 @@ def _phase_taus(traj) -> np.ndarray:
 @pytest.mark.parametrize("name", list(TRAJ))
 def test_sample_into_is_the_trapezoid(name):
     traj = TRAJ[name]
-    packed = traj.packed()
+    p = packed(traj)
     taus = _phase_taus(traj).tolist()
     pos, twist = np.empty((len(taus), 3)), np.empty((len(taus), 6))
     for k, tau in enumerate(taus):
-        sample_into(packed, tau, pos[k], twist[k])
+        sample_into(p, tau, pos[k], twist[k])
     expected = [oracle(traj, tau) for tau in taus]
     np.testing.assert_allclose(pos, [e[0] for e in expected], rtol=0, atol=POS_TOL_M)
     np.testing.assert_allclose(twist, [e[1] for e in expected], rtol=0, atol=SPEED_TOL_M_S)
     for k in range(0, len(taus), 50):  # the Python entry point is the same kernel
-        r = traj.sample(taus[k])
+        r = sample(p, ROT, taus[k])
         np.testing.assert_array_equal(r.pos_m, pos[k])
         np.testing.assert_array_equal(r.twist, twist[k])
 
@@ -149,7 +163,7 @@ def test_sample_into_is_the_trapezoid(name):
 def test_a_nan_time_gives_no_valid_pose():
     for traj in (TRAJ["shuttle"], TRAJ["waypoints"]):
         pos, twist = np.empty(3), np.empty(6)
-        sample_into(traj.packed(), math.nan, pos, twist)
+        sample_into(packed(traj), math.nan, pos, twist)
         assert np.isnan(pos).any() and np.isnan(twist).any()
 
 
@@ -180,17 +194,17 @@ def test_advance_into_moves_tau_by_alpha_dt_and_sums_the_path(name):
     3.5 periods of random α (the rounding of τ and the sum stay within tolerances)."""
     traj = TRAJ[name]
     dt_s = 0.004
-    n = int(3.5 * traj.period_s / dt_s / 0.5)  # α averages ~0.5
+    n = int(3.5 * period_s(traj) / dt_s / 0.5)  # α averages ~0.5
     alphas = _alphas(n, seed=len(name))
-    packed = traj.packed()
+    packed_traj = packed(traj)
     p0, _ = oracle(traj, 0.0)
     state = np.array([0.0, 0.0, *p0])
     pos, twist, nominal = np.empty((n, 3)), np.empty((n, 6)), np.empty((n, 6))
     states = np.empty((n, 5))
-    _run_chunk(packed, state, alphas, dt_s, pos, twist, nominal, states)
+    _run_chunk(packed_traj, state, alphas, dt_s, pos, twist, nominal, states)
 
     taus = np.cumsum(alphas * dt_s)
-    assert taus[-1] > 3 * traj.period_s
+    assert taus[-1] > 3 * period_s(traj)
     np.testing.assert_allclose(states[:, 0], taus, rtol=1e-12, atol=1e-15)
     expected = [oracle(traj, float(t)) for t in states[:, 0]]
     np.testing.assert_allclose(pos, [e[0] for e in expected], rtol=0, atol=POS_TOL_M)
@@ -203,7 +217,7 @@ def test_advance_into_moves_tau_by_alpha_dt_and_sums_the_path(name):
 
     # Called one step at a time from Python, it continues where the chunk stopped.
     p, tw, nom = np.empty(3), np.empty(6), np.empty(6)
-    advance_into(packed, state, 0.5, dt_s, p, tw, nom)
+    advance_into(packed_traj, state, 0.5, dt_s, p, tw, nom)
     ep, etw = oracle(traj, taus[-1] + 0.5 * dt_s)
     np.testing.assert_allclose(p, ep, atol=POS_TOL_M)
     np.testing.assert_allclose(nom, etw, atol=SPEED_TOL_M_S)
@@ -211,22 +225,27 @@ def test_advance_into_moves_tau_by_alpha_dt_and_sums_the_path(name):
 
 
 def test_packed_layout():
-    """The layout documented in PACKED_LAYOUT."""
-    assert "shuttle" in PACKED_LAYOUT and "waypoint" in PACKED_LAYOUT
+    """The layout documented in PACKED_LAYOUT; the shuttle is a two-segment cycle."""
+    assert "segment" in PACKED_LAYOUT
     sh = TRAJ["shuttle_neg_dwell"]
-    p = sh.packed()
-    assert p.dtype == np.float64 and p.shape == (16,)
-    assert p[0] == 1 and p[1] == pytest.approx(sh.period_s)
-    np.testing.assert_array_equal(p[2:6], ROT.wxyz)
-    assert p[6] == pytest.approx(duration(0.7, 0.6, 0.8) + 0.25)
-    np.testing.assert_array_equal(p[7:10], sh.start_m)
-    assert p[10] == -1.0
-    np.testing.assert_allclose(p[11:16], [0.7, 0.8, 0.75, 0.6, duration(0.7, 0.6, 0.8)])
+    p = packed(sh)
+    assert p.dtype == np.float64 and p.shape == (6 + 15 * 2,)
+    assert p[0] == pytest.approx(2 * (duration(0.7, 0.6, 0.8) + 0.25))
+    np.testing.assert_array_equal(p[1:5], ROT.wxyz)
+    assert p[5] == 2
+    ends = np.array([sh.start_m, (0.45, 0.35 - 0.7, 0.4)])
+    for k, direction in enumerate(([0.0, -1.0, 0.0], [0.0, 1.0, 0.0])):
+        seg = p[6 + 15 * k : 6 + 15 * (k + 1)]
+        assert seg[0] == pytest.approx(duration(0.7, 0.6, 0.8) + 0.25)
+        np.testing.assert_allclose(seg[1:6], [0.7, 0.8, 0.75, 0.6, duration(0.7, 0.6, 0.8)])
+        np.testing.assert_array_equal(seg[6:9], ends[k])
+        np.testing.assert_array_equal(seg[9:12], ends[1 - k])
+        np.testing.assert_array_equal(seg[12:15], direction)
     wp = TRAJ["waypoints"]
     p = wp.packed()
-    assert p[0] == 2 and p[6] == 4 and p.shape == (7 + 15 * 4,)
+    assert p[0] == pytest.approx(wp.period_s) and p[5] == 4 and p.shape == (6 + 15 * 4,)
     for k in range(4):
-        seg = p[7 + 15 * k : 7 + 15 * (k + 1)]
+        seg = p[6 + 15 * k : 6 + 15 * (k + 1)]
         p0, p1 = np.array(PICK[k]), np.array(PICK[(k + 1) % 4])
         length = float(np.linalg.norm(p1 - p0))
         assert seg[0] == pytest.approx(duration(length, 0.6, 0.8) + wp.dwell_s)
@@ -237,12 +256,12 @@ def test_packed_layout():
 
 
 def test_zero_length_raises():
-    """A zero-length profile has no duration: packing (and so sampling) refuses it."""
-    for traj in (
-        ShuttleTrajectory((0.4, 0.0, 0.4), 0.0, ROT, dwell_s=0.3),
-        WaypointTrajectory((PICK[0], PICK[0], PICK[1]), ROT),
-    ):
-        with pytest.raises(ZeroDivisionError):
-            traj.packed()
-        with pytest.raises(ZeroDivisionError):
-            traj.sample(0.1)
+    """A zero-length profile has no duration: packing (and so sampling) refuses it, a shuttle
+    of zero length as a cycle through a repeated waypoint."""
+    with pytest.raises(ZeroDivisionError):
+        packed(ShuttleParams((0.4, 0.0, 0.4), 0.0, dwell_s=0.3))
+    traj = WaypointTrajectory((PICK[0], PICK[0], PICK[1]), ROT)
+    with pytest.raises(ZeroDivisionError):
+        traj.packed()
+    with pytest.raises(ZeroDivisionError):
+        traj.sample(0.1)
