@@ -78,7 +78,14 @@ def blocking_boxes(
 def check_path(
     label: str, waypoints_xy_m: list[tuple[float, float]], boxes: tuple[Box2D, ...]
 ) -> None:
-    """Raise a one-line ScenarioError when the body about the walked polyline meets a box."""
+    """Raise a one-line ScenarioError when the body about the walked polyline (its first point:
+    where the person starts) meets a box."""
+    for k, box in enumerate(boxes):
+        if box.signed_distance(np.asarray([waypoints_xy_m[0]], dtype=float))[0] < BODY_RADIUS_M:
+            raise ScenarioError(
+                f"{label}.start_xy_m = {tuple(waypoints_xy_m[0])}: inside wall/obstacle {k} or "
+                f"closer than the {BODY_RADIUS_M} m a person needs"
+            )
     for i in range(len(waypoints_xy_m) - 1):
         a, b = np.asarray(waypoints_xy_m[i]), np.asarray(waypoints_xy_m[i + 1])
         n = max(2, int(np.linalg.norm(b - a) / 0.02) + 1)

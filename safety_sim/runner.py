@@ -24,6 +24,7 @@ import numpy as np
 
 from safety_sim.braking import PANDA_LIMITS, brake_velocity, joint_stopping_times
 from safety_sim.control import QpController
+from safety_sim.errors import ScenarioError
 from safety_sim.expectations import check_expectations
 from safety_sim.ground_truth import ContactMonitor, HumanGroundTruth
 from safety_sim.human import HumanMotion, HumanTimeline
@@ -255,6 +256,8 @@ def run_scenario(
             emit(_event(int(k) * dt, EventKind(int(code)), a, b))
 
     sim.reset(loop.q0_rad, loop.human_poses(0.0))
+    if loop.contact.distance(data) <= 0.0:  # bad input, before anything is simulated
+        raise ScenarioError("human.start_xy_m: a human starts overlapping the robot")
     learn = getattr(loop.source, "learn_background", None)
     if learn is not None and scenario.sensing.classifier == "realistic":
         learn(data, loop.rng)

@@ -358,7 +358,7 @@ def _validate(s: Scenario) -> None:
     _known(REFERENCES, task.kind)
     _check(s, "", {"duration_s": POSITIVE})
     _check(c, "controller.", {"v_h_m_s": POSITIVE, "t_acq_s": NON_NEGATIVE})
-    _check(task, "task.", {"v_max_m_s": POSITIVE, "a_max_m_s2": POSITIVE})
+    _check(task, "task.", {"v_max_m_s": POSITIVE, "a_max_m_s2": POSITIVE, "length_m": POSITIVE})
     _check(s.robot, "robot.", {"payload_kg": (lambda v: 0 <= v <= 3, "allowed 0 to 3")})
     if c.braking_model == "dynamic" and s.robot.plant != "torque_limited":
         raise ScenarioError("controller.braking_model = 'dynamic' bounds the stop of robot.plant "

@@ -6,6 +6,7 @@ from pathlib import Path
 import pytest
 
 from safety_sim.cli import main
+from safety_sim.scenario import SCENARIO_DIR
 
 
 def _cli(*args, cwd=None):
@@ -105,3 +106,24 @@ def test_an_unwritable_output_is_one_line_before_any_run(tmp_path, capsys, flag)
     assert main(["run", "paper_fig5_approach", flag, str(target), *out, "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"safety_sim: error: {flag} ")
+
+
+@pytest.mark.parametrize(
+    "old, new, needle",
+    [
+        ("start_xy_m = [3.2, 0.0]", "start_xy_m = [0.1, 0.0]", "human.start_xy_m: a human starts"),
+        ("length_m = 0.7", "length_m = -0.7", "task.length_m = -0.7: must be > 0"),
+        ("start_xy_m = [3.2, 0.0]", "start_xy_m = [-0.85, 0.0]", "start_xy_m = (-0.85, 0.0)"),
+    ],
+)
+def test_bad_human_or_task_placement_is_one_line(tmp_path, capsys, old, new, needle):
+    """A human inside the robot or a wall, a negative shuttle length: exit 2, one line, no run
+    (the paper cell has a wall behind the robot, at x = -0.85 m)."""
+    text = (SCENARIO_DIR / "paper_fig5_approach.toml").read_text()
+    assert old in text
+    path = tmp_path / "bad.toml"
+    path.write_text(text.replace(old, new))
+    assert main(["run", str(path), "--no-record", "--quiet", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0], err
+    assert not (tmp_path / "o" / "summary.json").exists()
