@@ -25,6 +25,7 @@ import os
 import sys
 import tempfile
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 os.environ.setdefault("MPLBACKEND", "Agg")
@@ -83,7 +84,9 @@ class Snapshot:
     def on_frame(self, frame: FrameRecord) -> None:
         if self.frame is None or abs(frame.t_s - self.at_s) < abs(self.frame.t_s - self.at_s):
             # the depth image is read now: a camera's buffer holds it only until its next frame
-            self.frame = dataclasses.replace(frame, depth_m=frame.depth(), depth_frame=None)
+            depth = None if frame.depth_frame is None else frame.depth_frame.depth_m
+            kept = None if depth is None else SimpleNamespace(depth_m=depth)
+            self.frame = dataclasses.replace(frame, depth_frame=kept)
 
     def on_event(self, event: Event) -> None:
         self.events.append(event)
@@ -195,11 +198,11 @@ def _cell(ax: Any, snap: Snapshot, camera_pos_m: tuple[float, float, float]) -> 
 
 
 def _depth(ax: Axes, frame: FrameRecord) -> None:
-    if frame.depth_m is None:
+    if frame.depth_frame is None:
         ax.text(0.5, 0.5, "no depth image\n(ground-truth sensing)", ha="center", va="center")
         ax.set_axis_off()
     else:
-        im = ax.imshow(frame.depth_m, cmap="viridis")
+        im = ax.imshow(frame.depth_frame.depth_m, cmap="viridis")
         plt.colorbar(im, ax=ax, fraction=0.04, label="depth [m]")
         ax.set_xticks([])
         ax.set_yticks([])

@@ -116,25 +116,14 @@ class FrameRecord:
     body_pos_m: FloatArray  # (nbody, 3)
     body_quat_wxyz: FloatArray  # (nbody, 4)
     human_points_m: FloatArray | None = None  # (N, 3)
-    cloud_points_m: FloatArray | None = None  # (M, 3) all camera points
-    depth_m: FloatArray | None = None  # (H, W)
     ellipse_xy_m: FloatArray | None = None  # (K, 2) outline
     nearest_xy_m: FloatArray | None = None  # (2,)
     occupied_xy_m: FloatArray | None = None  # (M, 2) possibly occupied accessible cell centres
     scan_points_m: FloatArray | None = None  # (S, 3) laser scanner hits
-    # Instead of depth_m: the camera frame itself, whose full-size depth image [m] (H, W) is
-    # assembled only when read (a recorder keeps one frame in ten).
+    # The sensing source's frame itself, or None: its full-size depth image [m] (H, W),
+    # ``depth_frame.depth_m`` (None without one), is assembled only when read (a recorder keeps
+    # one frame in ten).
     depth_frame: Any = None
-
-    @property
-    def has_depth(self) -> bool:
-        return self.depth_m is not None or self.depth_frame is not None
-
-    def depth(self) -> FloatArray | None:
-        """The depth image [m] (H, W), or None."""
-        if self.depth_m is not None:
-            return self.depth_m
-        return None if self.depth_frame is None else self.depth_frame.depth_m
 
 
 @dataclass(frozen=True)

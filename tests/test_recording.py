@@ -7,6 +7,7 @@ import subprocess
 import sys
 import textwrap
 from pathlib import Path
+from types import SimpleNamespace
 
 import mujoco
 import numpy as np
@@ -274,8 +275,8 @@ def test_human_capsules_reproduce_mujoco_segments(scene) -> None:
     np.testing.assert_allclose(np.concatenate(r), truth.radius_m[idx])
 
 
-def test_depth_image_and_cloud_from_frames(scene, tmp_path: Path) -> None:
-    """Frames with a depth image and a full cloud (not produced by the ground-truth source)."""
+def test_depth_image_from_frames(scene, tmp_path: Path) -> None:
+    """Frames with a depth image (not produced by the ground-truth source)."""
     from rerun.chunk import RrdReader
 
     from safety_sim.records import FrameRecord, RunInfo
@@ -301,14 +302,12 @@ def test_depth_image_and_cloud_from_frames(scene, tmp_path: Path) -> None:
                     t_s=k / 30,
                     body_pos_m=data.xpos.copy(),
                     body_quat_wxyz=data.xquat.copy(),
-                    cloud_points_m=np.zeros((40, 3)),
-                    depth_m=depth,
+                    depth_frame=SimpleNamespace(depth_m=depth),
                 )
             )
     entities = read_entities(path)
     assert entities[paths.CAMERA].temporal_rows == 2  # frames 0 and 2
     assert "DepthImage:buffer" in entities[paths.CAMERA].temporal_components
-    assert entities[paths.CLOUD_POINTS].temporal_rows == 3
     meshes = [e for e in entities if e.startswith(paths.ROBOT + "/") and e.count("/") == 3]
     assert len(meshes) == len(scene.index.robot_visual_geoms)
     images = []

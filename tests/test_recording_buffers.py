@@ -4,6 +4,7 @@ holds the values the previous per-frame path stored, and the file reads them bac
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pyarrow as pa
@@ -115,7 +116,12 @@ def test_depth_images_read_back_equal(tmp_path: Path) -> None:
     path = tmp_path / "depth.rrd"
     shape = (6, 7)
     frames = [
-        FrameRecord(k / 30, np.zeros((0, 3)), np.zeros((0, 4)), depth_m=_depth_image(shape))
+        FrameRecord(
+            k / 30,
+            np.zeros((0, 3)),
+            np.zeros((0, 4)),
+            depth_frame=SimpleNamespace(depth_m=_depth_image(shape)),
+        )
         for k in range(60)
     ]
     with RerunRecorder(path, depth_every=3, flush_interval_s=0.5) as rec:
@@ -128,7 +134,7 @@ def test_depth_images_read_back_equal(tmp_path: Path) -> None:
     assert len(rows) == len(logged) == 20
     for (t_ns, image, fmt, meter), f in zip(rows, logged, strict=True):
         assert t_ns == round(f.t_s * 1e9)
-        np.testing.assert_array_equal(image, depth_mm_reference(f.depth_m).reshape(-1))
+        np.testing.assert_array_equal(image, depth_mm_reference(f.depth_frame.depth_m).reshape(-1))
         assert (fmt["width"], fmt["height"]) == (shape[1], shape[0])
         assert meter == DEPTH_METER
 

@@ -149,7 +149,14 @@ def test_frame_overlays_are_stored_per_frame(tmp_path: Path) -> None:
     human = RNG.normal(size=(11, 3))
     square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
     frames = [
-        FrameRecord(0.0, np.zeros((1, 3)), np.zeros((1, 4)), human, None, None, square, np.ones(2)),
+        FrameRecord(
+            0.0,
+            np.zeros((1, 3)),
+            np.zeros((1, 4)),
+            human,
+            ellipse_xy_m=square,
+            nearest_xy_m=np.ones(2),
+        ),
         FrameRecord(1 / 30, np.zeros((1, 3)), np.zeros((1, 4))),  # nothing: clears the overlays
     ]
     with RerunRecorder(path, human_stride=4) as rec:

@@ -15,7 +15,6 @@ WORLD = "world"
 ROBOT = "world/robot"  # world/robot/<body>/<geom>: static mesh in the body, body pose per frame
 HUMAN = "world/human"  # world/human/<body>/capsules: static capsules, body pose per frame
 HUMAN_POINTS = "world/point_cloud/human"
-CLOUD_POINTS = "world/point_cloud/all"
 CAMERA = "world/camera"  # camera pose, pinhole, depth image
 SEPARATION = "world/separation"
 ELLIPSE = "world/separation/ellipse"

@@ -55,7 +55,6 @@ _SERIES_KEYS = sorted({c for s in SCALAR_SERIES for c in s.columns})
 _STEP_KEYS = ("t_s", "ee_pos_m", "ee_des_m", *_SERIES_KEYS)
 _POINT_ENTITIES = (
     paths.HUMAN_POINTS,
-    paths.CLOUD_POINTS,
     paths.OCCUPIED,
     paths.SCAN,
     paths.NEAREST_POINT,
@@ -73,7 +72,6 @@ class RerunRecorder:
             Whatever it is, ``on_finish``, ``close`` or the ``atexit`` hook sends the rest; only
             a process killed outright (SIGKILL) loses up to this much of the end of its run.
         depth_every: log every n-th depth image (1 = all of them; they cost ≈ 0.4 MB each).
-        cloud_stride: keep every n-th point of the full camera cloud (``cloud_points_m``).
         human_stride: keep every n-th human point (``human_points_m``; 10-20 k per frame at
             512x424, 0.2 MB, the largest part of a recording at 30 Hz).
 
@@ -88,21 +86,17 @@ class RerunRecorder:
         *,
         flush_interval_s: float | None = None,
         depth_every: int = 1,
-        cloud_stride: int = 1,
         human_stride: int = 1,
     ) -> None:
         if path is None and not spawn:
             raise ValueError("RerunRecorder: give a path to an .rrd file, spawn=True, or both")
         if flush_interval_s is None:
             flush_interval_s = SPAWN_FLUSH_INTERVAL_S if spawn else FILE_FLUSH_INTERVAL_S
-        if flush_interval_s < 0 or depth_every < 1 or cloud_stride < 1:
-            raise ValueError(
-                "RerunRecorder: flush_interval_s must be >= 0, depth_every and cloud_stride >= 1"
-            )
+        if flush_interval_s < 0 or depth_every < 1:
+            raise ValueError("RerunRecorder: flush_interval_s must be >= 0, depth_every >= 1")
         self.path = None if path is None else Path(path)
         self.flush_interval_s = flush_interval_s
         self.depth_every = depth_every
-        self.cloud_stride = cloud_stride
         self.human_stride = max(1, int(human_stride))
         # application id: the viewer keys blueprints by it; a fresh recording id: runs never merge
         self.stream = rr.RecordingStream("safety_sim", recording_id=str(uuid.uuid4()))
@@ -171,10 +165,10 @@ class RerunRecorder:
 
         Only what is recorded is kept (the posed bodies, every n-th point), not the frame.
         """
-        self._frames.add(frame, self._body_ids, self.human_stride, self.cloud_stride)
-        if frame.has_depth:
+        self._frames.add(frame, self._body_ids, self.human_stride)
+        if frame.depth_frame is not None:
             if self._depth_frames % self.depth_every == 0:
-                depth = frame.depth()
+                depth = frame.depth_frame.depth_m
                 if depth is not None:
                     self._buffer_depth(frame.t_s, depth)
             self._depth_frames += 1
@@ -362,8 +356,8 @@ class _Frames:
 
     Every field has one entry per frame: the layout's posed bodies in its order, the outline
     (``None`` when the frame had none) and a row of each point entity: every
-    ``human_stride``-th human point and ``cloud_stride``-th cloud point, the possibly occupied
-    cells and the nearest point on the floor, the scan (empty rows when the frame had none).
+    ``human_stride``-th human point, the possibly occupied cells and the nearest point on the
+    floor, the scan (empty rows when the frame had none).
     """
 
     def __init__(self, human_capacity: int) -> None:
@@ -375,9 +369,7 @@ class _Frames:
             p: PointRows(human_capacity if p == paths.HUMAN_POINTS else 0) for p in _POINT_ENTITIES
         }
 
-    def add(
-        self, frame: FrameRecord, body_ids: NDArray[np.intp], human_stride: int, cloud_stride: int
-    ) -> None:
+    def add(self, frame: FrameRecord, body_ids: NDArray[np.intp], human_stride: int) -> None:
         self.t_s.append(frame.t_s)
         self.body_pos_m.append(frame.body_pos_m[body_ids])
         self.body_quat_wxyz.append(frame.body_quat_wxyz[body_ids])
@@ -385,7 +377,6 @@ class _Frames:
         occupied, nearest = frame.occupied_xy_m, frame.nearest_xy_m
         rows = self.point_rows
         rows[paths.HUMAN_POINTS].add(frame.human_points_m, human_stride)
-        rows[paths.CLOUD_POINTS].add(frame.cloud_points_m, cloud_stride)
         rows[paths.OCCUPIED].add(None if occupied is None else _on_floor([occupied]), 1)
         rows[paths.SCAN].add(frame.scan_points_m, 1)
         rows[paths.NEAREST_POINT].add(None if nearest is None else _on_floor([nearest]), 1)

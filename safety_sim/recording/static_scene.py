@@ -25,7 +25,6 @@ FLOOR_Z_M = 0.002  # floor overlays sit just above z = 0 so that they are not hi
 # possibly occupied (red) means no sensor saw it free.
 _STYLES = (
     (paths.HUMAN_POINTS, rr.Points3D, (230, 60, 160), 0.02),
-    (paths.CLOUD_POINTS, rr.Points3D, (150, 150, 150), 0.005),
     (paths.ELLIPSE, rr.LineStrips3D, (230, 60, 160), 0.008),
     (paths.NEAREST_POINT, rr.Points3D, (140, 60, 200), 0.04),
     (paths.OCCUPIED, rr.Points3D, (230, 70, 70), 0.025),
