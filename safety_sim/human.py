@@ -7,16 +7,15 @@ evaluated in order. Every body is a mocap body, so the pose is set, never simula
 the phase changes) and one for the state after the script. One set of kernels evaluates it:
 ``_phase_state`` (the state a fraction of the way through a phase; it also chains the phases'
 start states), ``_state_at`` (the state at a time) and ``_pose_blocks_kernel`` (the mocap poses
-at many times). :meth:`HumanMotion.state`, :meth:`HumanMotion.body_poses` and
-:meth:`HumanMotion.pose_blocks` (which :class:`HumanTimeline` calls for the 1 kHz loop) all use
-them, so they agree bit for bit; ``tests/test_human_timeline.py`` holds the straightforward
-numpy formulation they are compared with (within 1e-12).
+at many times). :meth:`HumanMotion.body_poses` and :meth:`HumanMotion.pose_blocks` (which
+:class:`HumanTimeline` calls for the 1 kHz loop) both use them, so they agree bit for bit;
+``tests/test_human_timeline.py`` holds the straightforward numpy formulation they are compared
+with (within 1e-12).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -31,16 +30,6 @@ __all__ = ["ARMS", "PHASE_KINDS", "HumanScript", "Phase"]  # the script (configu
 FloatArray = NDArray[np.float64]
 
 UPPER_ARM_LENGTH_M = 0.30
-
-
-@dataclass(frozen=True)
-class HumanState:
-    """Kinematic state at one instant."""
-
-    root_xy_m: FloatArray  # (2,)
-    heading_rad: float
-    reach: dict[str, float]  # per arm, 0 hanging .. 1 pointing at its target
-    targets: dict[str, FloatArray | None]
 
 
 class BodyPose(NamedTuple):
@@ -275,15 +264,6 @@ class HumanMotion:
     def ends_s(self) -> FloatArray:
         """The end of each phase [s], shape (k,)."""
         return self._timeline.ends_s
-
-    def state(self, t_s: float) -> HumanState:
-        k, x, y, heading, reach_l, reach_r = _state_at(float(t_s), *self._timeline)
-        row = self._timeline.table[k]
-        targets = {
-            arm: row[_TARGET + 3 * i : _TARGET + 3 * i + 3].copy() if row[_AIMABLE + i] else None
-            for i, arm in enumerate(ARMS)
-        }
-        return HumanState(np.array([x, y]), heading, {"left": reach_l, "right": reach_r}, targets)
 
     def body_poses(self, t_s: float, prefix: str = "human_") -> dict[str, BodyPose]:
         """Poses of the mocap bodies named in ``assets/human.xml`` at time ``t_s``, with the

@@ -279,19 +279,35 @@ def test_body_poses_is_the_kernels_row():
         assert np.array_equal([np.concatenate(p) for p in poses.values()], blocks[i])
 
 
-def test_state_is_the_poses_state():
+def test_body_poses_hold_the_oracles_state():
+    """The root at the oracle's position and heading, each arm turned from hanging toward its
+    target by the oracle's reach (the slerp's fraction of the angle), every row within ATOL of
+    the oracle's, as body_poses and pose_blocks give them."""
     motion = _EDGE_SCRIPTS["walk_and_turn_with_raised_arms"]
     for t in np.linspace(-0.1, motion.duration_s + 0.1, 37).tolist():
-        st_, (xy, heading, reach, targets) = motion.state(t), _oracle_state(motion.script, t)
-        root = motion.pose_blocks([t])[0, 0]
-        assert np.array_equal(st_.root_xy_m, root[:2])
-        np.testing.assert_allclose(st_.root_xy_m, xy, rtol=0, atol=ATOL)
-        assert st_.heading_rad == pytest.approx(heading, abs=ATOL)
-        for arm in ARMS:
-            assert st_.reach[arm] == pytest.approx(reach[arm], abs=ATOL)
-            assert (st_.targets[arm] is None) == (targets[arm] is None)
-            if targets[arm] is not None:
-                assert np.array_equal(st_.targets[arm], targets[arm])
+        xy, heading, reach, targets = _oracle_state(motion.script, t)
+        poses = motion.body_poses(t)
+        rows = np.array([np.concatenate(p) for p in poses.values()])
+        assert np.array_equal(rows, motion.pose_blocks([t])[0])
+        np.testing.assert_allclose(rows, oracle_rows(motion.script, t), rtol=0, atol=ATOL)
+        root = poses["human_root"]
+        np.testing.assert_allclose(root.pos_m, [*xy, 0.0], rtol=0, atol=ATOL)
+        half = heading / 2
+        expected_quat = [math.cos(half), 0.0, 0.0, math.sin(half)]
+        np.testing.assert_allclose(root.quat_wxyz, expected_quat, rtol=0, atol=ATOL)
+        for arm, side in zip(ARMS, "lr", strict=True):
+            shoulder = poses[f"human_upper_arm_{side}"].pos_m
+            direction = (poses[f"human_lower_arm_{side}"].pos_m - shoulder) / ARM_M
+            if targets[arm] is None or reach[arm] == 0.0:
+                np.testing.assert_allclose(direction, HANG, rtol=0, atol=ATOL)
+                continue
+            full = _angle(HANG, targets[arm] - shoulder)
+            assert _angle(HANG, direction) == pytest.approx(reach[arm] * full, abs=1e-9)
+
+
+def _angle(a: np.ndarray, b: np.ndarray) -> float:
+    """The angle [rad] between two vectors (atan2: accurate near 0 and π)."""
+    return math.atan2(float(np.linalg.norm(np.cross(a, b))), float(a @ b))
 
 
 # Negative twin: the comparison above can fail.
