@@ -113,11 +113,13 @@ def test_an_unwritable_output_is_one_line_before_any_run(tmp_path, capsys, flag)
     [
         ("start_xy_m = [3.2, 0.0]", "start_xy_m = [0.1, 0.0]", "human.start_xy_m: a human starts"),
         ("length_m = 0.7", "length_m = -0.7", "task.length_m = -0.7: must be > 0"),
+        ("start_m = [0.45, -0.35, 0.40]", "start_m = [1.6, 0, 0.4]", "out of the robot's reach"),
         ("start_xy_m = [3.2, 0.0]", "start_xy_m = [-0.85, 0.0]", "start_xy_m = (-0.85, 0.0)"),
     ],
 )
 def test_bad_human_or_task_placement_is_one_line(tmp_path, capsys, old, new, needle):
-    """A human inside the robot or a wall, a negative shuttle length: exit 2, one line, no run
+    """A human inside the robot or a wall, a negative shuttle length, a task out of reach: exit
+    2, one line, no run
     (the paper cell has a wall behind the robot, at x = -0.85 m)."""
     text = (SCENARIO_DIR / "paper_fig5_approach.toml").read_text()
     assert old in text
