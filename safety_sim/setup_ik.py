@@ -51,8 +51,8 @@ def solve_pose(
     for _ in range(iterations):
         try:
             vel = mink.solve_ik(config, [frame, posture], dt, "piqp", damping=1e-6, limits=limits)
-        except mink.NoSolutionFound as err:
-            raise ScenarioError(f"{where}: the robot's IK has no solution ({err})") from None
+        except mink.NoSolutionFound as failure:
+            raise ScenarioError(f"{where}: the robot's IK has no solution ({failure})") from None
         config.integrate_inplace(vel, dt)
         err = frame.compute_error(config)
         if np.linalg.norm(err[:3]) < tol_m and np.linalg.norm(err[3:]) < 1e-4:
