@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import math
 import sys
 import time
@@ -53,6 +52,7 @@ from numpy.typing import NDArray
 from safety_sim.check import fmt
 from safety_sim.errors import ScenarioError
 from safety_sim.human import HumanMotion
+from safety_sim.outputs import write_json
 from safety_sim.overrides import Overrides
 from safety_sim.scenario import HumanSpec, PhaseSpec, Scenario
 from safety_sim.scenario import _validate as validate  # the loader's checks; ScenarioError
@@ -493,6 +493,5 @@ def run_acceptance(
         "failed": any(failed(r) for r in reports.values()),
         "runs": rows,
     }
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "acceptance.json").write_text(json.dumps(doc, indent=2))
+    write_json(out_dir / "acceptance.json", doc)
     return doc

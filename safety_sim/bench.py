@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from safety_sim.outputs import write_json
 from safety_sim.plugins import POLICIES, python_step_function
 from safety_sim.policies.base import IN_BRAKE, N_INPUTS, Policy
 from safety_sim.policies.braking_qp import BrakingQpParams
@@ -323,8 +324,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     report = run_bench(args.duration, args.repeats, args.stride, args.baseline)
     out = args.out or Path("runs") / f"bench-{time.strftime('%Y%m%d-%H%M%S')}.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=2))
+    write_json(out, report)
     print(format_report(report))
     print(f"  figures: {out}")
     return 0

@@ -22,7 +22,6 @@ when it is shorter than measured by more than one step.
 from __future__ import annotations
 
 import functools
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,6 +32,7 @@ from numpy.typing import NDArray
 
 from safety_sim.braking import PANDA_LIMITS, stopping_time
 from safety_sim.metrics import STOPPED_RAD_S
+from safety_sim.outputs import figure, write_json
 from safety_sim.parallel import TaskFailure, progress_lines, run_tasks
 from safety_sim.plugins import BRAKING_MODELS, call_step_function
 from safety_sim.robot import rate_limit_kernel, torque_kernel
@@ -201,30 +201,22 @@ def format_table(summary: dict[str, Any]) -> str:
 def plot(rows: list[dict[str, Any]], path: Path) -> Path:
     """Predicted against measured stopping time, per model, per joint (markers) and payload
     (colours)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 2, figsize=(11, 5), sharex=True, sharey=True)
     colours = dict(zip(PAYLOADS_KG, ("tab:blue", "tab:orange", "tab:red"), strict=True))
-    for ax, name in zip(axes, MODELS, strict=True):
-        for payload in sorted({r["payload_kg"] for r in rows}):
-            mine = [r for r in rows if r["payload_kg"] == payload]
-            meas = np.array([r["measured_s"] for r in mine])
-            pred = np.minimum(np.array([r[f"{name}_s"] for r in mine]), MAX_STOP_S)
-            for j in range(meas.shape[1]):
-                ax.scatter(meas[:, j], pred[:, j], s=10, marker=f"${j + 1}$",
-                           color=colours.get(payload, "k"),
-                           label=f"{payload:g} kg" if j == 0 else None)  # fmt: skip
-        top = max(0.6, float(np.max([r["measured_s"] for r in rows])))
-        ax.plot([0, top], [0, top], "k--", lw=0.8)
-        ax.set(title=f"{name}: below the line = optimistic", xlabel="measured stop [s]")
-        ax.legend()
-    axes[0].set_ylabel("predicted stop [s] (digit = joint)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    with figure(path, 1, 2, figsize=(11, 5), dpi=110, sharex=True, sharey=True) as (fig, axes):
+        for ax, name in zip(axes, MODELS, strict=True):
+            for payload in sorted({r["payload_kg"] for r in rows}):
+                mine = [r for r in rows if r["payload_kg"] == payload]
+                meas = np.array([r["measured_s"] for r in mine])
+                pred = np.minimum(np.array([r[f"{name}_s"] for r in mine]), MAX_STOP_S)
+                for j in range(meas.shape[1]):
+                    ax.scatter(meas[:, j], pred[:, j], s=10, marker=f"${j + 1}$",
+                               color=colours.get(payload, "k"),
+                               label=f"{payload:g} kg" if j == 0 else None)  # fmt: skip
+            top = max(0.6, float(np.max([r["measured_s"] for r in rows])))
+            ax.plot([0, top], [0, top], "k--", lw=0.8)
+            ax.set(title=f"{name}: below the line = optimistic", xlabel="measured stop [s]")
+            ax.legend()
+        axes[0].set_ylabel("predicted stop [s] (digit = joint)")
     return path
 
 
@@ -245,8 +237,7 @@ def run_brake_test(q0_rad: FloatArray, n: int, seed: int, jobs: int, out: Path) 
             raise RuntimeError(f"brake-test: a state failed: {r.message}")
         rows += r
     summary = summarise(rows)
-    out.mkdir(parents=True, exist_ok=True)
     doc = {"n": n, "seed": seed, "summary": summary, "rows": rows}
-    (out / "brake_test.json").write_text(json.dumps(doc, indent=1))
+    write_json(out / "brake_test.json", doc, indent=1)
     plot(rows, out / "brake_test.png")
     return doc

@@ -7,7 +7,6 @@ worker task and the text tables are ``compare``'s and ``run``'s too.
 
 from __future__ import annotations
 
-import json
 import sys
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -16,6 +15,7 @@ from typing import Any
 
 from safety_sim.errors import ScenarioError
 from safety_sim.expectations import BOUNDS, split_key
+from safety_sim.outputs import write_json
 from safety_sim.overrides import Overrides
 from safety_sim.parallel import TaskFailure, progress_lines, run_local
 from safety_sim.scenario import Scenario, list_scenarios, load_scenario
@@ -174,6 +174,5 @@ def run_check(
     results = run_local(run_task, tasks, jobs, progress_lines(len(tasks), line))
     outcomes = [outcome(n, r) for n, r in zip(names, results, strict=True)]
     report = {"overrides": asdict(overrides), "outcomes": [asdict(o) for o in outcomes]}
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "check.json").write_text(json.dumps(report, indent=2))
+    write_json(out_dir / "check.json", report)
     return outcomes

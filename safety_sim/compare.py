@@ -21,7 +21,6 @@ and ``task_time_s_per_m``; compare.json lists them.
 from __future__ import annotations
 
 import dataclasses
-import json
 import sys
 from collections.abc import Sequence
 from dataclasses import asdict
@@ -31,6 +30,7 @@ from typing import Any
 from safety_sim.check import RunTask, columns, fmt, run_task
 from safety_sim.errors import ScenarioError
 from safety_sim.metrics import STOPPED_RAD_S
+from safety_sim.outputs import figure, write_json
 from safety_sim.overrides import Overrides
 from safety_sim.parallel import TaskFailure
 from safety_sim.scenario import CONTROLLER_MODES, Scenario
@@ -92,29 +92,20 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
 
 def plot(rows: Sequence[dict[str, Any]], title: str, path: Path) -> None:
     """Bar charts of the compared figures, one panel per figure, one bar per mode (PNG)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(2, 3, figsize=(12, 6.5))
     modes = [r["mode"] for r in rows]
-    for ax, (label, key) in zip(axes.flat, COLUMNS, strict=True):
-        values = [conditional(r, key) for r in rows]
-        heights = [0.0 if v is None else float(v) for v in values]
-        bars = ax.bar(modes, heights, color=["C0", "C1", "C2", "C3", "C4"][: len(modes)])
-        ax.bar_label(bars, labels=[fmt(v) for v in values], fontsize=8)  # n/a for None
-        if key.startswith("robot_max"):
-            ax.axhline(STOPPED_RAD_S, color="k", ls="--", lw=0.8, label="stopped")
-            ax.legend(fontsize=7, loc="upper left")
-        ax.set_title(label, fontsize=10)
-        ax.tick_params(axis="x", labelsize=8)
-        ax.margins(y=0.15)
-    fig.suptitle(title)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    with figure(path, 2, 3, figsize=(12, 6.5)) as (fig, axes):
+        for ax, (label, key) in zip(axes.flat, COLUMNS, strict=True):
+            values = [conditional(r, key) for r in rows]
+            heights = [0.0 if v is None else float(v) for v in values]
+            bars = ax.bar(modes, heights, color=["C0", "C1", "C2", "C3", "C4"][: len(modes)])
+            ax.bar_label(bars, labels=[fmt(v) for v in values], fontsize=8)  # n/a for None
+            if key.startswith("robot_max"):
+                ax.axhline(STOPPED_RAD_S, color="k", ls="--", lw=0.8, label="stopped")
+                ax.legend(fontsize=7, loc="upper left")
+            ax.set_title(label, fontsize=10)
+            ax.tick_params(axis="x", labelsize=8)
+            ax.margins(y=0.15)
+        fig.suptitle(title)
 
 
 def run_compare(
@@ -142,8 +133,7 @@ def run_compare(
         "task_time_definition": "sim_time_s / path_progress_m [s per metre of task path]",
         "modes": rows,
     }
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "compare.json").write_text(json.dumps(report, indent=2))
+    write_json(out_dir / "compare.json", report)
     duration = overrides.duration_s or scenario.duration_s
     plot(rows, f"{scenario.name}: {duration:g} s, same human script", out_dir / "compare.png")
     return rows

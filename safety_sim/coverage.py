@@ -22,6 +22,7 @@ import mujoco
 import numpy as np
 
 from safety_sim.braking import PANDA_LIMITS, stopping_time
+from safety_sim.outputs import figure
 from safety_sim.sensing.occupancy import fuse, separation_to_occupied
 
 
@@ -75,10 +76,7 @@ def empty_cell_coverage(loop: Any) -> Coverage:
 def plot_coverage(loop: Any, cov: Coverage, path: Path) -> Path:
     """Top view PNG: seen free (white), possibly occupied accessible (red), inaccessible
     (grey), the workspace circle, the sensors and the nearest possibly occupied point."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
 
     suite = loop.source
     g = suite.grid
@@ -87,31 +85,29 @@ def plot_coverage(loop: Any, cov: Coverage, path: Path) -> Path:
     img[cov.possibly_occupied] = (0.9, 0.3, 0.3)
     img[suite.cells.ring_m <= 0.0] = (0.85, 0.9, 1.0)
     extent = (g.x0_m, g.x0_m + g.nx * g.cell_m, g.y0_m, g.y0_m + g.ny * g.cell_m)
-    fig, ax = plt.subplots(figsize=(7, 7))
-    ax.imshow(img.reshape(g.ny, g.nx, 3), origin="lower", extent=extent, interpolation="nearest")
-    ws = loop.workspace
-    ax.add_patch(plt.Circle(tuple(ws.center_xy_m), ws.radius_m, fill=False, color="b", lw=1.5))
-    for w in loop.scenario.walls:
-        ax.plot([w.from_m[0], w.to_m[0]], [w.from_m[1], w.to_m[1]], "k-", lw=3)
-    for k, s in enumerate(suite.sensors):  # labels stacked: sensors may share a floor point
-        ax.plot(s.origin_m[0], s.origin_m[1], "g^" if s.spec.kind == "camera" else "gs", ms=10)
-        ax.annotate(s.spec.name, s.origin_m[:2], textcoords="offset points",
-                    xytext=(6, 6 - 12 * k), fontsize=8)  # fmt: skip
-    if cov.nearest_xy_m is not None:
-        ax.plot(*cov.nearest_xy_m, "mo", ms=8)
-        c = np.asarray(ws.center_xy_m)
-        u = (cov.nearest_xy_m - c) / max(np.linalg.norm(cov.nearest_xy_m - c), 1e-9)
-        p0 = c + u * ws.radius_m
-        ax.plot([p0[0], cov.nearest_xy_m[0]], [p0[1], cov.nearest_xy_m[1]], "m--")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(
-        f"{loop.scenario.name}: {cov.verdict}\nd0 = {cov.d0_m:.2f} m (full speed needs "
-        f"{cov.d_full_m:.2f} m); red: possibly occupied, grey: inaccessible",
-        fontsize=9,
-    )
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    with figure(path, figsize=(7, 7), dpi=110) as (_, ax):
+        ax.imshow(img.reshape(g.ny, g.nx, 3), origin="lower", extent=extent,
+                  interpolation="nearest")  # fmt: skip
+        ws = loop.workspace
+        ax.add_patch(Circle(tuple(ws.center_xy_m), ws.radius_m, fill=False, color="b", lw=1.5))
+        for w in loop.scenario.walls:
+            ax.plot([w.from_m[0], w.to_m[0]], [w.from_m[1], w.to_m[1]], "k-", lw=3)
+        for k, s in enumerate(suite.sensors):  # labels stacked: sensors may share a floor point
+            ax.plot(s.origin_m[0], s.origin_m[1], "g^" if s.spec.kind == "camera" else "gs",
+                    ms=10)  # fmt: skip
+            ax.annotate(s.spec.name, s.origin_m[:2], textcoords="offset points",
+                        xytext=(6, 6 - 12 * k), fontsize=8)  # fmt: skip
+        if cov.nearest_xy_m is not None:
+            ax.plot(*cov.nearest_xy_m, "mo", ms=8)
+            c = np.asarray(ws.center_xy_m)
+            u = (cov.nearest_xy_m - c) / max(np.linalg.norm(cov.nearest_xy_m - c), 1e-9)
+            p0 = c + u * ws.radius_m
+            ax.plot([p0[0], cov.nearest_xy_m[0]], [p0[1], cov.nearest_xy_m[1]], "m--")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.set_title(
+            f"{loop.scenario.name}: {cov.verdict}\nd0 = {cov.d0_m:.2f} m (full speed needs "
+            f"{cov.d_full_m:.2f} m); red: possibly occupied, grey: inaccessible",
+            fontsize=9,
+        )
     return path

@@ -12,7 +12,6 @@ and of the figures' distributions. Variants are drawn by ``safety_sim.variants``
 from __future__ import annotations
 
 import csv
-import json
 import sys
 import textwrap
 import time
@@ -27,6 +26,7 @@ from safety_sim.check import columns, fmt
 from safety_sim.errors import ScenarioError
 from safety_sim.expectations import BOOL_FIELDS
 from safety_sim.metrics import STOPPED_RAD_S
+from safety_sim.outputs import figure, write_json
 from safety_sim.overrides import Overrides
 from safety_sim.parallel import TaskFailure, progress_lines, run_tasks
 from safety_sim.scenario import Scenario
@@ -253,10 +253,6 @@ def write_csv(rows: Sequence[dict[str, Any]], path: Path) -> None:
 def plot_histograms(rows: Sequence[dict[str, Any]], title: str, path: Path) -> None:
     """Histograms of min separation, robot speed at workspace entry and path progress (PNG),
     over the judged runs; unsafe runs are stacked in red."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.ticker import MaxNLocator
 
     judged = split(rows)[1]
@@ -265,26 +261,23 @@ def plot_histograms(rows: Sequence[dict[str, Any]], title: str, path: Path) -> N
         ("robot_max_joint_speed_at_workspace_entry_rad_s", "robot speed at entry [rad/s]"),
         ("path_progress_m", "path progress [m]"),
     )
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
-    for ax, (key, label) in zip(axes, panels, strict=True):
-        use = meaningful(judged, key)
-        safe = [r[key] for r in use if not r["unsafe"]]
-        unsafe = [r[key] for r in use if r["unsafe"]]
-        values = safe + unsafe
-        if key.startswith("robot_max"):  # keep the "stopped" threshold in view
-            ax.axvline(STOPPED_RAD_S, color="k", ls="--", lw=0.8, label="stopped")
-            values.append(2 * STOPPED_RAD_S)
-        if use:
-            lo, hi = min(values), max(values)
-            bins = np.linspace(lo, hi if hi > lo else lo + 1e-3, 21)
-            ax.hist([safe, unsafe], bins=bins, stacked=True, color=["C0", "C3"])
-        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
-        ax.set(xlabel=label, ylabel="runs")
-        ax.set_title(f"{label.split(' [')[0]} (n={len(use)}, unsafe {len(unsafe)})", fontsize=9)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    with figure(path, 1, 3, figsize=(13, 3.8)) as (fig, axes):
+        for ax, (key, label) in zip(axes, panels, strict=True):
+            use = meaningful(judged, key)
+            safe = [r[key] for r in use if not r["unsafe"]]
+            unsafe = [r[key] for r in use if r["unsafe"]]
+            values = safe + unsafe
+            if key.startswith("robot_max"):  # keep the "stopped" threshold in view
+                ax.axvline(STOPPED_RAD_S, color="k", ls="--", lw=0.8, label="stopped")
+                values.append(2 * STOPPED_RAD_S)
+            if use:
+                lo, hi = min(values), max(values)
+                bins = np.linspace(lo, hi if hi > lo else lo + 1e-3, 21)
+                ax.hist([safe, unsafe], bins=bins, stacked=True, color=["C0", "C3"])
+            ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+            ax.set(xlabel=label, ylabel="runs")
+            ax.set_title(f"{label.split(' [')[0]} (n={len(use)}, unsafe {len(unsafe)})", fontsize=9)
+        fig.suptitle(title)
 
 
 def run_sweep(
@@ -330,9 +323,8 @@ def run_sweep(
         "unsafe": UNSAFE,
         "wall_time_s": round(time.perf_counter() - wall0, 3),
     }
-    out_dir.mkdir(parents=True, exist_ok=True)
     doc = {"settings": settings, "report": rep, "runs": rows}
-    (out_dir / "sweep.json").write_text(json.dumps(doc, indent=2))
+    write_json(out_dir / "sweep.json", doc)  # makes out_dir for sweep.csv too
     write_csv(rows, out_dir / "sweep.csv")
     title = f"{scenario.name}: {n} variants, seed {seed}"
     plot_histograms(rows, title, out_dir / "sweep_hist.png")
