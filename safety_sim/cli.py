@@ -317,7 +317,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     print("  path progress = reference path advanced; every mode pauses its reference (time")
     print("  scaling) while its safety bound keeps the joints from following it")
     print(f"  plot: {out / 'compare.png'}  figures: {out / 'compare.json'}")
-    return 1 if any(r.error for r in rows) else 0
+    return 1 if any(r["error"] for r in rows) else 0
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:

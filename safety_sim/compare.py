@@ -36,15 +36,6 @@ from safety_sim.parallel import TaskFailure
 from safety_sim.scenario import CONTROLLER_MODES, Scenario
 from safety_sim.sweep import conditional, outcome, parse_choices, run_rows
 
-
-class ModeRow(dict[str, Any]):
-    """A mode's row (:func:`mode_row`); ``row.error`` is ``row["error"]`` (``cli`` reads it)."""
-
-    @property
-    def error(self) -> str | None:
-        return self["error"]
-
-
 COLUMNS = (
     ("path progress [m]", "path_progress_m"),
     ("task time [s/m]", "task_time_s_per_m"),
@@ -63,18 +54,18 @@ def parse_modes(text: str) -> tuple[str, ...]:
     return modes
 
 
-def mode_row(mode: str, result: dict[str, Any] | TaskFailure) -> ModeRow:
+def mode_row(mode: str, result: dict[str, Any] | TaskFailure) -> dict[str, Any]:
     """One mode's row: ``mode``, sweep's :func:`~safety_sim.sweep.outcome` of its summary and
     ``task_time_s_per_m`` (None if the robot never moved); for a failed run, its error and
     None figures."""
     if isinstance(result, TaskFailure):
-        return ModeRow(mode=mode, **outcome(None, result.message, task_time_s_per_m=None))
+        return {"mode": mode, **outcome(None, result.message, task_time_s_per_m=None)}
     progress, sim_time = result.get("path_progress_m"), result.get("sim_time_s")
     per_m = sim_time / progress if progress and sim_time is not None else None
-    return ModeRow(mode=mode, **outcome(result, task_time_s_per_m=per_m))
+    return {"mode": mode, **outcome(result, task_time_s_per_m=per_m)}
 
 
-def run_mode(task: RunTask) -> ModeRow:
+def run_mode(task: RunTask) -> dict[str, Any]:
     """Worker: run one mode (``task.name``) and return its :func:`mode_row`."""
     return mode_row(task.name, run_task(task))
 
@@ -110,7 +101,7 @@ def plot(rows: Sequence[dict[str, Any]], title: str, path: Path) -> None:
 
 def run_compare(
     scenario: Scenario, modes: Sequence[str], overrides: Overrides, jobs: int, out_dir: Path
-) -> list[ModeRow]:
+) -> list[dict[str, Any]]:
     """Run ``scenario`` under every mode in ``jobs`` processes; writes
     ``out_dir/<mode>/summary.json``, ``out_dir/compare.json`` and ``out_dir/compare.png``."""
     path = str(Path(scenario.source_path).resolve())
@@ -120,7 +111,7 @@ def run_compare(
         f"{overrides.describe()}, output {out_dir}\n"
     )
 
-    def failed(task: RunTask, _: None, message: str) -> ModeRow:
+    def failed(task: RunTask, _: None, message: str) -> dict[str, Any]:
         return mode_row(task.name, TaskFailure(message))
 
     def detail(row: dict[str, Any]) -> str:

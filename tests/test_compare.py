@@ -47,7 +47,7 @@ def test_mode_rows_define_task_time_and_blank_events_that_did_not_happen():
     still = mode_row("none", {**summary, "path_progress_m": 0.0})
     assert still["task_time_s_per_m"] is None
     crashed = mode_row("zones", TaskFailure("RuntimeError: boom"))
-    assert crashed.error == "RuntimeError: boom" and crashed["unsafe"] is None
+    assert crashed["error"] == "RuntimeError: boom" and crashed["unsafe"] is None
     table = format_table([f, still, crashed])
     assert "n/a" in table.splitlines()[1] and table.splitlines()[1].endswith("yes")
     assert "CRASH: RuntimeError: boom" in table
