@@ -17,7 +17,7 @@ from safety_sim.errors import ScenarioError
 from safety_sim.expectations import BOUNDS, split_key
 from safety_sim.outputs import write_json
 from safety_sim.overrides import Overrides
-from safety_sim.parallel import TaskFailure, progress_lines, run_local
+from safety_sim.parallel import INTERRUPTED, TaskFailure, interrupted, progress_lines, run_local
 from safety_sim.scenario import Scenario, list_scenarios, load_scenario
 
 
@@ -52,8 +52,8 @@ class CheckOutcome:
 
     Attributes:
         name: scenario name.
-        status: ``"PASS"``, ``"FAIL"`` (an expectation does not hold) or ``"CRASH"`` (the run
-            raised, its worker died, or it was interrupted).
+        status: ``"PASS"``, ``"FAIL"`` (an expectation does not hold), ``"CRASH"`` (the run
+            raised or its worker died) or ``"INTERRUPTED"`` (Ctrl-C: stopped or never run).
         n_expectations: number of expectations in the scenario.
         failures: one ``"figure = actual, expected ..."`` text per failing expectation, or the
             error for a crash.
@@ -123,12 +123,14 @@ def describe_failure(row: dict[str, Any]) -> str:
 def outcome(name: str, result: dict[str, Any] | TaskFailure) -> CheckOutcome:
     """Judge one worker result: its summary, or the failure of the task."""
     if isinstance(result, TaskFailure):
-        return CheckOutcome(name, "CRASH", 0, (result.message,), 0.0, 0.0)
+        status = "INTERRUPTED" if interrupted(result) else "CRASH"
+        return CheckOutcome(name, status, 0, (result.message,), 0.0, 0.0)
     rows = result.get("expectations", [])
     sim_s, wall_s = float(result.get("sim_time_s", 0.0)), float(result.get("wall_time_s", 0.0))
-    if result.get("interrupted") or result.get("error"):
-        why = result.get("error") or "interrupted"
-        return CheckOutcome(name, "CRASH", len(rows), (str(why),), sim_s, wall_s)
+    if interrupted(result):
+        return CheckOutcome(name, "INTERRUPTED", len(rows), (INTERRUPTED,), sim_s, wall_s)
+    if result.get("error"):
+        return CheckOutcome(name, "CRASH", len(rows), (str(result["error"]),), sim_s, wall_s)
     failures = tuple(describe_failure(r) for r in rows if not r["passed"])
     status = "FAIL" if failures else "PASS"
     return CheckOutcome(name, status, len(rows), failures, sim_s, wall_s)
@@ -139,7 +141,7 @@ def format_table(outcomes: Sequence[CheckOutcome]) -> str:
     rows = [("scenario", "result", "expect", "sim [s]", "wall [s]", "failing figure")]
     for o in outcomes:
         n_ok = o.n_expectations - (len(o.failures) if o.status == "FAIL" else 0)
-        count = "-" if o.status == "CRASH" else f"{n_ok}/{o.n_expectations}"
+        count = f"{n_ok}/{o.n_expectations}" if o.status in ("PASS", "FAIL") else "-"
         first = o.failures[0] if o.failures else ""
         rows.append((o.name, o.status, count, f"{o.sim_time_s:.1f}", f"{o.wall_time_s:.1f}", first))
         rows.extend(("", "", "", "", "", more) for more in o.failures[1:])

@@ -300,7 +300,9 @@ def cmd_check(args: argparse.Namespace) -> int:
     overrides, out = _overrides(args), _out_dir(args, "check")
     outcomes = run_check(select_scenarios(args.scenarios, args.tag), overrides, args.jobs, out)
     print(format_table(outcomes))
-    print(f"  summaries: {out}/<scenario>/summary.json")
+    print(f"  summaries: {out}/<scenario>/summary.json, {out}/check.json")
+    if any(o.status == "INTERRUPTED" for o in outcomes):
+        return 130
     return 0 if all(o.passed for o in outcomes) else 1
 
 
@@ -333,6 +335,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     print(f"sweep {scenario.name}: seed {args.seed}, {overrides.describe()}")
     print(format_report(rep))
     print(f"  files: {out / 'sweep.json'}, {out / 'sweep.csv'}, {out / 'sweep_hist.png'}")
+    if rep["interrupted"]:
+        return 130
     return 1 if rep["unsafe"] or rep["crashed"] else 0
 
 

@@ -12,6 +12,7 @@ import contextlib
 import logging
 import multiprocessing
 import os
+import signal
 import socket
 import sys
 from collections.abc import Callable, Iterator, Sequence
@@ -41,6 +42,16 @@ class TaskFailure:
     """
 
     message: str
+
+
+INTERRUPTED = "interrupted"  # the message of a task Ctrl-C stopped or never started
+
+
+def interrupted(result: Any) -> bool:
+    """Whether a task's result is :data:`INTERRUPTED`, or a run summary that says so."""
+    if isinstance(result, TaskFailure):
+        return result.message == INTERRUPTED
+    return isinstance(result, dict) and bool(result.get("interrupted"))
 
 
 def progress_lines(n: int, line: Callable[[int, Any], str]) -> DoneCallback:
@@ -80,6 +91,12 @@ def _single_threaded_children() -> Iterator[None]:
             os.environ.pop(k, None)
 
 
+def _quiet_on_sigint() -> None:
+    """Workers ignore Ctrl-C while idle (this process stops them); a run in a worker still sees
+    it, since ``run_scenario`` installs its own handler and ends the run as interrupted."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def run_local(
     fn: Callable[[T], R],
     tasks: Sequence[T],
@@ -87,6 +104,10 @@ def run_local(
     on_done: DoneCallback | None = None,
 ) -> list[R | TaskFailure]:
     """Run ``fn`` over ``tasks`` in ``jobs`` spawned worker processes.
+
+    Ctrl-C (KeyboardInterrupt here) stops the workers at once (they are terminated) and the
+    results come back all the same: the finished ones, and a :data:`INTERRUPTED` failure for
+    every other task, so that the caller can still write what finished.
 
     Args:
         fn: a module-level function (pickled by reference).
@@ -99,16 +120,27 @@ def run_local(
         return []
     context = multiprocessing.get_context("spawn")
     with _single_threaded_children():
-        pool = ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=context)
+        pool = ProcessPoolExecutor(
+            max_workers=min(jobs, len(tasks)), mp_context=context, initializer=_quiet_on_sigint
+        )
+        futures: dict[Future[R], int] = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
         try:
-            futures: dict[Future[R], int] = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
             results = _gather(
                 futures, lambda p: wait(p, return_when=FIRST_COMPLETED), Future.result, on_done
             )
+        except KeyboardInterrupt:
+            results = [TaskFailure(INTERRUPTED)] * len(tasks)
+            for f, i in futures.items():
+                if f.done() and not f.cancelled() and f.exception() is None:
+                    results[i] = f.result()
+            for process in list(getattr(pool, "_processes", {}).values()):
+                process.terminate()  # the running tasks stop now, not at their end
+            pool.shutdown(wait=False, cancel_futures=True)
         except BaseException:
             pool.shutdown(wait=False, cancel_futures=True)
             raise
-        pool.shutdown()
+        else:
+            pool.shutdown()
     return results
 
 

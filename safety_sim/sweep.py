@@ -28,7 +28,7 @@ from safety_sim.expectations import BOOL_FIELDS
 from safety_sim.metrics import STOPPED_RAD_S
 from safety_sim.outputs import figure, write_json
 from safety_sim.overrides import Overrides
-from safety_sim.parallel import TaskFailure, progress_lines, run_tasks
+from safety_sim.parallel import INTERRUPTED, TaskFailure, progress_lines, run_tasks
 from safety_sim.scenario import Scenario
 from safety_sim.variants import VariantRanges, make_variant
 
@@ -108,6 +108,9 @@ def outcome(
         at_contact = bool(s.get("contact_while_moving"))
         row.update(unsafe=at_entry or at_contact, unsafe_at_entry=at_entry)
         row["unsafe_at_contact"] = at_contact
+    if s.get("interrupted"):  # a run Ctrl-C cut short is not judged
+        row.update(unsafe=None, unsafe_at_entry=None, unsafe_at_contact=None)
+        error = error or INTERRUPTED
     row.update(extra, error=error or s.get("error"), wall_time_s=s.get("wall_time_s"))
     return row
 
@@ -200,6 +203,7 @@ def report(rows: Sequence[dict[str, Any]], ident: str = "index") -> dict[str, An
         "runs": len(rows),
         "completed": len(done),
         "crashed": len(rows) - len(done),
+        "interrupted": sum(r["error"] == INTERRUPTED for r in rows),
         "over_v_h": len(over),
         "over_v_h_unsafe": n("unsafe", over),
         "judged": len(judged),
@@ -239,7 +243,9 @@ def format_report(rep: dict[str, Any]) -> str:
     figures = [("figure", "n", "min", "median", "max")]
     for k, st in rep["distributions"].items():
         figures.append((k, *(fmt(st[s]) for s in ("n", "min", "median", "max"))))
-    return "\n".join([*format_counts({"sweep": rep}, ""), *columns(figures, "  ")])
+    stopped = [f"  INTERRUPTED: {rep['interrupted']} runs stopped or not run (Ctrl-C)"]
+    return "\n".join([*format_counts({"sweep": rep}, ""), *columns(figures, "  ")]
+                     + (stopped if rep.get("interrupted") else []))  # fmt: skip
 
 
 def write_csv(rows: Sequence[dict[str, Any]], path: Path) -> None:

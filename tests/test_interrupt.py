@@ -160,3 +160,43 @@ def test_a_crash_mid_loop_leaves_an_error_summary_and_a_readable_recording(
     t_err, v_err = scalar_samples(rrd, paths.event_marker("error"))
     assert list(v_err) == [1.0] and t_err[0] == pytest.approx(t_fail)
     assert "summary" in read_entities(rrd)  # on_finish ran: the summary document is stored
+
+
+@pytest.mark.parametrize("command", ["check", "sweep"])
+def test_ctrl_c_stops_a_batch_and_keeps_what_finished(tmp_path, command):
+    """Issue 12 point 6: Ctrl-C during check or sweep stops the workers within seconds, writes
+    check.json / sweep.json with every finished entry, marks the rest interrupted (never as
+    passing) and exits 130."""
+    out = tmp_path / "batch"
+    if command == "check":
+        names = ["walk_into_robot", "tangential_pass", "fast_intrusion", "stop_and_go"]
+        args = ["check", *names, "--jobs", "1", "--sensing", "ground_truth"]
+    else:
+        args = ["sweep", "tangential_pass", "--n", "6", "--seed", "1", "--jobs", "1",
+                "--sensing", "ground_truth"]  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "safety_sim", *args, "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )  # fmt: skip
+    assert proc.stderr is not None
+    deadline = time.monotonic() + STARTUP_TIMEOUT_S
+    for line in proc.stderr:  # the first finished run's progress line
+        if line.startswith("[1/"):
+            break
+        assert time.monotonic() < deadline, "no run finished"
+    import os
+
+    os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole process group
+    t0 = time.monotonic()
+    proc.communicate(timeout=EXIT_TIMEOUT_S)
+    assert proc.returncode == 130
+    assert time.monotonic() - t0 < 10.0
+    doc = json.loads((out / f"{command}.json").read_text())
+    if command == "check":
+        status = [o["status"] for o in doc["outcomes"]]
+        assert status[0] in ("PASS", "FAIL") and "INTERRUPTED" in status
+        assert "PASS" not in status[status.index("INTERRUPTED") :]
+    else:
+        rep = doc["report"]
+        assert rep["interrupted"] >= 1 and rep["completed"] >= 1
+        assert rep["completed"] + rep["crashed"] == 6
