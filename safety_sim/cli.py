@@ -249,6 +249,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     if not args.quiet:
         _note_first_compile()
     observers: list[RunObserver] = []
+    if (
+        args.spawn
+        and sys.platform.startswith("linux")
+        and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    ):
+        where = f"; the recording still goes to {rrd}" if rrd is not None else ""
+        sys.stderr.write(f"safety_sim: --spawn: no display (DISPLAY unset), no viewer{where}\n")
+        args.spawn = False
     if rrd is not None or args.spawn:
         from safety_sim.recording import RerunRecorder  # rerun is loaded only when recording
 

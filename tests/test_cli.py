@@ -129,3 +129,14 @@ def test_bad_human_or_task_placement_is_one_line(tmp_path, capsys, old, new, nee
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and needle in err[0], err
     assert not (tmp_path / "o" / "summary.json").exists()
+
+
+def test_spawn_without_a_display_says_so_in_one_line_and_records(tmp_path, capsys, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    out = tmp_path / "run"
+    args = ["run", "walk_into_robot", "--duration", "0.05", "--spawn", "--quiet"]
+    assert main([*args, "--out", str(out)]) in (0, 1)
+    err = [line for line in capsys.readouterr().err.splitlines() if "--spawn" in line]
+    assert len(err) == 1 and "no display" in err[0]
+    assert (out / "recording.rrd").stat().st_size > 0
