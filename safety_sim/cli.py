@@ -208,9 +208,10 @@ def summary_table(summary: dict[str, Any]) -> str:
 
 def _note_first_compile() -> None:
     """Say why the first run of this version of the package sits still: numba compiles the
-    kernels and caches them under ``NUMBA_CACHE_DIR`` (one folder per version of the sources,
-    set by :mod:`safety_sim.kernel_cache`). Called before anything compiles (the recorder's
-    import does)."""
+    kernels (in every worker process of a batch command) and caches them under
+    ``NUMBA_CACHE_DIR`` (one folder per version of the sources, set by
+    :mod:`safety_sim.kernel_cache`). Called before anything compiles (the recorder's import
+    does)."""
     cache = os.environ.get("NUMBA_CACHE_DIR")
     if cache is None or not any(Path(cache).rglob("*.nbi")):
         sys.stderr.write(
@@ -246,8 +247,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     for flag, folder in (("--out", out), ("--rrd", None if rrd is None else rrd.parent)):
         if folder is not None and not _writable(folder):  # before any simulation runs
             return _usage_error(f"{flag} {folder}: cannot create or write this folder")
-    if not args.quiet:
-        _note_first_compile()
     observers: list[RunObserver] = []
     if (
         args.spawn
@@ -423,6 +422,8 @@ def main(argv: list[str] | None = None) -> int:
     if rest and args.command != "bench":
         parser.error(f"unrecognized arguments: {' '.join(rest)}")
     args.rest = rest
+    if args.command != "list" and not getattr(args, "quiet", False):
+        _note_first_compile()  # every command that simulates: say why it may sit still
     name = args.command.replace("-", "_")
     handler: Callable[[argparse.Namespace], int] = globals()[f"cmd_{name}"]
     try:

@@ -140,3 +140,13 @@ def test_spawn_without_a_display_says_so_in_one_line_and_records(tmp_path, capsy
     err = [line for line in capsys.readouterr().err.splitlines() if "--spawn" in line]
     assert len(err) == 1 and "no display" in err[0]
     assert (out / "recording.rrd").stat().st_size > 0
+
+
+@pytest.mark.parametrize("command", [["check", "--tag", "no_such_tag"], ["sweep", "nope"]])
+def test_every_simulating_command_says_first_that_it_compiles(
+    tmp_path, capsys, monkeypatch, command
+):
+    """With an empty kernel cache the first line explains the wait, before anything else."""
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    main(command + (["--n", "1", "--seed", "0"] if command[0] == "sweep" else []))
+    assert capsys.readouterr().err.splitlines()[0].startswith("safety_sim: compiling the numba")
