@@ -356,7 +356,7 @@ def _validate(s: Scenario) -> None:
     plugin_params(POLICIES, c.mode, c.params, "controller.params")
     plugin_params(BRAKING_MODELS, c.braking_model, c.braking_params, "controller.braking_params")
     _known(REFERENCES, task.kind)
-    _check(s, "", {"duration_s": POSITIVE})
+    _check(s, "", {"duration_s": POSITIVE, "seed": NON_NEGATIVE})
     _check(c, "controller.", {"v_h_m_s": POSITIVE, "t_acq_s": NON_NEGATIVE})
     _check(task, "task.", {"v_max_m_s": POSITIVE, "a_max_m_s2": POSITIVE, "length_m": POSITIVE})
     _check(s.robot, "robot.", {"payload_kg": (lambda v: 0 <= v <= 3, "allowed 0 to 3")})
