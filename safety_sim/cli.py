@@ -1,4 +1,5 @@
-"""``python -m safety_sim run|list|coverage|check|compare|sweep|acceptance|bench``.
+"""``python -m safety_sim run|list|coverage|check|compare|sweep|acceptance|brake-test|bench|
+schema|new``.
 
 ``check``, ``compare``, ``sweep`` and ``acceptance`` run scenarios in worker processes
 (``--jobs``, default min(2, CPUs)); ``--sensing ground_truth`` swaps a camera scenario's depth
@@ -156,6 +157,10 @@ def build_parser() -> argparse.ArgumentParser:
         "negative twin of the unseen-space rule)",
     )
 
+    command("schema", "write scenarios/scenario.schema.json and docs/scenarios.md")
+    new = command("new", "write a commented scenario template NAME.toml")
+    new.add_argument("name", help="the scenario's name (letters, digits, _ . + -)")
+    new.add_argument("--out", type=Path, help="the file (default ./NAME.toml)")
     about = "stopping time and angle of the torque-limited plant against Table I and 'dynamic'"
     brake = command("brake-test", about, out="brake-test-<time>")
     brake.add_argument("scenario", nargs="?", default="paper_fig5_approach",
@@ -395,6 +400,30 @@ def cmd_coverage(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_schema(args: argparse.Namespace) -> int:
+    from safety_sim.schema import write
+
+    for path in write():
+        print(f"  wrote {path}")
+    return 0
+
+
+def cmd_new(args: argparse.Namespace) -> int:
+    from safety_sim.scenario import NAME
+    from safety_sim.schema import template
+
+    if not NAME.fullmatch(args.name):
+        return _usage_error(f"new {args.name!r}: allowed letters, digits and _ . + - (no paths)")
+    path = args.out or Path(f"{args.name}.toml")
+    if path.exists():
+        return _usage_error(f"new: {path} exists; give another NAME or --out")
+    if not _writable(path.parent if str(path.parent) else Path(".")):
+        return _usage_error(f"--out {path}: cannot create or write its folder")
+    path.write_text(template(args.name, path))
+    print(f"  wrote {path}; run it with: python -m safety_sim run {path}")
+    return 0
+
+
 def cmd_brake_test(args: argparse.Namespace) -> int:
     from safety_sim.brake_test import format_table, run_brake_test
     from safety_sim.runner import ClosedLoop
@@ -422,7 +451,7 @@ def main(argv: list[str] | None = None) -> int:
     if rest and args.command != "bench":
         parser.error(f"unrecognized arguments: {' '.join(rest)}")
     args.rest = rest
-    if args.command != "list" and not getattr(args, "quiet", False):
+    if args.command not in ("list", "schema", "new") and not getattr(args, "quiet", False):
         _note_first_compile()  # every command that simulates: say why it may sit still
     name = args.command.replace("-", "_")
     handler: Callable[[argparse.Namespace], int] = globals()[f"cmd_{name}"]
