@@ -109,6 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
     command("list", "list the scenarios")
     cov = command("coverage", "what the sensors see of the empty cell: PNG, verdict", "scenario")
     cov.add_argument("--out", type=Path, help="the PNG (default runs/<name>-coverage.png)")
+    about = "the cell from above with the humans' scripted paths, before any run: PNG, warnings"
+    preview = command("preview", about, "scenario")
+    preview.add_argument("--out", type=Path, help="the PNG (default runs/<name>-preview.png)")
     about = "run scenarios in parallel and check their expectations"
     command("check", about, "scenarios", "batch", out="check-<time>")
     about = "one scenario under several safety modes"
@@ -274,9 +277,12 @@ def cmd_run(args: argparse.Namespace) -> int:
         )
     loop = ClosedLoop(scenario)
     if hasattr(loop.source, "free_space"):
-        from safety_sim.coverage import empty_cell_coverage
+        from safety_sim.coverage import empty_cell_coverage, unseen_near_workspace
 
-        print(empty_cell_coverage(loop).line(scenario.name), flush=True)
+        cov = empty_cell_coverage(loop)
+        print(cov.line(scenario.name), flush=True)
+        for warning in unseen_near_workspace(loop, cov):
+            print(warning, flush=True)
     summary = run_scenario(
         scenario, out_dir=out, progress=not args.quiet, observers=observers, loop=loop
     )
@@ -382,7 +388,7 @@ def cmd_acceptance(args: argparse.Namespace) -> int:
 
 
 def cmd_coverage(args: argparse.Namespace) -> int:
-    from safety_sim.coverage import empty_cell_coverage, plot_coverage
+    from safety_sim import coverage
     from safety_sim.runner import ClosedLoop
     from safety_sim.scenario import load_scenario
 
@@ -390,14 +396,20 @@ def cmd_coverage(args: argparse.Namespace) -> int:
     loop = ClosedLoop(scenario)
     if not hasattr(loop.source, "free_space"):
         return _usage_error(
-            f"coverage {scenario.name}: sensing.source = {scenario.sensing.source!r} has no "
-            "sensors; allowed camera, sensors"
+            f"{args.command} {scenario.name}: sensing.source = {scenario.sensing.source!r} has "
+            "no sensors; allowed camera, sensors"
         )
-    cov = empty_cell_coverage(loop)
-    path = plot_coverage(loop, cov, args.out or RUNS_DIR / f"{scenario.name}-coverage.png")
+    cov = coverage.empty_cell_coverage(loop)
+    plot = coverage.plot_preview if args.command == "preview" else coverage.plot_coverage
+    path = plot(loop, cov, args.out or RUNS_DIR / f"{scenario.name}-{args.command}.png")
     print(cov.line(scenario.name))
+    for warning in coverage.unseen_near_workspace(loop, cov) if args.command == "preview" else ():
+        print(warning)
     print(f"  top view: {path}")
     return 0
+
+
+cmd_preview = cmd_coverage
 
 
 def cmd_schema(args: argparse.Namespace) -> int:

@@ -1,4 +1,5 @@
-"""``safety_sim coverage SCENARIO``: what the cell's sensors see of the empty cell.
+"""``safety_sim coverage SCENARIO``: what the cell's sensors see of the empty cell; ``preview``:
+the same top view with the humans' scripted paths, and where they cross unseen space.
 
 The humans are taken out of the cell, the robot stands at the task's start, and each sensor
 takes one frame. The verdict compares the distance from the workspace circle to the nearest
@@ -73,9 +74,10 @@ def empty_cell_coverage(loop: Any) -> Coverage:
     )
 
 
-def plot_coverage(loop: Any, cov: Coverage, path: Path) -> Path:
+def plot_coverage(loop: Any, cov: Coverage, path: Path, draw: Any = None) -> Path:
     """Top view PNG: seen free (white), possibly occupied accessible (red), inaccessible
-    (grey), the workspace circle, the sensors and the nearest possibly occupied point."""
+    (grey), the workspace circle, the sensors and the nearest possibly occupied point; then
+    ``draw(ax)`` if given."""
     from matplotlib.patches import Circle
 
     suite = loop.source
@@ -110,4 +112,58 @@ def plot_coverage(loop: Any, cov: Coverage, path: Path) -> Path:
             f"{cov.d_full_m:.2f} m); red: possibly occupied, grey: inaccessible",
             fontsize=9,
         )
+        if draw is not None:
+            draw(ax)
     return path
+
+
+PATH_DT_S = 0.05  # the scripted paths are sampled this often [s]
+
+
+def scripted_paths(loop: Any) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each human's root over the run: (times [s] (k,), floor positions [m] (k, 2))."""
+    t = np.arange(0.0, loop.scenario.duration_s + 1e-9, PATH_DT_S)
+    out = []
+    for prefix, motion in loop.humans:
+        xy = np.array([motion.body_poses(ti, prefix)[f"{prefix}root"].pos_m[:2] for ti in t])
+        out.append((t, xy))
+    return out
+
+
+def unseen_near_workspace(loop: Any, cov: Coverage) -> list[str]:
+    """One warning per human whose script takes them through space no sensor sees (possibly
+    occupied in the empty cell) closer to the workspace circle than a full-speed stop needs:
+    there the robot slows for space it cannot see, and the person appears only late."""
+    g, ring = loop.source.grid, loop.source.cells.ring_m
+    lines = []
+    for k, (t, xy) in enumerate(scripted_paths(loop)):
+        ix = np.clip(((xy[:, 0] - g.x0_m) / g.cell_m).astype(int), 0, g.nx - 1)
+        iy = np.clip(((xy[:, 1] - g.y0_m) / g.cell_m).astype(int), 0, g.ny - 1)
+        cell = iy * g.nx + ix
+        hidden = cov.possibly_occupied[cell] & (ring[cell] < cov.d_full_m)
+        if hidden.any():
+            i = int(np.argmax(hidden))
+            who = "human" if k == 0 else f"other_humans[{k - 1}]"
+            where = f"({xy[i, 0]:.2f}, {xy[i, 1]:.2f})"
+            lines.append(f"warning: {who} walks where no sensor sees, {ring[cell[i]]:.2f} m from "
+                         f"the workspace, at t = {t[i]:.1f} s {where}")  # fmt: skip
+    return lines
+
+
+def plot_preview(loop: Any, cov: Coverage, path: Path) -> Path:
+    """:func:`plot_coverage` with each human's scripted path, a dot per second labelled with
+    the time, and the task's points."""
+
+    def paths(ax: Any) -> None:
+        every = int(round(1.0 / PATH_DT_S))
+        for k, (t, xy) in enumerate(scripted_paths(loop)):
+            ax.plot(xy[:, 0], xy[:, 1], "-", color=f"C{k + 1}", lw=1.5, label=f"human {k}")
+            for ti, p in zip(t[::every], xy[::every], strict=True):
+                ax.plot(*p, "o", color=f"C{k + 1}", ms=3)
+                ax.annotate(f"{ti:.0f}s", p, textcoords="offset points", xytext=(3, 3),
+                            fontsize=7)  # fmt: skip
+        pts = np.asarray(loop.task.points_m)
+        ax.plot(pts[:, 0], pts[:, 1], "b.-", label="task points")
+        ax.legend(loc="lower left", fontsize=8)
+
+    return plot_coverage(loop, cov, path, draw=paths)

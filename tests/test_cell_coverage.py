@@ -48,3 +48,22 @@ def test_run_prints_the_coverage_line_first(tmp_path, capsys):
     assert main([*args, "--out", str(out)]) in (0, 1)  # 1: 0.05 s misses the progress expectation
     first = capsys.readouterr().out.splitlines()[0]
     assert LINE.fullmatch(first), first
+
+
+def test_preview_draws_the_paths_and_warns_of_a_walk_through_unseen_space(tmp_path, capsys):
+    """Issue 12 point 3: an approach from -y in a bare camera cell passes where the camera does
+    not look, near the workspace: one warning line; the paper's fenced Fig. 5 gives none."""
+    text = (SCENARIO_DIR / "paper_fig5_approach.toml").read_text().replace('cell = "paper"\n', "")
+    text = text.replace("[controller]\n", '[sensing]\nsource = "camera"\n\n[controller]\n', 1)
+    text = text.replace("start_xy_m = [3.2, 0.0]\nheading_deg = 180.0",
+                        "start_xy_m = [0.3, -3.0]\nheading_deg = 90.0")  # fmt: skip
+    text = text.replace("to_m = [0.75, 0.0]", "to_m = [0.3, -0.95]")
+    text = text.replace("to_m = [3.2, 0.0]", "to_m = [0.3, -3.0]")
+    path = tmp_path / "from_minus_y.toml"
+    path.write_text(text)
+    assert main(["preview", str(path), "--out", str(tmp_path / "a.png")]) == 0
+    warnings = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("warning:")]
+    assert len(warnings) == 1 and "human walks where no sensor sees" in warnings[0]
+    assert (tmp_path / "a.png").stat().st_size > 20_000
+    assert main(["preview", "paper_fig5_approach", "--out", str(tmp_path / "b.png")]) == 0
+    assert "warning:" not in capsys.readouterr().out
