@@ -161,6 +161,12 @@ class Registry(Generic[T]):
         self._load()
         return tuple(self._entries)
 
+    def builtin_names(self) -> tuple[str, ...]:
+        """The names this package registers (not those a user's module adds)."""
+        self._load()
+        return tuple(n for n, e in self._entries.items()
+                     if e.factory.__module__.startswith("safety_sim."))  # fmt: skip
+
     def __contains__(self, name: object) -> bool:
         self._load()
         return name in self._entries

@@ -4,7 +4,8 @@ drift from the code. ``python -m safety_sim schema`` writes both; a test checks 
 
 The schema is for editors (TOML-aware ones such as Taplo / Even Better TOML read the
 ``#:schema`` comment at the top of a scenario file): types, array lengths, the allowed values of
-choice fields, defaults and units. Ranges and the cross-field rules (walks through walls, the
+choice fields (for plug-ins: the built-in ones; a plug-in a user registers loads, but an editor
+will flag it), defaults and units. Ranges and the cross-field rules (walks through walls, the
 plug-ins' own parameter tables) are the loader's, which reports them in one line.
 """
 
@@ -64,7 +65,7 @@ def _type(tp: Any, owner: Any, name: str) -> dict[str, Any]:
     choices = sc.CHOICES.get((owner, name))
     registry = PLUGINS.get((owner, name))
     if choices or registry:
-        out = {**out, "enum": list(choices or (registry.names() if registry else ()))}
+        out = {**out, "enum": list(choices or (registry.builtin_names() if registry else ()))}
     return dict(out)
 
 
