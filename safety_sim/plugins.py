@@ -137,7 +137,7 @@ class Registry(Generic[T]):
     """Named plug-ins of one kind: ``name -> (parameter dataclass, factory)``."""
 
     def __init__(self, kind: str, *builtins: str) -> None:
-        self.kind, self._builtins = kind, builtins
+        self.kind, self._builtins, self._modules = kind, builtins, builtins
         self._entries: dict[str, Entry[T]] = {}
 
     def _load(self) -> None:
@@ -162,10 +162,11 @@ class Registry(Generic[T]):
         return tuple(self._entries)
 
     def builtin_names(self) -> tuple[str, ...]:
-        """The names this package registers (not those a user's module adds)."""
+        """The names the built-in modules register (not those any other module adds, e.g. a
+        user's plug-in or ``bench``'s Python policy)."""
         self._load()
         return tuple(n for n, e in self._entries.items()
-                     if e.factory.__module__.startswith("safety_sim."))  # fmt: skip
+                     if e.factory.__module__.startswith(self._modules))  # fmt: skip
 
     def __contains__(self, name: object) -> bool:
         self._load()
