@@ -141,3 +141,14 @@ def test_notebook_executes(path: Path, tmp_path: Path) -> None:
     print(f"{path.name}: executed in {wall_s:.1f} s")
     # The committed file is untouched: nbclient works on the in-memory copy.
     assert not any(c.outputs for c in nbformat.read(path, as_version=4).cells if "outputs" in c)
+
+
+def test_the_readme_notebook_command_is_installed():
+    """The README's ``jupyter nbconvert --execute`` works on a dev install: nbconvert is there
+    and sees this interpreter's kernel machinery."""
+    import subprocess
+
+    r = subprocess.run([sys.executable, "-m", "nbconvert", "--version"], capture_output=True,
+                       text=True, timeout=120)  # fmt: skip
+    assert r.returncode == 0 and r.stdout.strip()[0].isdigit(), r.stderr
+    assert "jupyter nbconvert --to notebook --execute" in (REPO / "README.md").read_text()
