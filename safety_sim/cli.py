@@ -202,6 +202,7 @@ def summary_table(summary: dict[str, Any]) -> str:
         "tracking_error_rms_m",
         "qp_fallbacks",
         "rate_limited_commands",
+        "frames_nobody_seen",
     ]
     rows += [(k, fmt(summary.get(k))) for k in keys]
     upd = summary.get("controller_update_us", {})

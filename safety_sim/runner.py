@@ -269,6 +269,7 @@ def run_scenario(
     period = max(1, int(round(1.0 / (scenario.sensing.rate_hz * dt))))
     prof = dict.fromkeys(PROFILE_SECTIONS, 0.0)
     clock, flushed, interrupted, error = time.perf_counter, 0, False, None
+    unseen = 0  # delivered frames in which no sensor found a human point
     # Ctrl-C sets a flag read between chunks, so an interrupt never lands inside an observer.
     stop: list[bool] = []
     previous = None
@@ -297,6 +298,7 @@ def run_scenario(
                 record = frame_record(i1 * dt, data, loop.source, reading)
                 if not reading.dropped:
                     loop.timing.push(reading)
+                    unseen += not reading.human_seen
                 c2 = clock()
                 prof["sensing"] += c2 - c1
                 for ob in observers:
@@ -330,7 +332,7 @@ def run_scenario(
                 ob.on_steps(log.view(flushed, log.n))
         bar.update(log.n * dt, final=True)
         run = {"profile_s": {k: round(v, 4) for k, v in prof.items()}, "warm_up_s": warm_up_s,
-               "interrupted": interrupted}  # fmt: skip
+               "interrupted": interrupted, "frames_nobody_seen": unseen}  # fmt: skip
         run |= {"error": error} if error else {}
         summary = summarise(loop, step, log, events, clock() - wall_loop0, clock() - wall0, run)
         if out_dir is not None:

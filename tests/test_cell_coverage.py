@@ -1,6 +1,7 @@
 """Cells: a script that walks through a wall is a one-line error; ``coverage`` draws the empty
 cell and gives a verdict that follows from its two distances; ``run`` prints that line first."""
 
+import json
 import re
 import tomllib
 
@@ -67,3 +68,12 @@ def test_preview_draws_the_paths_and_warns_of_a_walk_through_unseen_space(tmp_pa
     assert (tmp_path / "a.png").stat().st_size > 20_000
     assert main(["preview", "paper_fig5_approach", "--out", str(tmp_path / "b.png")]) == 0
     assert "warning:" not in capsys.readouterr().out
+    # the run says the same first, and its table counts the frames in which nobody was seen
+    args = ["run", str(path), "--duration", "4", "--no-record", "--quiet"]
+    main([*args, "--out", str(tmp_path / "run")])
+    out = capsys.readouterr().out.splitlines()
+    assert out[1].startswith("warning: human walks where no sensor sees")
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["frames_nobody_seen"] > 10
+    assert any(line.split()[:2] == ["frames_nobody_seen", str(summary["frames_nobody_seen"])]
+               for line in out)  # fmt: skip
