@@ -256,6 +256,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     for flag, folder in (("--out", out), ("--rrd", None if rrd is None else rrd.parent)):
         if folder is not None and not _writable(folder):  # before any simulation runs
             return _usage_error(f"{flag} {folder}: cannot create or write this folder")
+    if not args.quiet:  # the cell, the IK and the recorder take 2-3 s before the bar
+        sys.stderr.write(f"safety_sim: {scenario.name}: building the cell and the controller\n")
     observers: list[RunObserver] = []
     if (
         args.spawn
@@ -395,17 +397,20 @@ def cmd_coverage(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     loop = ClosedLoop(scenario)
-    if not hasattr(loop.source, "free_space"):
+    sensors = hasattr(loop.source, "free_space")
+    if not sensors and args.command == "coverage":
         return _usage_error(
-            f"{args.command} {scenario.name}: sensing.source = {scenario.sensing.source!r} has "
-            "no sensors; allowed camera, sensors"
+            f"coverage {scenario.name}: sensing.source = {scenario.sensing.source!r} has no "
+            "sensors; allowed camera, sensors"
         )
-    cov = coverage.empty_cell_coverage(loop)
+    cov = coverage.empty_cell_coverage(loop) if sensors else None
     plot = coverage.plot_preview if args.command == "preview" else coverage.plot_coverage
     path = plot(loop, cov, args.out or RUNS_DIR / f"{scenario.name}-{args.command}.png")
-    print(cov.line(scenario.name))
-    for warning in coverage.unseen_near_workspace(loop, cov) if args.command == "preview" else ():
-        print(warning)
+    if cov is not None:
+        print(cov.line(scenario.name))
+    if cov is not None and args.command == "preview":
+        for warning in coverage.unseen_near_workspace(loop, cov):
+            print(warning)
     print(f"  top view: {path}")
     return 0
 

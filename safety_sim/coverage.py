@@ -74,32 +74,42 @@ def empty_cell_coverage(loop: Any) -> Coverage:
     )
 
 
-def plot_coverage(loop: Any, cov: Coverage, path: Path, draw: Any = None) -> Path:
+def plot_coverage(loop: Any, cov: Coverage | None, path: Path, draw: Any = None) -> Path:
     """Top view PNG: seen free (white), possibly occupied accessible (red), inaccessible
-    (grey), the workspace circle, the sensors and the nearest possibly occupied point; then
-    ``draw(ax)`` if given."""
-    from matplotlib.patches import Circle
+    (grey), the workspace circle, the walls, the sensors and the nearest possibly occupied
+    point; then ``draw(ax)`` if given. ``cov`` None (a scenario without sensors): the circle,
+    the walls and obstacles only."""
+    from matplotlib.patches import Circle, Rectangle
 
-    suite = loop.source
-    g = suite.grid
-    img = np.ones((g.ny * g.nx, 3))
-    img[cov.inaccessible] = (0.6, 0.6, 0.6)
-    img[cov.possibly_occupied] = (0.9, 0.3, 0.3)
-    img[suite.cells.ring_m <= 0.0] = (0.85, 0.9, 1.0)
-    extent = (g.x0_m, g.x0_m + g.nx * g.cell_m, g.y0_m, g.y0_m + g.ny * g.cell_m)
     with figure(path, figsize=(7, 7), dpi=110) as (_, ax):
-        ax.imshow(img.reshape(g.ny, g.nx, 3), origin="lower", extent=extent,
-                  interpolation="nearest")  # fmt: skip
         ws = loop.workspace
+        if cov is not None:
+            suite = loop.source
+            g = suite.grid
+            img = np.ones((g.ny * g.nx, 3))
+            img[cov.inaccessible] = (0.6, 0.6, 0.6)
+            img[cov.possibly_occupied] = (0.9, 0.3, 0.3)
+            img[suite.cells.ring_m <= 0.0] = (0.85, 0.9, 1.0)
+            extent = (g.x0_m, g.x0_m + g.nx * g.cell_m, g.y0_m, g.y0_m + g.ny * g.cell_m)
+            ax.imshow(img.reshape(g.ny, g.nx, 3), origin="lower", extent=extent,
+                      interpolation="nearest")  # fmt: skip
+            for k, s in enumerate(suite.sensors):  # labels stacked: sensors may share a point
+                ax.plot(s.origin_m[0], s.origin_m[1], "g^" if s.spec.kind == "camera" else "gs",
+                        ms=10)  # fmt: skip
+                ax.annotate(s.spec.name, s.origin_m[:2], textcoords="offset points",
+                            xytext=(6, 6 - 12 * k), fontsize=8)  # fmt: skip
+        else:
+            for o in loop.scenario.obstacles:
+                corner = (o.pos_m[0] - o.half_size_m[0], o.pos_m[1] - o.half_size_m[1])
+                ax.add_patch(Rectangle(corner, 2 * o.half_size_m[0], 2 * o.half_size_m[1],
+                                       color=(0.6, 0.6, 0.6)))  # fmt: skip
+            ax.set_aspect("equal")
         ax.add_patch(Circle(tuple(ws.center_xy_m), ws.radius_m, fill=False, color="b", lw=1.5))
+        ax.plot(0.0, 0.0, "ks", ms=9)  # the robot's base: the frame's origin
+        ax.annotate("robot", (0.0, 0.0), textcoords="offset points", xytext=(-12, -14), fontsize=8)
         for w in loop.scenario.walls:
             ax.plot([w.from_m[0], w.to_m[0]], [w.from_m[1], w.to_m[1]], "k-", lw=3)
-        for k, s in enumerate(suite.sensors):  # labels stacked: sensors may share a floor point
-            ax.plot(s.origin_m[0], s.origin_m[1], "g^" if s.spec.kind == "camera" else "gs",
-                    ms=10)  # fmt: skip
-            ax.annotate(s.spec.name, s.origin_m[:2], textcoords="offset points",
-                        xytext=(6, 6 - 12 * k), fontsize=8)  # fmt: skip
-        if cov.nearest_xy_m is not None:
+        if cov is not None and cov.nearest_xy_m is not None:
             ax.plot(*cov.nearest_xy_m, "mo", ms=8)
             c = np.asarray(ws.center_xy_m)
             u = (cov.nearest_xy_m - c) / max(np.linalg.norm(cov.nearest_xy_m - c), 1e-9)
@@ -107,11 +117,12 @@ def plot_coverage(loop: Any, cov: Coverage, path: Path, draw: Any = None) -> Pat
             ax.plot([p0[0], cov.nearest_xy_m[0]], [p0[1], cov.nearest_xy_m[1]], "m--")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
-        ax.set_title(
-            f"{loop.scenario.name}: {cov.verdict}\nd0 = {cov.d0_m:.2f} m (full speed needs "
-            f"{cov.d_full_m:.2f} m); red: possibly occupied, grey: inaccessible",
-            fontsize=9,
-        )
+        title = f"{loop.scenario.name}: sensing.source = {loop.scenario.sensing.source!r}"
+        if cov is not None:
+            legend = "red: possibly occupied, grey: inaccessible"
+            title = (f"{loop.scenario.name}: {cov.verdict}\nd0 = {cov.d0_m:.2f} m (full speed "
+                     f"needs {cov.d_full_m:.2f} m); {legend}")  # fmt: skip
+        ax.set_title(title, fontsize=9)
         if draw is not None:
             draw(ax)
     return path
@@ -150,14 +161,18 @@ def unseen_near_workspace(loop: Any, cov: Coverage) -> list[str]:
     return lines
 
 
-def plot_preview(loop: Any, cov: Coverage, path: Path) -> Path:
+def plot_preview(loop: Any, cov: Coverage | None, path: Path) -> Path:
     """:func:`plot_coverage` with each human's scripted path, a dot per second labelled with
-    the time, and the task's points."""
+    the time, the walks' speeds, and the task's points."""
 
     def paths(ax: Any) -> None:
         every = int(round(1.0 / PATH_DT_S))
-        for k, (t, xy) in enumerate(scripted_paths(loop)):
+        specs = (loop.scenario.human, *loop.scenario.other_humans)
+        for k, ((t, xy), spec) in enumerate(zip(scripted_paths(loop), specs, strict=True)):
             ax.plot(xy[:, 0], xy[:, 1], "-", color=f"C{k + 1}", lw=1.5, label=f"human {k}")
+            for phase in (p for p in spec.phases if p.kind == "walk" and p.to_m):
+                ax.annotate(f"{phase.speed_m_s:g} m/s", phase.to_m, textcoords="offset points",
+                            xytext=(4, -10), fontsize=7, color=f"C{k + 1}")  # fmt: skip
             for ti, p in zip(t[::every], xy[::every], strict=True):
                 ax.plot(*p, "o", color=f"C{k + 1}", ms=3)
                 ax.annotate(f"{ti:.0f}s", p, textcoords="offset points", xytext=(3, 3),

@@ -77,3 +77,14 @@ def test_preview_draws_the_paths_and_warns_of_a_walk_through_unseen_space(tmp_pa
     assert summary["frames_nobody_seen"] > 10
     assert any(line.split()[:2] == ["frames_nobody_seen", str(summary["frames_nobody_seen"])]
                for line in out)  # fmt: skip
+
+
+def test_preview_of_a_scenario_without_sensors_draws_the_paths(tmp_path, capsys):
+    """Ground-truth sensing has no coverage to show: the preview still draws the cell, the
+    paths and the task, with no coverage line and no warnings; coverage itself refuses."""
+    out = tmp_path / "gt.png"
+    assert main(["preview", "torque_extended_dynamic_3kg", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "coverage" not in printed and "warning" not in printed
+    assert out.stat().st_size > 20_000
+    assert main(["coverage", "torque_extended_dynamic_3kg"]) == 2
