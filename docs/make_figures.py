@@ -292,6 +292,62 @@ def _left(sub: SubFigure, rrd: Path, snap: Snapshot, camera_pos_m: Any) -> None:
     _events(e, snap.events)
 
 
+CHROMIUM = ("chromium", "chromium-browser", "google-chrome")
+# rerun's web viewer in headless Chromium with its software rasterizer (no GPU, no display):
+# the recipe of shared/notes/measurements.md; a fixed time budget, tried again while the page
+# still shows the loading screen instead of the plots.
+VIEWER_PORTS = (9090, 9876)
+
+
+def viewer_pixels(png: Path) -> dict[str, int]:
+    """How many pixels of the screenshot's right half hold the q̇ line's blue and the envelope's
+    red (recording/series.py's colours, within 12 per channel): what a user must see."""
+    import matplotlib.image as mpimg
+    import numpy as np
+
+    img = (mpimg.imread(png)[..., :3] * 255).astype(int)
+    right = img[:, img.shape[1] // 2 :]
+    out = {}
+    for name, rgb in (("blue", (31, 119, 180)), ("red", (214, 39, 40))):
+        out[name] = int(np.all(np.abs(right - rgb) <= 12, axis=-1).sum())
+    return out
+
+
+def viewer_screenshot(rrd: Path, out: Path, tries: int = 3) -> Path:
+    """A screenshot of the real rerun web viewer showing ``rrd`` (its default blueprint)."""
+    import shutil
+    import subprocess
+    import time
+
+    browser = next((b for b in CHROMIUM if shutil.which(b)), None)
+    if browser is None:
+        raise RuntimeError("no chromium on PATH: the viewer screenshot needs one")
+    web, grpc = VIEWER_PORTS
+    server = subprocess.Popen(
+        [sys.executable, "-m", "rerun", "--serve-web", "--bind", "127.0.0.1",
+         "--web-viewer-port", str(web), "--port", str(grpc), str(rrd)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    url = (f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"
+           "&renderer=webgl")  # fmt: skip
+    try:
+        time.sleep(3.0)
+        for k in range(tries):
+            budget = 40000 + 20000 * k
+            subprocess.run(
+                [browser, "--headless=new", "--no-sandbox", "--use-angle=swiftshader",
+                 "--enable-unsafe-swiftshader", "--window-size=1600,1000",
+                 f"--virtual-time-budget={budget}", f"--screenshot={out}", url],
+                capture_output=True, timeout=300,
+            )  # fmt: skip
+            if out.exists() and min(viewer_pixels(out).values()) > 200:
+                break
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="paper_fig6_work_nearby")
@@ -300,6 +356,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sensing", choices=("camera", "ground_truth"), help="override the source")
     p.add_argument("--rrd", type=Path, help="where to write the recording (default: a temp dir)")
     p.add_argument("--out", type=Path, default=DOCS / "viewer_layout.png")
+    shot = DOCS / "viewer_screenshot.png"
+    about = "also a screenshot of the real web viewer (needs chromium) [PNG]"
+    p.add_argument("--viewer", type=Path, nargs="?", const=shot, help=about)
     args = p.parse_args(argv)
 
     s = load_scenario(args.scenario)
@@ -312,6 +371,9 @@ def main(argv: list[str] | None = None) -> int:
         snap = Snapshot(args.at)
         summary = run_scenario(s, observers=[RerunRecorder(rrd, depth_every=3), snap])
         draw(rrd, snap, summary, s.sensing.camera_pos_m, args.out)
+        if args.viewer:
+            viewer_screenshot(rrd, args.viewer)
+            print(f"wrote {args.viewer} (rerun web viewer: {viewer_pixels(args.viewer)})")
     size_kb = args.out.stat().st_size / 1024
     print(f"wrote {args.out} ({size_kb:.0f} KB) from {summary['sim_time_s']} s of {s.name}")
     return 0
