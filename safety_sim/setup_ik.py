@@ -57,6 +57,8 @@ def solve_pose(
         err = frame.compute_error(config)
         if np.linalg.norm(err[:3]) < tol_m and np.linalg.norm(err[3:]) < 1e-4:
             break
+        if np.linalg.norm(vel) * dt < 1e-12:  # converged where the posture task holds it
+            break
     miss_m = float(np.linalg.norm(frame.compute_error(config)[:3]))
     if not miss_m <= REACH_TOL_M:
         raise ScenarioError(f"{where}: out of the robot's reach (the IK ends {miss_m:.3f} m off)")
