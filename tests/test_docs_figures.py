@@ -24,6 +24,7 @@ def test_make_figures_draws_a_run_into_a_temporary_folder(tmp_path):
     assert f"wrote {out}" in r.stdout and out.stat().st_size > 100_000
 
 
+@pytest.mark.slow  # about 40 s: a viewer server and a headless browser
 @pytest.mark.skipif(
     not any(shutil.which(b) for b in ("chromium", "chromium-browser", "google-chrome")),
     reason="no chromium here: the real-viewer screenshot needs one",
