@@ -296,7 +296,21 @@ CHROMIUM = ("chromium", "chromium-browser", "google-chrome")
 # rerun's web viewer in headless Chromium with its software rasterizer (no GPU, no display):
 # the recipe of shared/notes/measurements.md; a fixed time budget, tried again while the page
 # still shows the loading screen instead of the plots.
-VIEWER_PORTS = (9090, 9876)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _listening(port: int) -> bool:
+    import socket
+
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
 
 
 def viewer_pixels(png: Path) -> dict[str, int]:
@@ -313,7 +327,7 @@ def viewer_pixels(png: Path) -> dict[str, int]:
     return out
 
 
-def viewer_screenshot(rrd: Path, out: Path, tries: int = 3) -> Path:
+def viewer_screenshot(rrd: Path, out: Path, tries: int = 4) -> Path:
     """A screenshot of the real rerun web viewer showing ``rrd`` (its default blueprint)."""
     import shutil
     import subprocess
@@ -322,7 +336,7 @@ def viewer_screenshot(rrd: Path, out: Path, tries: int = 3) -> Path:
     browser = next((b for b in CHROMIUM if shutil.which(b)), None)
     if browser is None:
         raise RuntimeError("no chromium on PATH: the viewer screenshot needs one")
-    web, grpc = VIEWER_PORTS
+    web, grpc = _free_port(), _free_port()
     server = subprocess.Popen(
         [sys.executable, "-m", "rerun", "--serve-web", "--bind", "127.0.0.1",
          "--web-viewer-port", str(web), "--port", str(grpc), str(rrd)],
@@ -331,7 +345,9 @@ def viewer_screenshot(rrd: Path, out: Path, tries: int = 3) -> Path:
     url = (f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"
            "&renderer=webgl")  # fmt: skip
     try:
-        time.sleep(3.0)
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and not _listening(web):
+            time.sleep(0.5)
         for k in range(tries):
             budget = 40000 + 20000 * k
             subprocess.run(
