@@ -22,6 +22,7 @@ import argparse
 import dataclasses
 import importlib.util
 import os
+import signal
 import sys
 import tempfile
 from pathlib import Path
@@ -340,14 +341,15 @@ def viewer_screenshot(rrd: Path, out: Path, tries: int = 4) -> Path:
     server = subprocess.Popen(
         [sys.executable, "-m", "rerun", "--serve-web", "--bind", "127.0.0.1",
          "--web-viewer-port", str(web), "--port", str(grpc), str(rrd)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
     )  # fmt: skip
     url = (f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"
            "&renderer=webgl")  # fmt: skip
     try:
         deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline and not _listening(web):
+        while time.monotonic() < deadline and not (_listening(web) and _listening(grpc)):
             time.sleep(0.5)
+        time.sleep(2.0)  # the server reads the file before it streams it
         for k in range(tries):
             budget = 40000 + 20000 * k
             subprocess.run(
@@ -358,8 +360,8 @@ def viewer_screenshot(rrd: Path, out: Path, tries: int = 4) -> Path:
             )  # fmt: skip
             if out.exists() and min(viewer_pixels(out).values()) > 200:
                 break
-    finally:
-        server.terminate()
+    finally:  # `python -m rerun` runs the viewer binary as a child: stop the whole group
+        os.killpg(server.pid, signal.SIGTERM)
         server.wait(timeout=30)
     return out
 
