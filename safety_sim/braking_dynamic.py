@@ -209,17 +209,24 @@ def _stop_time(p, rows, bias, n, s0, reach, b):  # type: ignore[no-untyped-def]
 
 @cfunc(C_SIGNATURE, cache=True)
 def _dynamic_brake(params, state, inputs, out):  # type: ignore[no-untyped-def]
-    """|q̇_brake| of the module's docstring; ``state`` holds M's row sums (n)."""
+    """|q̇_brake| of the module's docstring. ``state``: M's row sums (n), then the q (n) they
+    are of: the step calls the model twice per period at the same q, and M depends on q only,
+    so the second call reuses them."""
     n, nv = int(params[K_N]), int(params[K_NV])
     p = carray(params, K_ROWS + N_ROWS * n)
     m, d = mjc.ptr(int(p[K_MODEL])), mjc.ptr(int(p[K_DATA]))
     bias = carray(_f64(int(p[K_BIAS])), nv)
     vec, res = carray(_f64(int(p[K_VEC])), nv), carray(_f64(int(p[K_RES])), nv)
-    rows = carray(state, n)
+    st = carray(state, 2 * n)
+    rows, q_of = st[:n], st[n:]
     R = K_ROWS
+    same = True
     for i in range(n):
-        rows[i] = 0.0
-    for j in range(n):
+        same = same and q_of[i] == inputs[n + i]
+        q_of[i] = inputs[n + i]
+    for i in range(n):
+        rows[i] = rows[i] if same else 0.0
+    for j in range(0 if same else n):
         for k in range(nv):
             vec[k] = 0.0
         vec[int(p[R + R_DOF * n + j])] = 1.0
@@ -262,8 +269,7 @@ def dynamic_braking(
     head = [limits.n, model.nv, model._address, data._address, data.qfrc_bias.ctypes.data,
             vec.ctypes.data, res.ctypes.data, params.horizon_s]  # fmt: skip
     rows = [dof, robot.tau_max_nm, PANDA_TAU_RATE_MAX_NM_S, limits.qd_max_rad_s, k.l_m, k.l_g, k.c]
-    f = compiled_step_function(
-        _dynamic_brake, np.concatenate([head, *rows]), np.zeros(limits.n), name="dynamic"
-    )
+    state = np.r_[np.zeros(limits.n), np.full(limits.n, np.nan)]  # row sums, their q (none yet)
+    f = compiled_step_function(_dynamic_brake, np.concatenate([head, *rows]), state, "dynamic")
     f.keep = (vec, res, data)  # the buffers the addresses point into
     return f
