@@ -42,8 +42,7 @@ from typing import Any
 
 import mujoco
 import numpy as np
-from numba import carray, cfunc, njit, types
-from numba.extending import intrinsic
+from numba import carray, cfunc, njit
 from numpy.typing import NDArray
 
 from safety_sim import mjc
@@ -156,17 +155,6 @@ def constants_for(
     return _CONSTANTS[key]
 
 
-@intrinsic
-def _f64(typingctx, address):  # type: ignore[no-untyped-def]
-    """``double*`` from an integer address."""
-    sig = types.CPointer(types.float64)(address)
-
-    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
-        return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.float64)))
-
-    return sig, codegen
-
-
 # params: [n, nv, model, data, bias, vec, res, horizon, then n each: dof, τ_max, τ̇_max, q̇_max,
 # L_M, L_g, C]; the addresses are exact in float64 (below 2^53).
 K_N, K_NV, K_MODEL, K_DATA, K_BIAS, K_VEC, K_RES, K_HORIZON, K_ROWS = range(9)
@@ -215,8 +203,8 @@ def _dynamic_brake(params, state, inputs, out):  # type: ignore[no-untyped-def]
     n, nv = int(params[K_N]), int(params[K_NV])
     p = carray(params, K_ROWS + N_ROWS * n)
     m, d = mjc.ptr(int(p[K_MODEL])), mjc.ptr(int(p[K_DATA]))
-    bias = carray(_f64(int(p[K_BIAS])), nv)
-    vec, res = carray(_f64(int(p[K_VEC])), nv), carray(_f64(int(p[K_RES])), nv)
+    bias = carray(mjc.float_ptr(int(p[K_BIAS])), nv)
+    vec, res = carray(mjc.float_ptr(int(p[K_VEC])), nv), carray(mjc.float_ptr(int(p[K_RES])), nv)
     st = carray(state, 2 * n)
     rows, q_of = st[:n], st[n:]
     R = K_ROWS

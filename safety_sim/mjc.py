@@ -70,6 +70,18 @@ def ptr(typingctx, address):  # type: ignore[no-untyped-def]
     return sig, codegen
 
 
+@intrinsic
+def float_ptr(typingctx, address):  # type: ignore[no-untyped-def]
+    """``double*`` from an integer address: an array of MjData (e.g. ``qfrc_bias``) or of the
+    caller's, for ``numba.carray`` in a kernel that holds addresses, not arrays."""
+    sig = types.CPointer(types.float64)(address)
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.float64)))
+
+    return sig, codegen
+
+
 # int clock_gettime(clockid_t clk, struct timespec* tp), from the C library (already loaded):
 # the compiled loop times its controller updates with it (update_us), as the Python loop does
 # with time.perf_counter (CLOCK_MONOTONIC on Linux).
