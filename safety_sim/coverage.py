@@ -134,11 +134,7 @@ PATH_DT_S = 0.05  # the scripted paths are sampled this often [s]
 def scripted_paths(loop: Any) -> list[tuple[np.ndarray, np.ndarray]]:
     """Each human's root over the run: (times [s] (k,), floor positions [m] (k, 2))."""
     t = np.arange(0.0, loop.scenario.duration_s + 1e-9, PATH_DT_S)
-    out = []
-    for prefix, motion in loop.humans:
-        xy = np.array([motion.body_poses(ti, prefix)[f"{prefix}root"].pos_m[:2] for ti in t])
-        out.append((t, xy))
-    return out
+    return [(t, motion.pose_blocks(t)[:, 0, :2]) for _, motion in loop.humans]  # 0: the root
 
 
 def unseen_near_workspace(loop: Any, cov: Coverage) -> list[str]:
