@@ -35,7 +35,6 @@ from safety_sim.metrics import STOPPED_RAD_S
 from safety_sim.outputs import figure, write_json
 from safety_sim.parallel import TaskFailure, progress_lines, run_tasks
 from safety_sim.plugins import BRAKING_MODELS, call_step_function
-from safety_sim.robot import rate_limit_kernel, torque_kernel
 from safety_sim.scene import SceneConfig, build_scene
 from safety_sim.sim import Simulation
 
@@ -86,16 +85,13 @@ def measure_stop(
     d.qvel[r.dof_adr] = qd_rad_s
     mujoco.mj_forward(m, d)
     r.hold()
-    pa, h2, kv, vec, res, bias, _, act, ctrl, rq, rqq = r.arrays(d)
     q0, n = d.qpos[r.qpos_adr].copy(), len(q_rad)
     t_stop, angle = np.full(n, MAX_STOP_S), np.zeros(n)
-    moving_since = np.zeros(n, dtype=bool) | True
+    moving_since = np.ones(n, dtype=bool)
     still_for = 0
     for k in range(int(MAX_STOP_S / sim.dt_s)):
         mujoco.mj_step1(m, d)
-        rate_limit_kernel(np.zeros(n), rq, rqq, pa, sim.dt_s, h2, kv, d.qvel, r.dof, vec)
-        mujoco.mj_mulM(m, d, res, vec)
-        torque_kernel(res, bias, r.dof, pa, act, ctrl)
+        r.apply(np.zeros(n))  # the plant's stop: command 0
         mujoco.mj_step2(m, d)
         qd, q = d.qvel[r.dof_adr], d.qpos[r.qpos_adr]
         still = np.abs(qd) <= STOPPED_RAD_S

@@ -271,6 +271,19 @@ class FrankaVelocityInterface:
         bias = self.data.qfrc_bias[self.dof_adr]
         self.data.ctrl[self.actuators] = np.clip(bias, -self.tau_max_nm, self.tau_max_nm)
 
+    def apply(self, cmd_rad_s: FloatArray) -> bool:
+        """One period of this interface from Python, between ``mj_step1`` and ``mj_step2``, as
+        the step's kernel runs it (rate limiter or error direction, M·q̈, torques, the limiter's
+        state kept); for drivers outside the step such as ``brake-test``. Returns whether a
+        torque was limited."""
+        rl = self.rate_limiter
+        pa, h2, kv, vec, res, bias, _, act, ctrl, rq, rqq = self.arrays(self.data)
+        cmd = np.asarray(cmd_rad_s, dtype=float)
+        rq[:], rqq[:], _ = rate_limit_kernel(cmd, rq, rqq, pa, rl.dt_s, h2, kv, self.data.qvel,
+                                             self.dof, vec)  # fmt: skip
+        mujoco.mj_mulM(self.model, self.data, res, vec)
+        return bool(torque_kernel(res, bias, self.dof, pa, act, ctrl)[1])
+
     def arrays(self, data: mujoco.MjData) -> tuple:
         """What the step's robot interface takes: (the plant array as the rate limiter's limits,
         (1.5·dt)², kv, nv work arrays (2), bias, the plant array, actuators, ctrl, the rate
